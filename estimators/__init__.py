@@ -1,0 +1,37 @@
+"""Cooperative-localization estimators of the paper, batched over vehicles (axis 0).
+
+Dead reckoning, EKF (eq. 9-17), full-information estimation (eq. 18) and MHE with EKF arrival
+cost (eq. 19-22), with IPOPT and fast batched solver backends. No environment imports: they run
+on recorded arrays as well.
+"""
+
+from estimators.backends import BACKENDS, FastBackend, IpoptBackend, SolveResult, make_backend
+from estimators.constraints import Constraints
+from estimators.dead_reckoning import DeadReckoning
+from estimators.ekf import ExtendedKalmanFilter
+from estimators.full_information import FullInformationEstimator
+from estimators.interior_point import SolverSettings
+from estimators.measurements import Fixes, Motion, Ranges, paired_ranges
+from estimators.mhe import MovingHorizonEstimator, SolveStatus
+from estimators.models import compose_motions, dvl_motion
+
+__all__ = [
+    "BACKENDS",
+    "Constraints",
+    "DeadReckoning",
+    "ExtendedKalmanFilter",
+    "FastBackend",
+    "Fixes",
+    "FullInformationEstimator",
+    "IpoptBackend",
+    "Motion",
+    "MovingHorizonEstimator",
+    "Ranges",
+    "SolveResult",
+    "SolveStatus",
+    "SolverSettings",
+    "compose_motions",
+    "dvl_motion",
+    "make_backend",
+    "paired_ranges",
+]

@@ -1,0 +1,198 @@
+"""One iteration of the fast solver, built symbolically from a :class:`WindowProblem`.
+
+Unconstrained, the iteration is a damped Newton step on the exact Hessian of the cost (Gauss-
+Newton converges only linearly, at rates near 0.5, when a master is close and ranges are noisy),
+with Levenberg-Marquardt damping scaled by the Gauss-Newton diagonal. With constraints it is a
+primal-dual interior-point step (slacks ``s``, multipliers ``lam``, barrier ``mu``) on the same
+damped Hessian plus the constraints' curvature; a step is taken
+only if it lowers the l1 merit function ``f - mu sum(log s) + nu ||g + s||_1``, otherwise the
+damping grows (the globalization that plain Gauss-Newton lacks with a 30 m prior). Every Hessian
+here is block tridiagonal in the nodes (2 x 2 blocks), and the linear system is solved with a
+block Thomas sweep, so the cost is linear in the window length.
+
+The iteration state is one vector ``v = (z, s, lam, mu, nu, delta, sum(log s))``; a problem is
+done when its Newton step is shorter than ``step_tol`` and, with constraints, the slacks are
+feasible and complementary within ``tol``; after that the step returns ``v``
+unchanged, so iterating further is harmless.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+
+from estimators.problem import WindowProblem
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """Settings of the fast solver.
+
+    Attributes:
+        tol: feasibility (m) and complementarity that count as converged; ``mu`` stops at tol / 10.
+        step_tol: m, a Newton step this short (with little damping) counts as converged.
+        max_iter: iteration cap of the interior-point phase.
+        lm_max_iter: iteration cap of the unconstrained Levenberg-Marquardt phase.
+        mu_init: initial barrier parameter.
+        damping_init: initial Levenberg-Marquardt damping (relative to the Hessian diagonal).
+    """
+
+    tol: float = 1e-9
+    step_tol: float = 1e-8
+    max_iter: int = 80
+    lm_max_iter: int = 40
+    mu_init: float = 0.1
+    damping_init: float = 1e-4
+
+    def __post_init__(self) -> None:
+        if not 0 < self.tol < 1:
+            raise ValueError(f"tol: must be in (0, 1), got {self.tol}")
+        for name in ("max_iter", "lm_max_iter"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name}: must be >= 1, got {getattr(self, name)}")
+        if not self.mu_init > 0 or not self.damping_init > 0:
+            raise ValueError("mu_init, damping_init: must be > 0")
+
+
+@dataclass(frozen=True)
+class IterationFunctions:
+    """CasADi functions of one problem: ``init(z0, p) -> v``, ``step(v, p) -> (v, done)`` and
+    ``finish(v, p) -> (z, max_g)``."""
+
+    init: ca.Function
+    step: ca.Function
+    finish: ca.Function
+
+    @property
+    def functions(self) -> list[ca.Function]:
+        return [self.init, self.step, self.finish]
+
+
+_DAMPING_MIN, _DAMPING_MAX, _SLACK_MIN = 1e-12, 1e12, 1e-1
+_STATIONARITY_FLOOR = 1e-7  # round-off level of the gradient; below it the barrier counts as solved
+
+
+def _inv2(m: ca.SX) -> ca.SX:
+    det = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
+    return ca.vertcat(ca.horzcat(m[1, 1], -m[0, 1]), ca.horzcat(-m[1, 0], m[0, 0])) / det
+
+
+def solve_block_tridiagonal(h: ca.SX, b: ca.SX, nodes: int) -> tuple[ca.SX, ca.SX]:
+    """Solve ``h x = b`` for symmetric block-tridiagonal ``h`` with ``2 x 2`` blocks (Thomas).
+
+    Returns ``x`` and whether ``h`` is positive definite (every pivot block is).
+    """
+    blk = [slice(2 * i, 2 * i + 2) for i in range(nodes)]
+    pivots, inverses, rhs = [h[blk[0], blk[0]]], [], [b[blk[0]]]
+    for i in range(1, nodes):
+        inverses.append(_inv2(pivots[-1]))
+        e = h[blk[i - 1], blk[i]]
+        pivots.append(h[blk[i], blk[i]] - e.T @ inverses[-1] @ e)
+        rhs.append(b[blk[i]] - e.T @ inverses[-1] @ rhs[-1])
+    inverses.append(_inv2(pivots[-1]))
+    x = [None] * nodes
+    x[-1] = inverses[-1] @ rhs[-1]
+    for i in range(nodes - 2, -1, -1):
+        x[i] = inverses[i] @ (rhs[i] - h[blk[i], blk[i + 1]] @ x[i + 1])
+    minors = ca.vertcat(*[ca.vertcat(q[0, 0], q[0, 0] * q[1, 1] - q[0, 1] * q[1, 0]) for q in pivots])
+    return ca.vertcat(*x), ca.mmin(minors) > 0
+
+
+def _step_to_boundary(value: ca.SX, delta: ca.SX, tau: ca.SX) -> ca.SX:
+    """Largest ``alpha <= 1`` with ``value + alpha delta >= (1 - tau) value`` (fraction to boundary)."""
+    ratios = ca.if_else(delta < 0, -tau * value / delta, 1.0)
+    return ca.fmin(1.0, ca.mmin(ratios))
+
+
+def build_iteration(problem: WindowProblem, constrained: bool, settings: SolverSettings) -> IterationFunctions:
+    """The init/step/finish functions of the fast solver for ``problem``.
+
+    ``constrained=False`` iterates on the unconstrained problem (the Levenberg-Marquardt phase);
+    ``finish`` still reports the largest constraint value of the full problem.
+    """
+    z_sym, p = problem.symbols
+    nz = problem.n_z
+    g_all = problem.constraints
+    g_expr = g_all if constrained else ca.SX(0, 1)
+    m = g_expr.numel()
+    res = ca.Function("res", [z_sym, p], [problem.residuals])
+    cost = 0.5 * ca.dot(problem.residuals, problem.residuals)
+    res_jac = ca.Function(
+        "res_jac", [z_sym, p],
+        [problem.residuals, ca.jacobian(problem.residuals, z_sym), ca.hessian(cost, z_sym)[0]],
+    )
+    con = ca.Function("con", [z_sym, p], [g_expr])
+    lam_sym = ca.SX.sym("lam", m)
+    con_derivs = ca.Function(
+        "con_derivs", [z_sym, lam_sym, p],
+        [g_expr, ca.jacobian(g_expr, z_sym), ca.hessian(ca.dot(lam_sym, g_expr), z_sym)[0]],
+    )
+    max_g = ca.Function("max_g", [z_sym, p], [ca.mmax(g_all) if g_all.numel() else ca.SX(-1.0)])
+
+    def unpack(v):
+        z, s, lam = v[:nz], v[nz:nz + m], v[nz + m:nz + 2 * m]
+        mu, nu, delta, logsum = (v[nz + 2 * m + k] for k in range(4))
+        return z, s, lam, mu, nu, delta, logsum
+
+    # init: slacks from the constraint values at the guess (feasible or not), lam = mu / s
+    z0 = ca.SX.sym("z0", nz)
+    s0 = ca.fmax(-con(z0, p), _SLACK_MIN)
+    mu0 = ca.SX(settings.mu_init)
+    v0 = ca.vertcat(z0, s0, mu0 / s0, mu0, 1.0, settings.damping_init, ca.sum1(ca.log(s0)))
+    init = ca.Function("coop_auv_init", [z0, p], [v0])
+
+    v = ca.SX.sym("v", nz + 2 * m + 4)
+    z, s, lam, mu, nu, delta, logsum = unpack(v)
+    r, jr, hess = res_jac(z, p)
+    f, grad = 0.5 * ca.dot(r, r), jr.T @ r
+    converged_duals = ca.SX(1)
+    if m:
+        g, jg, hess_g = con_derivs(z, lam, p)
+        # decrease the barrier once its problem is solved well enough (monotone, as IPOPT)
+        feas, compl = ca.norm_inf(g + s), s * lam
+        err_mu = ca.fmax(ca.fmax(ca.norm_inf(grad + jg.T @ lam) - _STATIONARITY_FLOOR, feas), ca.norm_inf(compl - mu))
+        mu = ca.if_else(err_mu <= 10 * mu, ca.fmax(settings.tol / 10, ca.fmin(0.2 * mu, mu**1.5)), mu)
+        converged_duals = ca.logic_and(feas <= settings.tol, ca.mmax(compl) <= settings.tol)
+        hess = hess + hess_g + jg.T @ ca.diag(lam / s) @ jg
+        rhs = -(grad + jg.T @ ((mu + lam * (g + s)) / s))
+    else:
+        rhs = -grad
+    dz, definite = solve_block_tridiagonal(hess + delta * ca.diag(ca.diag(jr.T @ jr)), rhs, problem.nodes)
+    small_step = ca.logic_and(ca.logic_and(ca.norm_inf(dz) <= settings.step_tol, delta <= 1e-2), definite)
+    done = ca.logic_and(small_step, converged_duals)
+    if m:
+        jdz = jg @ dz
+        ds, dlam = -(g + s) - jdz, (mu + lam * (g + jdz)) / s
+        tau = ca.fmax(0.99, 1 - mu)
+        alpha_p, alpha_d = _step_to_boundary(s, ds, tau), _step_to_boundary(lam, dlam, tau)
+        alpha = alpha_p
+        z_t, s_t, lam_t = z + alpha * dz, s + alpha * ds, lam + alpha_d * dlam
+        nu_t = ca.fmax(nu, 2 * ca.mmax(lam_t))
+        logsum_t = ca.sum1(ca.log(s_t))
+        r_t = res(z_t, p)
+        merit = f - mu * logsum + nu_t * ca.sum1(ca.fabs(g + s))
+        merit_t = 0.5 * ca.dot(r_t, r_t) - mu * logsum_t + nu_t * ca.sum1(ca.fabs(con(z_t, p) + s_t))
+    else:
+        alpha = 1.0
+        z_t, s_t, lam_t, nu_t, logsum_t = z + dz, s, lam, nu, logsum
+        r_t = res(z_t, p)
+        merit, merit_t = f, 0.5 * ca.dot(r_t, r_t)
+    # sufficient decrease (Armijo); a step whose predicted decrease is below the merit's
+    # round-off cannot be judged by it and is taken. A NaN trial is always rejected.
+    predicted = 0.5 * alpha * ca.dot(dz, -rhs)
+    roundoff = predicted <= 1e-13 * (1 + ca.fabs(merit))
+    # Only a positive definite damped Hessian gives a descent step; else damp more (as IPOPT's
+    # inertia correction), which keeps Newton away from saddles and far basins.
+    decrease = ca.logic_or(merit_t <= merit - 1e-4 * predicted, roundoff)
+    accept = ca.logic_and(ca.logic_and(decrease, merit_t == merit_t), definite)
+    stepped = ca.if_else(
+        accept,
+        ca.vertcat(z_t, s_t, lam_t, mu, nu_t, ca.fmax(delta / 3, _DAMPING_MIN), logsum_t),
+        ca.vertcat(z, s, lam, mu, nu_t, ca.fmin(delta * 4, _DAMPING_MAX), logsum),
+    )
+    step = ca.Function("coop_auv_step", [v, p], [ca.if_else(done, v, stepped), done])
+
+    vf = ca.SX.sym("v", nz + 2 * m + 4)
+    finish = ca.Function("coop_auv_finish", [vf, p], [vf[:nz], max_g(vf[:nz], p)])
+    return IterationFunctions(init, step, finish)

@@ -1,0 +1,190 @@
+"""Batched inputs of the estimators: motions, acoustic ranges and position fixes.
+
+Every array has the batch axis ``B`` (independent slaves) first. Missing data is a boolean mask,
+never NaN: every field must be finite, masked-out entries included.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+
+def finite_array(name: str, value, shape: tuple[int | None, ...]) -> np.ndarray:
+    """``value`` as a float array of ``shape`` (``None`` matches any length), all finite."""
+    array = np.asarray(value, dtype=float)
+    if array.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, array.shape)):
+        want = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ")"
+        raise ValueError(f"{name}: expected shape {want}, got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name}: must be finite (use the mask for missing data), found NaN/inf")
+    return array
+
+
+def check_covariance(name: str, cov: np.ndarray, *, definite: bool) -> None:
+    """Raise unless every ``(2, 2)`` matrix in ``cov`` is symmetric positive (semi)definite."""
+    scale = np.maximum(np.abs(cov).max(axis=(-1, -2), initial=0.0), 1.0)
+    if np.any(np.abs(cov - np.swapaxes(cov, -1, -2)).max(axis=(-1, -2)) > 1e-9 * scale):
+        raise ValueError(f"{name}: covariance must be symmetric")
+    eig = np.linalg.eigvalsh(cov)
+    if definite and np.any(eig[..., 0] <= 0):
+        raise ValueError(f"{name}: covariance must be positive definite (smallest eigenvalue > 0)")
+    if np.any(eig[..., 0] < -1e-9 * scale):
+        raise ValueError(f"{name}: covariance must be positive semidefinite")
+
+
+@dataclass(frozen=True)
+class Motion:
+    """Dead-reckoned displacement of each vehicle from one estimation node to the next.
+
+    Attributes:
+        displacement: ``(B, 2)`` m, the process model's ``Gamma(u)`` (eq. 2).
+        covariance: ``(B, 2, 2)`` m^2, positive semidefinite (eq. 10's ``F_u Q F_u^T``).
+    """
+
+    displacement: np.ndarray
+    covariance: np.ndarray
+
+    def __post_init__(self) -> None:
+        d = finite_array("displacement", self.displacement, (None, 2))
+        c = finite_array("covariance", self.covariance, (d.shape[0], 2, 2))
+        check_covariance("covariance", c, definite=False)
+        object.__setattr__(self, "displacement", d)
+        object.__setattr__(self, "covariance", c)
+
+    @property
+    def batch(self) -> int:
+        return self.displacement.shape[0]
+
+
+@dataclass(frozen=True)
+class Ranges:
+    """One-way-travel-time ranges received at one estimation node, ``J`` slots per vehicle.
+
+    A slot is one ping heard from one master (several masters, or the paper's paired model of
+    eq. 4-5 which reuses the previous ping, need several slots).
+
+    Attributes:
+        range: ``(B, J)`` m, travel time times sound speed (slant range).
+        sigma: ``(B, J)`` m, standard deviation of ``range``; > 0.
+        anchor: ``(B, J, 2)`` m, horizontal position the master broadcast for its send time.
+        depth_difference: ``(B, J)`` m, slave depth minus master depth (both measured).
+        offset: ``(B, J, 2)`` m, slave's dead-reckoned displacement from reception to the node.
+        mask: ``(B, J)`` bool, ``True`` where the slot holds a measurement.
+    """
+
+    range: np.ndarray
+    sigma: np.ndarray
+    anchor: np.ndarray
+    depth_difference: np.ndarray
+    offset: np.ndarray
+    mask: np.ndarray
+
+    def __post_init__(self) -> None:
+        r = finite_array("range", self.range, (None, None))
+        b, j = r.shape
+        object.__setattr__(self, "range", r)
+        for name, shape in [
+            ("sigma", (b, j)),
+            ("anchor", (b, j, 2)),
+            ("depth_difference", (b, j)),
+            ("offset", (b, j, 2)),
+        ]:
+            object.__setattr__(self, name, finite_array(name, getattr(self, name), shape))
+        if np.any(self.sigma <= 0):
+            raise ValueError("sigma: range standard deviations must be > 0")
+        mask = np.asarray(self.mask)
+        if mask.shape != (b, j) or mask.dtype != bool:
+            raise ValueError(f"mask: expected a bool array of shape ({b}, {j}), got {mask.dtype} {mask.shape}")
+        if np.any(mask & (r <= 0)):
+            raise ValueError("range: measured ranges must be > 0 where mask is True")
+        object.__setattr__(self, "mask", mask)
+
+    @property
+    def batch(self) -> int:
+        return self.range.shape[0]
+
+    @property
+    def slots(self) -> int:
+        return self.range.shape[1]
+
+    @classmethod
+    def empty(cls, batch: int, slots: int) -> Ranges:
+        """A node at which no range was heard."""
+        return cls(
+            range=np.ones((batch, slots)),
+            sigma=np.ones((batch, slots)),
+            anchor=np.zeros((batch, slots, 2)),
+            depth_difference=np.zeros((batch, slots)),
+            offset=np.zeros((batch, slots, 2)),
+            mask=np.zeros((batch, slots), dtype=bool),
+        )
+
+    def with_mask(self, mask: np.ndarray) -> Ranges:
+        """The same slots with another mask (e.g. after innovation gating)."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        return Ranges(**{**values, "mask": np.asarray(mask, dtype=bool)})
+
+    def slot(self, j: int) -> dict[str, np.ndarray]:
+        """Slot ``j`` as the field dictionary that :func:`estimators.models.range_residual` takes."""
+        return {
+            "range": self.range[:, j],
+            "sigma": self.sigma[:, j],
+            "anchor_x": self.anchor[:, j, 0],
+            "anchor_y": self.anchor[:, j, 1],
+            "depth_difference": self.depth_difference[:, j],
+            "offset_x": self.offset[:, j, 0],
+            "offset_y": self.offset[:, j, 1],
+        }
+
+
+@dataclass(frozen=True)
+class Fixes:
+    """Direct position fixes (GPS at the surface, USBL), a linear measurement ``z = x + v``.
+
+    Attributes:
+        position: ``(B, 2)`` m.
+        covariance: ``(B, 2, 2)`` m^2, positive definite.
+        mask: ``(B,)`` bool, ``True`` where a fix was received.
+    """
+
+    position: np.ndarray
+    covariance: np.ndarray
+    mask: np.ndarray
+
+    def __post_init__(self) -> None:
+        p = finite_array("position", self.position, (None, 2))
+        c = finite_array("covariance", self.covariance, (p.shape[0], 2, 2))
+        check_covariance("covariance", c, definite=True)
+        mask = np.asarray(self.mask)
+        if mask.shape != (p.shape[0],) or mask.dtype != bool:
+            raise ValueError(f"mask: expected a bool array of shape ({p.shape[0]},)")
+        object.__setattr__(self, "position", p)
+        object.__setattr__(self, "covariance", c)
+        object.__setattr__(self, "mask", mask)
+
+    @property
+    def batch(self) -> int:
+        return self.position.shape[0]
+
+    @classmethod
+    def empty(cls, batch: int) -> Fixes:
+        return cls(np.zeros((batch, 2)), np.broadcast_to(np.eye(2), (batch, 2, 2)), np.zeros(batch, bool))
+
+
+def paired_ranges(current: Ranges, previous: Ranges, motion: Motion) -> Ranges:
+    """The paper's paired measurement (eq. 4-5): this node's ranges and the previous node's.
+
+    The previous node's slots are moved to this node by adding the displacement travelled since
+    (``DX_{k,k+1}, DY_{k,k+1}``) to their offsets. Returns ``2 J`` slots.
+    """
+    shifted = previous.offset + motion.displacement[:, None, :]
+    return Ranges(
+        range=np.concatenate([current.range, previous.range], 1),
+        sigma=np.concatenate([current.sigma, previous.sigma], 1),
+        anchor=np.concatenate([current.anchor, previous.anchor], 1),
+        depth_difference=np.concatenate([current.depth_difference, previous.depth_difference], 1),
+        offset=np.concatenate([current.offset, shifted], 1),
+        mask=np.concatenate([current.mask, previous.mask], 1),
+    )

@@ -1,0 +1,196 @@
+"""Moving horizon estimation with an EKF arrival cost, eq. (19)-(22), batched over vehicles."""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+from estimators import ekf
+from estimators.backends import FastBackend, IpoptBackend, make_backend
+from estimators.constraints import Constraints
+from estimators.measurements import Fixes, Motion, Ranges
+from estimators.problem import WindowData, WindowProblem
+
+
+class SolveStatus(IntEnum):
+    """Per-vehicle outcome of the last MHE step."""
+
+    OK = 0  #: the window problem converged; the estimate is the MHE's
+    NOT_CONVERGED = 1  #: no convergence in the iteration cap; the estimate is the EKF's
+    FAILED = 2  #: the solver failed (NaN, evaluation error); the estimate is the EKF's
+
+
+@dataclass(frozen=True)
+class EstimationProblemSpec:
+    """What every window problem of an estimator shares.
+
+    Attributes:
+        slots: range slots per node ``J`` (0: no ranges).
+        fixes: whether nodes may carry position fixes.
+        range_model: ``"range"`` or ``"squared"`` (eq. 5).
+        constraints: eq. (8) constraints.
+        process_floor: m^2 added to each process covariance so that ``Q^-1`` exists.
+    """
+
+    slots: int = 1
+    fixes: bool = False
+    range_model: str = "range"
+    constraints: Constraints = Constraints()
+    process_floor: float = 1e-6
+
+    def __post_init__(self) -> None:
+        if int(self.slots) != self.slots or self.slots < 0:
+            raise ValueError(f"slots: must be an integer >= 0, got {self.slots}")
+        ekf.check_range_model(self.range_model)
+        if not isinstance(self.constraints, Constraints):
+            raise ValueError("constraints: must be an estimators.Constraints")
+        if not 0 < self.process_floor < np.inf:
+            raise ValueError(f"process_floor: must be > 0, got {self.process_floor}")
+
+    def problem(self, nodes: int) -> WindowProblem:
+        return WindowProblem(nodes, self.slots, self.fixes, self.range_model, self.constraints.kinds)
+
+    def node_inputs(self, batch: int, ranges: Ranges | None, fixes: Fixes | None):
+        """Validated ranges and fixes of one node; absent ones become empty (all masked)."""
+        if ranges is None and self.slots:
+            ranges = Ranges.empty(batch, self.slots)
+        if ranges is not None:
+            if not self.slots or ranges.slots != self.slots:
+                raise ValueError(f"ranges: expected {self.slots} slots, got {ranges.slots}")
+            ekf.check_batch("ranges", ranges.batch, batch)
+        if fixes is None and self.fixes:
+            fixes = Fixes.empty(batch)
+        if fixes is not None:
+            if not self.fixes:
+                raise ValueError("fixes: this estimator was built with fixes=False")
+            ekf.check_batch("fixes", fixes.batch, batch)
+        return ranges, fixes
+
+
+def resolve_backend(backend: str | FastBackend | IpoptBackend) -> FastBackend | IpoptBackend:
+    return make_backend(backend) if isinstance(backend, str) else backend
+
+
+def solve_window(spec, backend, data: WindowData, guess: np.ndarray):
+    """Solve one window for all vehicles; returns ``(positions (B, n, 2), status (B,))``."""
+    problem = spec.problem(data.nodes)
+    params = problem.pack(data, spec.constraints, spec.process_floor)
+    result = backend.solve(problem, guess.reshape(len(guess), -1), params)
+    z = result.z.reshape(len(guess), data.nodes, 2)
+    failed = ~np.isfinite(z).all(axis=(1, 2))
+    status = np.where(failed, SolveStatus.FAILED, np.where(result.converged, SolveStatus.OK, SolveStatus.NOT_CONVERGED))
+    return z, status
+
+
+class MovingHorizonEstimator:
+    """Batched MHE with EKF arrival cost for slave positions, eq. (19)-(22).
+
+    At step ``k`` the window holds nodes ``T_N = max(0, k - N + 1) ... k`` and the estimator
+    solves eq. (20): the process and measurement terms of the window, subject to the
+    constraints (eq. 8), plus the arrival cost (eq. 21) ``||X_T - X_bar_T||^2_{P_T^-1}``. While
+    ``k < N`` the window starts at node 0 with the initial prior, which is the full-information
+    problem (eq. 18).
+
+    The arrival cost comes from an EKF run alongside as a filter: at each node ``k`` it predicts
+    from the MHE's estimate of node ``k - 1`` (eq. 9-10) and updates with node ``k``'s
+    measurements (eq. 13-17). ``X_bar_T, P_T`` are that filter's *prediction* at ``T_N``
+    (``P_{T_N, T_N - 1}``), so node ``T_N``'s measurements, which are in the window, count once;
+    the paper's eq. (22) takes the updated ``P_{T_N}``, which would count them twice. With a
+    linear model and Kalman arrival cost the newest node equals the Kalman filter's estimate.
+
+    The filter's update also gates outliers (``gate``), and is the fallback: a vehicle whose
+    window does not converge gets the filter's updated estimate, and ``status`` says so.
+
+    Parameters:
+        mean: ``(B, 2)`` m, prior mean of node 0.
+        cov: ``(B, 2, 2)`` m^2, prior covariance of node 0.
+        window: ``N >= 1``, nodes in the window (the paper's 6).
+        slots, fixes, range_model, constraints, process_floor: see
+            :class:`EstimationProblemSpec`.
+        backend: ``"fast"`` (compiled batched solver, default), ``"casadi"`` (IPOPT), or a
+            backend instance.
+        gate: optional chi-square gate (1 dof) on range innovations.
+
+    Attributes:
+        mean: ``(B, 2)`` estimate of the newest node.
+        cov: ``(B, 2, 2)`` the arrival filter's covariance at the newest node.
+        status: ``(B,)`` :class:`SolveStatus` of the last step.
+        trajectory: ``(B, n, 2)`` estimates of the nodes in the window (smoothed).
+        used: ``(B, J)`` range slots of the newest node that passed the gate.
+    """
+
+    def __init__(
+        self,
+        mean,
+        cov,
+        *,
+        window: int = 6,
+        slots: int = 1,
+        fixes: bool = False,
+        range_model: str = "range",
+        constraints: Constraints = Constraints(),
+        backend: str | FastBackend | IpoptBackend = "fast",
+        gate: float | None = None,
+        process_floor: float = 1e-6,
+    ) -> None:
+        if int(window) != window or window < 1:
+            raise ValueError(f"window: must be an integer >= 1, got {window}")
+        if gate is not None and not gate > 0:
+            raise ValueError(f"gate: must be > 0 or None, got {gate}")
+        self.spec = EstimationProblemSpec(slots, fixes, range_model, constraints, process_floor)
+        self.window, self.gate = int(window), gate
+        self.backend = resolve_backend(backend)
+        self.mean, self.cov = ekf.check_prior(mean, cov)
+        b = self.batch
+        ranges, node_fixes = self.spec.node_inputs(b, None, None)
+        self._motions: deque[Motion] = deque(maxlen=max(self.window - 1, 1))
+        self._ranges: deque[Ranges | None] = deque([ranges], maxlen=self.window)
+        self._fixes: deque[Fixes | None] = deque([node_fixes], maxlen=self.window)
+        self._priors: deque[tuple[np.ndarray, np.ndarray]] = deque([(self.mean, self.cov)], maxlen=self.window)
+        self.trajectory = self.mean[:, None, :].copy()
+        self.status = np.full(b, SolveStatus.OK)
+        self.used = np.zeros((b, self.spec.slots), dtype=bool)
+
+    @property
+    def batch(self) -> int:
+        return self.mean.shape[0]
+
+    def step(self, motion: Motion, ranges: Ranges | None = None, fixes: Fixes | None = None) -> np.ndarray:
+        """Add node ``k`` reached by ``motion`` with its measurements; return ``(B, 2)`` estimates."""
+        ekf.check_batch("motion", motion.batch, self.batch)
+        ranges, fixes = self.spec.node_inputs(self.batch, ranges, fixes)
+        prior_mean, prior_cov = ekf.predict(self.mean, self.cov, motion)  # from the MHE estimate
+        post_mean, post_cov = prior_mean, prior_cov
+        if ranges is not None:
+            post_mean, post_cov, self.used = ekf.update_ranges(
+                post_mean, post_cov, ranges, self.spec.range_model, self.gate
+            )
+            ranges = ranges.with_mask(self.used)
+        if fixes is not None:
+            post_mean, post_cov = ekf.update_fixes(post_mean, post_cov, fixes)
+
+        if self.window > 1:
+            self._motions.append(motion)
+        self._ranges.append(ranges)
+        self._fixes.append(fixes)
+        self._priors.append((prior_mean, prior_cov))
+        nodes = len(self._priors)
+        arrival_mean, arrival_cov = self._priors[0]
+        data = WindowData(
+            arrival_mean,
+            arrival_cov,
+            list(self._motions) if self.window > 1 else [],
+            list(self._ranges) if self.spec.slots else None,
+            list(self._fixes) if self.spec.fixes else None,
+        )
+        # warm start: the previous window's estimates of the nodes still in it, then the prediction
+        guess = np.concatenate([self.trajectory[:, self.trajectory.shape[1] - (nodes - 1):], prior_mean[:, None]], 1)
+        z, self.status = solve_window(self.spec, self.backend, data, guess)
+        ok = self.status == SolveStatus.OK
+        self.trajectory = np.where(ok[:, None, None], z, guess)
+        self.trajectory[:, -1] = np.where(ok[:, None], z[:, -1], post_mean)
+        self.mean, self.cov = self.trajectory[:, -1].copy(), post_cov
+        return self.mean

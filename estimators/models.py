@@ -1,0 +1,92 @@
+"""Process and measurement models of the paper, eq. (1)-(7).
+
+The estimated state of a slave is its horizontal position ``(x, y)`` in metres; depth is measured
+directly (eq. 1) and heading is a measured input, so the paper's state ``(x, y, phi)`` reduces to
+two coordinates with ``F_x = I`` (eq. 11) and the input Jacobian ``F_u`` of eq. (12) taken with
+respect to ``u = (v, phi)``.
+
+Heading ``phi`` is the angle of the velocity from the x axis, counter-clockwise, in radians, as in
+eq. (1). The measurement functions use only arithmetic operators, so the same code evaluates on
+numpy arrays (the EKF) and on CasADi symbols (the MHE problem).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from estimators.measurements import Motion
+
+
+def dvl_motion(
+    speed: np.ndarray,
+    heading: np.ndarray,
+    dt: float | np.ndarray,
+    sigma_speed: float | np.ndarray,
+    sigma_heading: float | np.ndarray,
+) -> Motion:
+    """Dead-reckoning displacement over ``dt`` from DVL speed and compass heading.
+
+    Displacement ``dt * v * (cos phi, sin phi)`` (eq. 1-2, 9) and its covariance
+    ``F_u diag(sigma_v^2, sigma_phi^2) F_u^T`` (eq. 3, 10) with
+    ``F_u = dt [[cos phi, -v sin phi], [sin phi, v cos phi]]`` (eq. 12).
+
+    Args:
+        speed: measured speed through water, m/s, shape ``(B,)``.
+        heading: measured heading, rad, shape ``(B,)``.
+        dt: sampling interval, s (scalar or ``(B,)``).
+        sigma_speed: standard deviation of the speed, m/s (scalar or ``(B,)``).
+        sigma_heading: standard deviation of the heading, rad (scalar or ``(B,)``).
+    """
+    speed = np.asarray(speed, dtype=float)
+    heading = np.asarray(heading, dtype=float)
+    dt = np.broadcast_to(np.asarray(dt, dtype=float), speed.shape)
+    cos, sin = np.cos(heading), np.sin(heading)
+    displacement = np.stack([dt * speed * cos, dt * speed * sin], axis=-1)
+    f_u = dt[..., None, None] * np.stack(
+        [np.stack([cos, -speed * sin], -1), np.stack([sin, speed * cos], -1)], -2
+    )
+    q = np.zeros(speed.shape + (2, 2))
+    q[..., 0, 0] = np.broadcast_to(np.asarray(sigma_speed, dtype=float) ** 2, speed.shape)
+    q[..., 1, 1] = np.broadcast_to(np.asarray(sigma_heading, dtype=float) ** 2, speed.shape)
+    return Motion(displacement, f_u @ q @ np.swapaxes(f_u, -1, -2))
+
+
+def compose_motions(motions: list[Motion]) -> Motion:
+    """Chain consecutive motions into one (displacements and independent covariances add)."""
+    if not motions:
+        raise ValueError("motions: need at least one Motion to compose")
+    return Motion(
+        sum(m.displacement for m in motions),
+        sum(m.covariance for m in motions),
+    )
+
+
+def reception_offset(dx, dy, anchor_x, anchor_y, offset_x, offset_y):
+    """Horizontal vector from the master at send time to the slave at reception.
+
+    ``(dx, dy)`` is the slave's position at the estimation node; ``offset`` is the slave's
+    dead-reckoned displacement from reception to the node (eq. 4's ``DX, DY``).
+    """
+    return dx - offset_x - anchor_x, dy - offset_y - anchor_y
+
+
+def squared_slant_range(x, y, anchor_x, anchor_y, depth_difference, offset_x, offset_y):
+    """Squared slant range between the broadcast master position and the slave (eq. 4)."""
+    ex, ey = reception_offset(x, y, anchor_x, anchor_y, offset_x, offset_y)
+    return ex * ex + ey * ey + depth_difference * depth_difference
+
+
+def range_residual(x, y, m, model: str):
+    """Normalized residual ``(h(x) - z) / sigma`` of one range slot.
+
+    ``m`` maps the slot's fields (see :class:`estimators.measurements.Ranges`) to arrays or
+    symbols. ``model`` is ``"range"`` (one-way-travel-time slant range, known depths) or
+    ``"squared"`` (the paper's squared range, eq. 5, with ``sigma_{r^2} = 2 r sigma_r``).
+    """
+    q = squared_slant_range(
+        x, y, m["anchor_x"], m["anchor_y"], m["depth_difference"], m["offset_x"], m["offset_y"]
+    )
+    z, sigma = m["range"], m["sigma"]
+    if model == "range":
+        return (q**0.5 - z) / sigma
+    return (q - z * z) / (2.0 * z * sigma)

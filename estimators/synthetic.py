@@ -1,0 +1,84 @@
+"""Synthetic range-only scenarios on recorded-style arrays: for tests, benchmarks, offline studies.
+
+Slaves drive curved paths at constant speed; one master circles them and pings every node. The
+noise is drawn with exactly the standard deviations the estimators are told, so the scenario is
+the estimators' own model (eq. 1-3, 5) and its statistics can be checked.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimators.measurements import Motion, Ranges
+from estimators.models import dvl_motion
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """``B`` independent slaves over ``K`` steps.
+
+    Attributes:
+        truth: ``(B, K + 1, 2)`` m, true positions at the nodes.
+        motions: ``K`` measured motions (DVL + compass).
+        ranges: ``K`` range sets, one slot each (node 0 has none).
+        prior_mean, prior_cov: ``(B, 2)``, ``(B, 2, 2)`` the prior of node 0.
+    """
+
+    truth: np.ndarray
+    motions: list[Motion]
+    ranges: list[Ranges]
+    prior_mean: np.ndarray
+    prior_cov: np.ndarray
+
+
+def simulate(
+    rng: np.random.Generator,
+    batch: int,
+    steps: int,
+    *,
+    dt: float = 1.0,
+    speed: float = 2.0,
+    sigma_speed: float = 0.5 * 1852 / 3600,
+    sigma_heading: float = np.deg2rad(0.3),
+    sigma_range: float = 10.0,
+    prior_sigma: float = 30.0,
+    master_radius: float = 300.0,
+    turn_rate: float = np.deg2rad(0.5),
+    depth_difference: float = 20.0,
+) -> Scenario:
+    """Draw a scenario with the paper's noise levels by default (sigma_v = 0.5 kn, 0.3 deg, 10 m).
+
+    The master circles each slave's start at ``master_radius`` with period ``~ 2 pi r / (3
+    speed)``; slaves turn at ``turn_rate`` (curved paths, section IV).
+    """
+    heading = rng.uniform(-np.pi, np.pi, batch)
+    position = rng.uniform(-1000.0, 1000.0, (batch, 2))
+    centre = position.copy()
+    phase = rng.uniform(-np.pi, np.pi, batch)
+    truth, motions, ranges = [position.copy()], [], []
+    for k in range(steps):
+        true_speed = np.full(batch, speed)
+        position = position + dt * true_speed[:, None] * np.stack([np.cos(heading), np.sin(heading)], -1)
+        measured_speed = true_speed + rng.normal(0.0, sigma_speed, batch)
+        measured_heading = heading + rng.normal(0.0, sigma_heading, batch)
+        motions.append(dvl_motion(measured_speed, measured_heading, dt, sigma_speed, sigma_heading))
+        heading = heading + turn_rate * dt
+        angle = phase + 3 * speed * (k + 1) * dt / master_radius
+        anchor = centre + master_radius * np.stack([np.cos(angle), np.sin(angle)], -1) + (position - centre) * 0.9
+        slant = np.sqrt(((position - anchor) ** 2).sum(-1) + depth_difference**2)
+        ranges.append(
+            Ranges(
+                range=(slant + rng.normal(0.0, sigma_range, batch))[:, None],
+                sigma=np.full((batch, 1), sigma_range),
+                anchor=anchor[:, None, :],
+                depth_difference=np.full((batch, 1), depth_difference),
+                offset=np.zeros((batch, 1, 2)),
+                mask=np.ones((batch, 1), dtype=bool),
+            )
+        )
+        truth.append(position.copy())
+    prior_cov = np.broadcast_to(prior_sigma**2 * np.eye(2), (batch, 2, 2)).copy()
+    prior_mean = truth[0] + rng.normal(0.0, prior_sigma, (batch, 2))
+    return Scenario(np.stack(truth, 1), motions, ranges, prior_mean, prior_cov)
