@@ -119,19 +119,21 @@ def build_iteration(problem: WindowProblem, constrained: bool, settings: SolverS
     res = ca.Function("res", [z_sym, p], [problem.residuals])
     cost = 0.5 * ca.dot(problem.residuals, problem.residuals)
     res_jac = ca.Function(
-        "res_jac", [z_sym, p],
+        "res_jac",
+        [z_sym, p],
         [problem.residuals, ca.jacobian(problem.residuals, z_sym), ca.hessian(cost, z_sym)[0]],
     )
     con = ca.Function("con", [z_sym, p], [g_expr])
     lam_sym = ca.SX.sym("lam", m)
     con_derivs = ca.Function(
-        "con_derivs", [z_sym, lam_sym, p],
+        "con_derivs",
+        [z_sym, lam_sym, p],
         [g_expr, ca.jacobian(g_expr, z_sym), ca.hessian(ca.dot(lam_sym, g_expr), z_sym)[0]],
     )
     max_g = ca.Function("max_g", [z_sym, p], [ca.mmax(g_all) if g_all.numel() else ca.SX(-1.0)])
 
     def unpack(v):
-        z, s, lam = v[:nz], v[nz:nz + m], v[nz + m:nz + 2 * m]
+        z, s, lam = v[:nz], v[nz : nz + m], v[nz + m : nz + 2 * m]
         mu, nu, delta, logsum = (v[nz + 2 * m + k] for k in range(4))
         return z, s, lam, mu, nu, delta, logsum
 

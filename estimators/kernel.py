@@ -76,11 +76,16 @@ def _source(funcs: IterationFunctions, nz: int, n_p: int) -> str:
             gen.add(f)
         gen.generate(tmp + os.sep)
         code = Path(tmp, "kernel.c").read_text()
-    sizes = [max(f.sz_arg() for f in funcs.functions), max(f.sz_res() for f in funcs.functions),
-             max(f.sz_iw() for f in funcs.functions), max(f.sz_w() for f in funcs.functions)]
+    sizes = [
+        max(f.sz_arg() for f in funcs.functions),
+        max(f.sz_res() for f in funcs.functions),
+        max(f.sz_iw() for f in funcs.functions),
+        max(f.sz_w() for f in funcs.functions),
+    ]
     nv = funcs.step.size1_in(0)
-    driver = _DRIVER.format(nv=nv, nz=nz, np=n_p, sz_arg=sizes[0], sz_res=sizes[1],
-                            sz_iw=max(sizes[2], 1), sz_w=max(sizes[3], 1))
+    driver = _DRIVER.format(
+        nv=nv, nz=nz, np=n_p, sz_arg=sizes[0], sz_res=sizes[1], sz_iw=max(sizes[2], 1), sz_w=max(sizes[3], 1)
+    )
     return code + driver
 
 

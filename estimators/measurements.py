@@ -26,12 +26,12 @@ def check_covariance(name: str, cov: np.ndarray, *, definite: bool) -> None:
     """Raise unless every ``(2, 2)`` matrix in ``cov`` is symmetric positive (semi)definite."""
     scale = np.maximum(np.abs(cov).max(axis=(-1, -2), initial=0.0), 1.0)
     if np.any(np.abs(cov - np.swapaxes(cov, -1, -2)).max(axis=(-1, -2)) > 1e-9 * scale):
-        raise ValueError(f"{name}: covariance must be symmetric")
+        raise ValueError(f"{name}: must be symmetric")
     eig = np.linalg.eigvalsh(cov)
     if definite and np.any(eig[..., 0] <= 0):
-        raise ValueError(f"{name}: covariance must be positive definite (smallest eigenvalue > 0)")
+        raise ValueError(f"{name}: must be positive definite (smallest eigenvalue > 0)")
     if np.any(eig[..., 0] < -1e-9 * scale):
-        raise ValueError(f"{name}: covariance must be positive semidefinite")
+        raise ValueError(f"{name}: must be positive semidefinite")
 
 
 @dataclass(frozen=True)

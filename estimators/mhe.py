@@ -162,7 +162,9 @@ class MovingHorizonEstimator:
         """Add node ``k`` reached by ``motion`` with its measurements; return ``(B, 2)`` estimates."""
         ekf.check_batch("motion", motion.batch, self.batch)
         ranges, fixes = self.spec.node_inputs(self.batch, ranges, fixes)
-        prior_mean, prior_cov = ekf.predict(self.mean, self.cov, motion)  # from the MHE estimate
+        # the filter predicts from the MHE estimate, with the same process covariance as the window
+        prior_mean, prior_cov = ekf.predict(self.mean, self.cov, motion)
+        prior_cov = prior_cov + self.spec.process_floor * np.eye(2)
         post_mean, post_cov = prior_mean, prior_cov
         if ranges is not None:
             post_mean, post_cov, self.used = ekf.update_ranges(
@@ -187,7 +189,7 @@ class MovingHorizonEstimator:
             list(self._fixes) if self.spec.fixes else None,
         )
         # warm start: the previous window's estimates of the nodes still in it, then the prediction
-        guess = np.concatenate([self.trajectory[:, self.trajectory.shape[1] - (nodes - 1):], prior_mean[:, None]], 1)
+        guess = np.concatenate([self.trajectory[:, self.trajectory.shape[1] - (nodes - 1) :], prior_mean[:, None]], 1)
         z, self.status = solve_window(self.spec, self.backend, data, guess)
         ok = self.status == SolveStatus.OK
         self.trajectory = np.where(ok[:, None, None], z, guess)

@@ -42,9 +42,7 @@ def dvl_motion(
     dt = np.broadcast_to(np.asarray(dt, dtype=float), speed.shape)
     cos, sin = np.cos(heading), np.sin(heading)
     displacement = np.stack([dt * speed * cos, dt * speed * sin], axis=-1)
-    f_u = dt[..., None, None] * np.stack(
-        [np.stack([cos, -speed * sin], -1), np.stack([sin, speed * cos], -1)], -2
-    )
+    f_u = dt[..., None, None] * np.stack([np.stack([cos, -speed * sin], -1), np.stack([sin, speed * cos], -1)], -2)
     q = np.zeros(speed.shape + (2, 2))
     q[..., 0, 0] = np.broadcast_to(np.asarray(sigma_speed, dtype=float) ** 2, speed.shape)
     q[..., 1, 1] = np.broadcast_to(np.asarray(sigma_heading, dtype=float) ** 2, speed.shape)
@@ -83,9 +81,7 @@ def range_residual(x, y, m, model: str):
     symbols. ``model`` is ``"range"`` (one-way-travel-time slant range, known depths) or
     ``"squared"`` (the paper's squared range, eq. 5, with ``sigma_{r^2} = 2 r sigma_r``).
     """
-    q = squared_slant_range(
-        x, y, m["anchor_x"], m["anchor_y"], m["depth_difference"], m["offset_x"], m["offset_y"]
-    )
+    q = squared_slant_range(x, y, m["anchor_x"], m["anchor_y"], m["depth_difference"], m["offset_x"], m["offset_y"])
     z, sigma = m["range"], m["sigma"]
     if model == "range":
         return (q**0.5 - z) / sigma

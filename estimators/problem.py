@@ -101,9 +101,11 @@ class WindowProblem:
         if self.fixes:
             seg += [("fix_position", (n, 2)), ("fix_sqrt_info", (n, 2, 2)), ("fix_mask", (n,))]
         area, noise, max_range = self.kinds
-        seg += [(name, shape) for name, shape, on in [
-            ("area", (4,), area), ("noise_bound", (1,), noise), ("max_range", (1,), max_range)
-        ] if on]
+        seg += [
+            (name, shape)
+            for name, shape, on in [("area", (4,), area), ("noise_bound", (1,), noise), ("max_range", (1,), max_range)]
+            if on
+        ]
         return seg
 
     @property
@@ -131,10 +133,7 @@ class WindowProblem:
 
     def _noise(self, x: np.ndarray, par: dict[str, np.ndarray]) -> list[np.ndarray]:
         """Whitened process noise ``L_i w_i`` of each transition (eq. 2)."""
-        return [
-            par["process_sqrt_info"][i] @ (x[i + 1] - x[i] - par["displacement"][i])
-            for i in range(self.nodes - 1)
-        ]
+        return [par["process_sqrt_info"][i] @ (x[i + 1] - x[i] - par["displacement"][i]) for i in range(self.nodes - 1)]
 
     def _slot(self, par, i: int, j: int) -> dict:
         return dict(zip(RANGE_FIELDS, par["ranges"][i, j]))
@@ -151,7 +150,8 @@ class WindowProblem:
                 slot = self._slot(par, i, j)
                 res.append(slot["mask"] * range_residual(x[i, 0], x[i, 1], slot, self.range_model))
             if self.fixes:
-                res += list(par["fix_mask"][i] * (par["fix_sqrt_info"][i] @ (x[i] - par["fix_position"][i])))
+                whitened = par["fix_sqrt_info"][i] @ (x[i] - par["fix_position"][i])
+                res += [par["fix_mask"][i] * w for w in whitened]
         return ca.vertcat(*res)
 
     @cached_property
@@ -173,7 +173,13 @@ class WindowProblem:
                 for j in range(self.slots):
                     s = self._slot(par, i, j)
                     q = squared_slant_range(
-                        x[i, 0], x[i, 1], s["anchor_x"], s["anchor_y"], s["depth_difference"], s["offset_x"], s["offset_y"]
+                        x[i, 0],
+                        x[i, 1],
+                        s["anchor_x"],
+                        s["anchor_y"],
+                        s["depth_difference"],
+                        s["offset_x"],
+                        s["offset_y"],
                     )
                     g.append(s["mask"] * (q - r_max * r_max) / (2 * r_max) + (s["mask"] - 1))
         return ca.vertcat(*g) if g else ca.SX(0, 1)
@@ -194,10 +200,13 @@ class WindowProblem:
         blocks = {
             "arrival_mean": data.arrival_mean,
             "arrival_sqrt_info": sqrt_information(data.arrival_cov),
-            "displacement": np.stack([m.displacement for m in data.motions], 1) if data.motions else np.zeros((b, 0, 2)),
+            "displacement": np.stack([m.displacement for m in data.motions], 1)
+            if data.motions
+            else np.zeros((b, 0, 2)),
             "process_sqrt_info": (
                 sqrt_information(np.stack([m.covariance for m in data.motions], 1) + process_floor * np.eye(2))
-                if data.motions else np.zeros((b, 0, 2, 2))
+                if data.motions
+                else np.zeros((b, 0, 2, 2))
             ),
         }
         if self.slots:
@@ -218,7 +227,15 @@ class WindowProblem:
 def _range_block(r: Ranges) -> np.ndarray:
     """``(B, J, len(RANGE_FIELDS))`` numeric slot fields in ``RANGE_FIELDS`` order."""
     return np.stack(
-        [r.range, r.sigma, r.anchor[..., 0], r.anchor[..., 1], r.depth_difference,
-         r.offset[..., 0], r.offset[..., 1], r.mask.astype(float)],
+        [
+            r.range,
+            r.sigma,
+            r.anchor[..., 0],
+            r.anchor[..., 1],
+            r.depth_difference,
+            r.offset[..., 0],
+            r.offset[..., 1],
+            r.mask.astype(float),
+        ],
         axis=-1,
     )

@@ -11,8 +11,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from estimators.constraints import Constraints
+from estimators.dead_reckoning import DeadReckoning
+from estimators.ekf import ExtendedKalmanFilter
 from estimators.measurements import Motion, Ranges
+from estimators.mhe import MovingHorizonEstimator
 from estimators.models import dvl_motion
+from estimators.problem import WindowData, WindowProblem
 
 
 @dataclass(frozen=True)
@@ -82,3 +87,37 @@ def simulate(
     prior_cov = np.broadcast_to(prior_sigma**2 * np.eye(2), (batch, 2, 2)).copy()
     prior_mean = truth[0] + rng.normal(0.0, prior_sigma, (batch, 2))
     return Scenario(np.stack(truth, 1), motions, ranges, prior_mean, prior_cov)
+
+
+def window_problems(
+    seed: int, batch: int, nodes: int, constraints: Constraints, sigma_range: float = 2.0
+) -> tuple[WindowProblem, np.ndarray, np.ndarray, np.ndarray]:
+    """Random MHE windows of ``nodes`` nodes: a 30 m prior, curved paths, one master 250 m off.
+
+    Returns ``(problem, guess (B, 2n), params (B, n_p), truth (B, n, 2))``; the guess is dead
+    reckoning from the prior mean.
+    """
+    sc = simulate(np.random.default_rng(seed), batch, nodes - 1, sigma_range=sigma_range, master_radius=250.0)
+    empty = sc.ranges[0].with_mask(np.zeros((batch, 1), bool))
+    data = WindowData(sc.prior_mean, sc.prior_cov, sc.motions, [empty] + sc.ranges)
+    problem = WindowProblem(nodes, 1, False, "range", constraints.kinds)
+    steps = np.stack([np.zeros((batch, 2))] + [m.displacement for m in sc.motions], 1)
+    guess = (sc.prior_mean[:, None] + np.cumsum(steps, 1)).reshape(batch, -1)
+    return problem, guess, problem.pack(data, constraints, 1e-6), sc.truth
+
+
+def position_errors(scenario: Scenario, **mhe_options) -> dict[str, np.ndarray]:
+    """Run DR, EKF and MHE (``mhe_options`` go to :class:`MovingHorizonEstimator`) over the
+    scenario; returns each estimator's ``(K, B)`` horizontal position errors in metres."""
+    sc = scenario
+    estimators = {
+        "dr": DeadReckoning(sc.prior_mean, sc.prior_cov),
+        "ekf": ExtendedKalmanFilter(sc.prior_mean, sc.prior_cov),
+        "mhe": MovingHorizonEstimator(sc.prior_mean, sc.prior_cov, **mhe_options),
+    }
+    errors = {name: [] for name in estimators}
+    for k, (motion, ranges) in enumerate(zip(sc.motions, sc.ranges)):
+        for name, estimator in estimators.items():
+            estimate = estimator.step(motion) if name == "dr" else estimator.step(motion, ranges)
+            errors[name].append(np.linalg.norm(estimate - sc.truth[:, k + 1], axis=1))
+    return {name: np.array(e) for name, e in errors.items()}
