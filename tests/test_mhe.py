@@ -1,0 +1,125 @@
+"""MHE against its oracles: the Kalman filter (linear), full information (N >= history), and
+Monte Carlo accuracy; the EKF fallback when a solve fails."""
+
+import numpy as np
+import pytest
+from conftest import subset
+from test_ekf import kalman_filter, linear_problem
+
+from estimators import (
+    Constraints,
+    FastBackend,
+    FullInformationEstimator,
+    Motion,
+    MovingHorizonEstimator,
+    SolveResult,
+    SolverSettings,
+    SolveStatus,
+)
+from estimators import ekf as ekf_core
+from estimators.synthetic import position_errors, simulate
+
+FLOOR = 1e-6
+
+
+@pytest.mark.parametrize("backend", ["fast", "casadi"])
+def test_linear_gaussian_newest_node_equals_the_kalman_filter(rng, backend):
+    mean, cov, motions, fixes = linear_problem(rng, 3, 14)
+    floored = [Motion(m.displacement, m.covariance + FLOOR * np.eye(2)) for m in motions]
+    mhe = MovingHorizonEstimator(mean, cov, window=4, slots=0, fixes=True, backend=backend, process_floor=FLOOR)
+    for (kf_mean, kf_cov), motion, fix in zip(kalman_filter(mean, cov, floored, fixes), motions, fixes):
+        mhe.step(motion, fixes=fix)
+        assert (mhe.status == SolveStatus.OK).all()
+        np.testing.assert_allclose(mhe.mean, kf_mean, atol=1e-8)
+        np.testing.assert_allclose(mhe.cov, kf_cov, atol=1e-8)
+
+
+@pytest.mark.parametrize("constraints", [Constraints(), Constraints(area=(-3000, 3000, -3000, 3000), max_range=5000)])
+def test_mhe_with_window_covering_the_history_is_full_information(constraints):
+    sc = simulate(np.random.default_rng(7), 4, 9, sigma_range=2.0)
+    mhe = MovingHorizonEstimator(sc.prior_mean, sc.prior_cov, window=10, constraints=constraints)
+    fie = FullInformationEstimator(sc.prior_mean, sc.prior_cov, constraints=constraints, backend="casadi")
+    for motion, ranges in zip(sc.motions, sc.ranges):
+        mhe.step(motion, ranges)
+        fie.step(motion, ranges)
+    trajectory, status = fie.solve()
+    assert (status == SolveStatus.OK).all()
+    np.testing.assert_allclose(mhe.trajectory, trajectory, atol=1e-6)
+
+
+def test_batched_solve_equals_problem_by_problem():
+    sc = simulate(np.random.default_rng(3), 5, 12, sigma_range=1.0)
+    batched = MovingHorizonEstimator(sc.prior_mean, sc.prior_cov)
+    singles = [MovingHorizonEstimator(sc.prior_mean[[b]], sc.prior_cov[[b]]) for b in range(5)]
+    for motion, ranges in zip(sc.motions, sc.ranges):
+        batched.step(motion, ranges)
+        for b, single in enumerate(singles):
+            single.step(subset(motion, [b]), subset(ranges, [b]))
+    np.testing.assert_allclose(batched.trajectory, np.concatenate([s.trajectory for s in singles]), atol=1e-9)
+
+
+def rmse(e, start=0, stop=None):
+    return float(np.sqrt((e[start:stop] ** 2).mean()))
+
+
+def test_monte_carlo_paper_noise_dr_drifts_and_filters_stay_bounded():
+    """Paper noise (0.5 kn, 0.3 deg, 10 m), a ping each step: DR grows, EKF and MHE do not."""
+    sc = simulate(np.random.default_rng(0), 40, 400, sigma_range=10.0, prior_sigma=1.0, master_radius=300.0)
+    e = position_errors(sc)
+    dr_blocks = [rmse(e["dr"], k, k + 100) for k in range(0, 400, 100)]
+    assert np.all(np.diff(dr_blocks) > 0) and dr_blocks[-1] > 2 * dr_blocks[0]  # random walk: ~sqrt(k)
+    for name in ("ekf", "mhe"):
+        blocks = [rmse(e[name], k, k + 100) for k in range(0, 400, 100)]
+        assert blocks[-1] < 1.25 * blocks[1] and blocks[-1] < 4.0  # no growth after convergence
+        assert blocks[-1] < 0.6 * dr_blocks[-1]
+
+
+def test_monte_carlo_30m_prior_mhe_is_well_below_ekf():
+    """Accurate ranges (1 m) and a 30 m prior: the EKF linearizes at a poor prior and locks in
+    its error; the MHE relinearizes over the window and converges."""
+    sc = simulate(np.random.default_rng(3), 60, 150, sigma_range=1.0, prior_sigma=30.0, master_radius=300.0)
+    e = position_errors(sc)
+    assert rmse(e["mhe"], 50) < 5.0
+    assert rmse(e["mhe"], 50) < 0.2 * rmse(e["ekf"], 50)
+
+
+def _arrival_filter_update(previous_mean, previous_cov, motion, ranges):
+    mean, cov = ekf_core.predict(previous_mean, previous_cov, motion)
+    mean, cov, _ = ekf_core.update_ranges(mean, cov + FLOOR * np.eye(2), ranges)
+    return mean, cov
+
+
+def test_not_converged_falls_back_to_the_ekf_estimate_and_says_so():
+    sc = simulate(np.random.default_rng(5), 3, 3, sigma_range=1.0)
+    backend = FastBackend(SolverSettings(max_iter=1, lm_max_iter=1))
+    mhe = MovingHorizonEstimator(sc.prior_mean, sc.prior_cov, backend=backend)
+    previous = (mhe.mean.copy(), mhe.cov.copy())
+    mhe.step(sc.motions[0], sc.ranges[0])
+    assert (mhe.status == SolveStatus.NOT_CONVERGED).all()
+    expected, _ = _arrival_filter_update(*previous, sc.motions[0], sc.ranges[0])
+    np.testing.assert_allclose(mhe.mean, expected)
+
+
+class NanBackend:
+    """A backend whose solver blows up for vehicle 1 (stands in for a numerical failure)."""
+
+    def __init__(self):
+        self.inner = FastBackend()
+
+    def solve(self, problem, z0, p):
+        result = self.inner.solve(problem, z0, p)
+        z = result.z.copy()
+        z[1] = np.nan
+        return SolveResult(z, result.converged, result.iterations)
+
+
+def test_failed_solve_never_raises_and_only_that_vehicle_falls_back():
+    sc = simulate(np.random.default_rng(6), 3, 4, sigma_range=1.0)
+    mhe = MovingHorizonEstimator(sc.prior_mean, sc.prior_cov, backend=NanBackend())
+    for motion, ranges in zip(sc.motions, sc.ranges):
+        previous = (mhe.mean.copy(), mhe.cov.copy())
+        mhe.step(motion, ranges)
+        np.testing.assert_array_equal(mhe.status, [SolveStatus.OK, SolveStatus.FAILED, SolveStatus.OK])
+        assert np.isfinite(mhe.trajectory).all()
+        expected, _ = _arrival_filter_update(*previous, motion, ranges)
+        np.testing.assert_allclose(mhe.mean[1], expected[1])
