@@ -191,6 +191,7 @@ class RewardConfig(Section):
     safety_distance: float = knob(20.0, 0.0, 1e4)  #: m
     safety_penalty: float = knob(1.0, 0.0, 1e3)
     effort_weight: float = knob(0.01, 0.0, 1e3)
+    progress_weight: float = knob(0.1, 0.0, 1e3)  #: slave reward per step of mission progress at cruise
 
 
 @dataclass(frozen=True)
@@ -322,7 +323,8 @@ def make_config(preset: str = "realistic", **overrides: Any) -> EnvConfig:
       "squared"), ``gate``, ``constrain_area``, ``noise_bound``, ``constrain_max_range``,
       ``initial_sigma`` (m).
     - reward: ``error_scale`` (m), ``error_weight``, ``area_exit_penalty``,
-      ``contact_loss_penalty``, ``safety_distance`` (m), ``safety_penalty``, ``effort_weight``.
+      ``contact_loss_penalty``, ``safety_distance`` (m), ``safety_penalty``, ``effort_weight``,
+      ``progress_weight``.
     """
     if preset not in PRESETS:
         raise ValueError(f"preset: must be one of {PRESETS}, got {preset!r}")

@@ -97,8 +97,8 @@ class Ranges:
         mask = np.asarray(self.mask)
         if mask.shape != (b, j) or mask.dtype != bool:
             raise ValueError(f"mask: expected a bool array of shape ({b}, {j}), got {mask.dtype} {mask.shape}")
-        if np.any(mask & (r <= 0)):
-            raise ValueError("range: measured ranges must be > 0 where mask is True")
+        if np.any(r <= 0):
+            raise ValueError("range: must be > 0 everywhere (masked slots too: Ranges.empty fills 1)")
         object.__setattr__(self, "mask", mask)
 
     @property

@@ -1,0 +1,61 @@
+"""The measurements a slave received in a step, as logged in ``infos``, and back to arrays.
+
+``infos[slave]["measurements"]`` holds enough to rerun the estimators offline on the log
+(:func:`measurements_from_infos`) and get the pipeline's estimates again.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from coop_auv_env.simulator import StepResult
+from estimators import Motion, Ranges
+
+
+def slave_measurements(step: StepResult, i: int) -> dict:
+    """Slave ``i``'s measurements of ``step``: sensors, its step ``motion`` and each master's
+    ping (``None`` where nothing was heard)."""
+    r, log = step.ranges, step.ping_log
+    pings = [
+        {
+            "range": float(r.range[i, j]),
+            "sigma": float(r.sigma[i, j]),
+            "master_position": r.anchor[i, j].copy(),
+            "depth_difference": float(r.depth_difference[i, j]),
+            "offset": r.offset[i, j].copy(),
+            "send_time": float(log.send_time[i, j]),
+            "reception_time": float(log.reception_time[i, j]),
+        }
+        if r.mask[i, j]
+        else None
+        for j in range(r.slots)
+    ]
+    return {
+        "speed": float(step.slave_speed[i]),
+        "heading": float(step.slave_heading[i]),
+        "depth": float(step.slave_depth[i]),
+        "motion": {
+            "displacement": step.slave_motion.displacement[i].copy(),
+            "covariance": step.slave_motion.covariance[i].copy(),
+        },
+        "ranges": pings,
+    }
+
+
+def measurements_from_infos(infos: dict, slaves: list[str]) -> tuple[Motion, Ranges]:
+    """The batched ``Motion`` and ``Ranges`` of one step rebuilt from its ``infos``."""
+    logged = [infos[agent]["measurements"] for agent in slaves]
+    motion = Motion(
+        np.stack([m["motion"]["displacement"] for m in logged]),
+        np.stack([m["motion"]["covariance"] for m in logged]),
+    )
+    empty = Ranges.empty(len(slaves), len(logged[0]["ranges"]))
+    fields = {"range": empty.range, "sigma": empty.sigma, "depth_difference": empty.depth_difference}
+    anchor, offset, mask = empty.anchor, empty.offset, empty.mask
+    for i, m in enumerate(logged):
+        for j, ping in enumerate(m["ranges"]):
+            if ping is not None:
+                for name, array in fields.items():
+                    array[i, j] = ping[name]
+                anchor[i, j], offset[i, j], mask[i, j] = ping["master_position"], ping["offset"], True
+    return motion, Ranges(anchor=anchor, offset=offset, mask=mask, **fields)

@@ -1,0 +1,59 @@
+"""Rewards from the truth: masters are paid for low slave MHE error, slaves for theirs and progress.
+
+Every term is per step and never positive for the master, and episodes only end by truncation at
+``max_cycles``, so no policy can raise its return by ending an episode early.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from coop_auv_env.config import EnvConfig
+
+
+def error_term(errors: np.ndarray, config: EnvConfig) -> np.ndarray:
+    """``-error_weight * min(error / error_scale, 1)``: about ``[-1, 0]`` per step."""
+    r = config.reward
+    return -r.error_weight * np.minimum(errors / r.error_scale, 1.0)
+
+
+def outside_area(positions: np.ndarray, area: tuple[float, float, float, float]) -> np.ndarray:
+    x, y = positions[..., 0], positions[..., 1]
+    return (x < area[0]) | (x > area[1]) | (y < area[2]) | (y > area[3])
+
+
+def master_rewards(
+    config: EnvConfig,
+    mhe_errors: np.ndarray,
+    masters: np.ndarray,
+    slaves: np.ndarray,
+    actions: np.ndarray,
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """``(M,)`` master rewards and their terms.
+
+    Terms: the team's mean slave MHE error (:func:`error_term`); ``area_exit_penalty`` while the
+    master is outside the operating area; ``contact_loss_penalty`` times the fraction of slaves
+    beyond its modem range; ``safety_penalty`` while any slave is closer than ``safety_distance``
+    (horizontal, true positions); ``effort_weight * |a|^2 / 2`` for the clipped action ``a``.
+
+    Args:
+        mhe_errors: ``(S,)`` m. masters: ``(M, 2)``, slaves: ``(S, 2)`` true positions, m.
+        actions: ``(M, 2)`` clipped master actions.
+    """
+    r = config.reward
+    distance = np.linalg.norm(masters[:, None, :] - slaves[None, :, :], axis=-1)
+    terms = {
+        "error": np.full(len(masters), error_term(mhe_errors, config).mean()),
+        "area_exit": -r.area_exit_penalty * outside_area(masters, config.mission.area),
+        "contact_loss": -r.contact_loss_penalty * (distance > config.acoustic.max_range).mean(axis=1),
+        "safety": -r.safety_penalty * (distance < r.safety_distance).any(axis=1),
+        "effort": -r.effort_weight * 0.5 * (actions**2).sum(axis=1),
+    }
+    return sum(terms.values()), terms
+
+
+def slave_rewards(config: EnvConfig, mhe_errors: np.ndarray, progress: np.ndarray) -> np.ndarray:
+    """``(S,)``: own MHE error term plus ``progress_weight`` times the mission progress of the
+    step relative to cruising for the whole step (1 when on the mission at cruise speed)."""
+    nominal = config.mission.cruise_speed * config.decision_interval
+    return error_term(mhe_errors, config) + config.reward.progress_weight * progress / nominal
