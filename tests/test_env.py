@@ -1,0 +1,236 @@
+"""The PettingZoo environment: PettingZoo's own test suite, reproducibility, the offline rerun
+of the estimators on logged measurements, and behaviour under bad input."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pettingzoo
+import pytest
+from pettingzoo.test import (
+    api_test,
+    max_cycles_test,
+    parallel_api_test,
+    parallel_seed_test,
+    render_test,
+    state_test,
+)
+
+import coop_auv_env
+from coop_auv_env import coop_auv_v0
+from coop_auv_env.logs import measurements_from_infos
+from coop_auv_env.pipeline import SlavePipeline
+from estimators import SolveResult, SolveStatus
+
+SHORT = {"max_cycles": 25}
+
+
+def rollout(env, seed, steps, policy=None):
+    """Observations, rewards and infos of ``steps`` steps with seeded random actions."""
+    obs, infos = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    log = [(obs, None, infos)]
+    for _ in range(steps):
+        actions = policy(obs) if policy else {a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents}
+        obs, rewards, _, _, infos = env.step(actions)
+        log.append((obs, rewards, infos))
+    return log
+
+
+def test_pettingzoo_parallel_api():
+    parallel_api_test(coop_auv_v0.parallel_env(**SHORT), num_cycles=60)
+
+
+def test_pettingzoo_parallel_seed():
+    parallel_seed_test(lambda: coop_auv_v0.parallel_env(**SHORT), num_cycles=30)
+
+
+def test_pettingzoo_aec_api():
+    api_test(coop_auv_v0.env(**SHORT), num_cycles=30)
+
+
+def test_pettingzoo_max_cycles():
+    max_cycles_test(coop_auv_v0)
+
+
+def test_pettingzoo_state():
+    state_test(coop_auv_v0.env(**SHORT), coop_auv_v0.parallel_env(**SHORT))
+
+
+def test_registered_with_pettingzoo():
+    env = pettingzoo.make("parallel", coop_auv_env.ENV_ID, n_slaves=2)
+    assert env.possible_agents == ["master_0", "slave_0", "slave_1"]
+    assert pettingzoo.make("aec", coop_auv_env.ENV_ID).possible_agents[0] == "master_0"
+
+
+@pytest.mark.parametrize("preset", ["realistic", "paper"])
+def test_same_seed_same_episode_bit_for_bit_and_other_seeds_differ(preset):
+    def run(seed):
+        return rollout(coop_auv_v0.parallel_env(preset=preset, max_cycles=300), seed, 150)
+
+    a, b, c = run(4), run(4), run(5)
+    for (obs_a, rew_a, inf_a), (obs_b, rew_b, inf_b) in zip(a, b):
+        for agent in obs_a:
+            np.testing.assert_array_equal(obs_a[agent], obs_b[agent])
+        assert rew_a == rew_b
+        if rew_a is not None:
+            np.testing.assert_array_equal(inf_a["slave_1"]["estimates"]["mhe"], inf_b["slave_1"]["estimates"]["mhe"])
+    assert not np.array_equal(a[-1][0]["slave_0"], c[-1][0]["slave_0"])
+
+
+@pytest.mark.parametrize("preset", ["realistic", "paper"])
+def test_estimators_rerun_offline_on_logged_measurements_reproduce_the_pipeline(preset):
+    env = coop_auv_v0.parallel_env(preset=preset, max_cycles=60, n_masters=2, n_slaves=3)
+    log = rollout(env, 11, 60)
+    reset_infos = log[0][2]
+    offline = SlavePipeline(env.config)
+    offline.reset(
+        np.stack([reset_infos[a]["estimates"]["mhe"] for a in env.slaves]),
+        np.stack([reset_infos[a]["covariances"]["mhe"] for a in env.slaves]),
+    )
+    for _, _, infos in log[1:]:
+        motion, ranges = measurements_from_infos(infos, env.slaves)
+        estimates = offline.step(motion, ranges)
+        for i, agent in enumerate(env.slaves):
+            for name in ("dr", "ekf", "mhe"):
+                np.testing.assert_array_equal(estimates.mean[name][i], infos[agent]["estimates"][name])
+
+
+def test_observations_hold_estimates_not_truth():
+    env = coop_auv_v0.parallel_env(max_cycles=20)
+    obs, _, infos = rollout(env, 2, 10)[-1]
+    for agent in env.slaves:
+        np.testing.assert_allclose(obs[agent][:2], infos[agent]["estimates"]["mhe"], rtol=1e-6)
+        assert np.linalg.norm(obs[agent][:2] - infos[agent]["true_position"]) > 1e-3
+    master = obs["master_0"]
+    np.testing.assert_allclose(master[:2], infos["master_0"]["navigation"], rtol=1e-6)
+    assert env.observation_space("master_0").contains(master)
+
+
+def test_noise_free_dead_reckoning_equals_truth():
+    quiet = dict(
+        dvl_sigma_fraction=0.0,
+        dvl_sigma_floor=0.0,
+        dvl_scale_bias_sigma=0.0,
+        heading_sigma=0.0,
+        heading_bias_sigma=0.0,
+        initial_sigma=1e-9,
+        max_cycles=40,
+    )
+    env = coop_auv_v0.parallel_env(**quiet)
+    for _, _, infos in rollout(env, 0, 40)[1:]:
+        for agent in env.slaves:
+            assert infos[agent]["errors"]["dr"] < 1e-6
+
+
+def test_no_range_is_heard_beyond_the_modem_range():
+    env = coop_auv_v0.parallel_env(max_range=400.0, max_cycles=120, loss_near=0.0, loss_far=0.0)
+    heard = 0
+
+    def away(observations):  # fast, circling wide
+        return {"master_0": np.array([1.0, 0.3], np.float32)}
+
+    for _, _, infos in rollout(env, 3, 120, policy=away)[1:]:
+        for agent in env.slaves:
+            ping = infos[agent]["measurements"]["ranges"][0]
+            distance = np.linalg.norm(infos["master_0"]["true_position"] - infos[agent]["true_position"])
+            if ping is not None:
+                heard += 1
+                assert ping["range"] < 400.0 * 1.03 + 5  # heard: within range (+ sound-speed error, noise)
+            elif distance < 250.0:
+                pytest.fail("a ping within range was lost with loss switched off")
+    assert heard > 0
+
+
+class FailingBackend:
+    """Stands in for a solver that blows up for slave 1."""
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def solve(self, problem, z0, p):
+        result = self.inner.solve(problem, z0, p)
+        z = result.z.copy()
+        z[1] = np.nan
+        return SolveResult(z, result.converged, result.iterations)
+
+
+def test_solver_failure_falls_back_and_shows_in_infos():
+    env = coop_auv_v0.parallel_env(max_cycles=10)
+    env.pipeline.backend = FailingBackend(env.pipeline.backend)
+    for _, _, infos in rollout(env, 1, 10)[1:]:
+        assert infos["slave_1"]["solver_status"] == SolveStatus.FAILED.name
+        assert infos["slave_0"]["solver_status"] == SolveStatus.OK.name
+        assert np.isfinite(infos["slave_1"]["estimates"]["mhe"]).all()
+        assert infos["master_0"]["solver_fallbacks"] == 1
+
+
+@pytest.mark.parametrize(
+    ("action", "message"),
+    [
+        ({"master_0": np.array([np.nan, 0.0])}, "must be finite"),
+        ({"master_0": np.zeros(3)}, r"expected shape \(2,\)"),
+        ({"master_7": np.zeros(2)}, "unknown or finished agent 'master_7'"),
+    ],
+)
+def test_bad_actions_raise_and_leave_the_episode_intact(action, message):
+    env = coop_auv_v0.parallel_env(max_cycles=5)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=message):
+        env.step(action)
+    reference = coop_auv_v0.parallel_env(max_cycles=5)
+    reference.reset(seed=0)
+    np.testing.assert_array_equal(env.step({})[0]["slave_0"], reference.step({})[0]["slave_0"])
+
+
+def test_out_of_bounds_actions_are_clipped():
+    a, b = coop_auv_v0.parallel_env(max_cycles=5), coop_auv_v0.parallel_env(max_cycles=5)
+    a.reset(seed=0), b.reset(seed=0)
+    big = a.step({"master_0": np.array([5.0, -9.0]), "slave_0": np.array([3.0, 3.0])})
+    clipped = b.step({"master_0": np.array([1.0, -1.0]), "slave_0": np.array([1.0, 1.0])})
+    np.testing.assert_array_equal(big[0]["master_0"], clipped[0]["master_0"])
+
+
+def test_stepping_after_the_end_raises():
+    env = coop_auv_v0.parallel_env(max_cycles=2)
+    rollout(env, 0, 2)
+    with pytest.raises(RuntimeError, match="episode has ended"):
+        env.step({})
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"preset": "ocean"}, "preset: must be one of"),
+        ({"n_slavs": 2}, "n_slavs: unknown configuration key"),
+        ({"n_slaves": 0}, "n_slaves"),
+        ({"window": 0}, "window"),
+        ({"backend": "gpu"}, "backend"),
+        ({"render_mode": "ascii"}, "render_mode: must be one of"),
+    ],
+)
+def test_configuration_errors_name_the_key(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        coop_auv_v0.parallel_env(**kwargs)
+
+
+def test_an_env_without_render_mode_never_imports_matplotlib():
+    code = (
+        "import sys; from coop_auv_env import coop_auv_v0; e = coop_auv_v0.parallel_env(max_cycles=3); "
+        "e.reset(seed=0); [e.step({}) for _ in range(3)]; e.render(); "
+        "assert 'matplotlib' not in sys.modules, 'matplotlib imported'"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_pettingzoo_render():
+    render_test(lambda render_mode=None: coop_auv_v0.env(render_mode=render_mode, max_cycles=5))
+
+
+def test_rgb_array_frames_of_an_episode():
+    env = coop_auv_v0.parallel_env(render_mode="rgb_array", max_cycles=8)
+    rollout(env, 0, 8)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 8
+    env.close()
