@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 from enum import IntEnum
+from functools import lru_cache
 
 import numpy as np
 
@@ -13,6 +14,12 @@ from estimators.backends import FastBackend, IpoptBackend, make_backend
 from estimators.constraints import Constraints
 from estimators.measurements import Fixes, Motion, Ranges
 from estimators.problem import WindowData, WindowProblem
+
+
+@lru_cache(maxsize=256)
+def window_problem(nodes: int, slots: int, fixes: bool, range_model: str, kinds: tuple) -> WindowProblem:
+    """One shared :class:`WindowProblem` per shape, so its symbolic parts are built once."""
+    return WindowProblem(nodes, slots, fixes, range_model, kinds)
 
 
 class SolveStatus(IntEnum):
@@ -51,7 +58,7 @@ class EstimationProblemSpec:
             raise ValueError(f"process_floor: must be > 0, got {self.process_floor}")
 
     def problem(self, nodes: int) -> WindowProblem:
-        return WindowProblem(nodes, self.slots, self.fixes, self.range_model, self.constraints.kinds)
+        return window_problem(nodes, self.slots, self.fixes, self.range_model, self.constraints.kinds)
 
     def node_inputs(self, batch: int, ranges: Ranges | None, fixes: Fixes | None):
         """Validated ranges and fixes of one node; absent ones become empty (all masked)."""
