@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from estimators import FastBackend, SolveResult
 from estimators.measurements import Motion, Ranges
 
 
@@ -14,3 +15,16 @@ def subset(obj, index):
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+class FailingBackend:
+    """Stands in for a solver that blows up (NaN) for vehicle 1; the others solve normally."""
+
+    def __init__(self, inner=None):
+        self.inner = inner if inner is not None else FastBackend()
+
+    def solve(self, problem, z0, p):
+        result = self.inner.solve(problem, z0, p)
+        z = result.z.copy()
+        z[1] = np.nan
+        return SolveResult(z, result.converged, result.iterations)

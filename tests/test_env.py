@@ -7,6 +7,7 @@ import sys
 import numpy as np
 import pettingzoo
 import pytest
+from conftest import FailingBackend
 from pettingzoo.test import (
     api_test,
     max_cycles_test,
@@ -20,7 +21,7 @@ import coop_auv_env
 from coop_auv_env import coop_auv_v0
 from coop_auv_env.logs import measurements_from_infos
 from coop_auv_env.pipeline import SlavePipeline
-from estimators import SolveResult, SolveStatus
+from estimators import SolveStatus
 
 SHORT = {"max_cycles": 25}
 
@@ -140,19 +141,6 @@ def test_no_range_is_heard_beyond_the_modem_range():
             elif distance < 250.0:
                 pytest.fail("a ping within range was lost with loss switched off")
     assert heard > 0
-
-
-class FailingBackend:
-    """Stands in for a solver that blows up for slave 1."""
-
-    def __init__(self, inner):
-        self.inner = inner
-
-    def solve(self, problem, z0, p):
-        result = self.inner.solve(problem, z0, p)
-        z = result.z.copy()
-        z[1] = np.nan
-        return SolveResult(z, result.converged, result.iterations)
 
 
 def test_solver_failure_falls_back_and_shows_in_infos():

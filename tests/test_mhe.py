@@ -3,7 +3,7 @@ Monte Carlo accuracy; the EKF fallback when a solve fails."""
 
 import numpy as np
 import pytest
-from conftest import subset
+from conftest import FailingBackend, subset
 from test_ekf import kalman_filter, linear_problem
 
 from estimators import (
@@ -12,7 +12,6 @@ from estimators import (
     FullInformationEstimator,
     Motion,
     MovingHorizonEstimator,
-    SolveResult,
     SolverSettings,
     SolveStatus,
 )
@@ -100,22 +99,9 @@ def test_not_converged_falls_back_to_the_ekf_estimate_and_says_so():
     np.testing.assert_allclose(mhe.mean, expected)
 
 
-class NanBackend:
-    """A backend whose solver blows up for vehicle 1 (stands in for a numerical failure)."""
-
-    def __init__(self):
-        self.inner = FastBackend()
-
-    def solve(self, problem, z0, p):
-        result = self.inner.solve(problem, z0, p)
-        z = result.z.copy()
-        z[1] = np.nan
-        return SolveResult(z, result.converged, result.iterations)
-
-
 def test_failed_solve_never_raises_and_only_that_vehicle_falls_back():
     sc = simulate(np.random.default_rng(6), 3, 4, sigma_range=1.0)
-    mhe = MovingHorizonEstimator(sc.prior_mean, sc.prior_cov, backend=NanBackend())
+    mhe = MovingHorizonEstimator(sc.prior_mean, sc.prior_cov, backend=FailingBackend())
     for motion, ranges in zip(sc.motions, sc.ranges):
         previous = (mhe.mean.copy(), mhe.cov.copy())
         mhe.step(motion, ranges)
