@@ -1,0 +1,14 @@
+"""Master path policies: scripted baselines, the single-agent master view for SB3, train/evaluate.
+
+Importing this package registers :class:`agents.master_env.MasterEnv` with Gymnasium as
+``gymnasium.make("coop_auv/Master-v0", **config_overrides)``.
+"""
+
+import gymnasium
+
+from agents.master_env import ENV_ID
+
+if ENV_ID not in gymnasium.registry:
+    gymnasium.register(ENV_ID, entry_point="agents.master_env:MasterEnv")
+
+__all__ = ["ENV_ID"]

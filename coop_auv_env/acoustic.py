@@ -148,6 +148,16 @@ class ReceiverData:
         return after[k + 1, rows] + ((times[k + 1] - t) / dt)[..., None] * d[k, rows]
 
 
+def believed_range_sigma(measured: np.ndarray, config: AcousticConfig) -> np.ndarray:
+    """m, the range standard deviation a slave assumes: white noise, quantization
+    (``resolution^2 / 12``) and its sound-speed uncertainty, uniform in ``+-sound_speed_error``
+    (``(e r)^2 / 3``, a scale error on the range); at least 1 mm so noise-free setups stay valid."""
+    variance = (
+        config.range_sigma**2 + config.range_resolution**2 / 12.0 + (config.sound_speed_error * measured) ** 2 / 3
+    )
+    return np.maximum(np.sqrt(variance), 1e-3)
+
+
 def loss_probability(distance: np.ndarray, config: AcousticConfig) -> np.ndarray:
     """Packet loss rising quadratically from ``loss_near`` at 0 m to ``loss_far`` at ``max_range``."""
     if not np.isfinite(config.max_range):
@@ -219,10 +229,10 @@ def channel_step(
     heard_slot = per_slot(heard, False).astype(bool)
     anchor_slot = per_slot(np.broadcast_to(np.concatenate([state.anchor, anchor]), (*t_rx.shape, 2)), 0.0)
     anchor_depth_slot = per_slot(np.broadcast_to(np.concatenate([state.anchor_depth, anchor_depth]), t_rx.shape), 0.0)
-    sigma = max(float(np.hypot(config.range_sigma, config.range_resolution / np.sqrt(12.0))), 1e-3)
+    range_slot = np.where(heard_slot, per_slot(measured, 1.0), 1.0)
     ranges = Ranges(
-        range=np.where(heard_slot, per_slot(measured, 1.0), 1.0),
-        sigma=np.full((n_slaves, n_masters), sigma),
+        range=range_slot,
+        sigma=believed_range_sigma(range_slot, config),
         anchor=np.where(heard_slot[..., None], anchor_slot, 0.0),
         depth_difference=np.where(heard_slot, receivers.measured_depth[:, None] - anchor_depth_slot, 0.0),
         offset=np.where(heard_slot[..., None], per_slot(receivers.offset(np.where(arrived, t_rx, t1)), 0.0), 0.0),

@@ -67,8 +67,10 @@ def dead_reckoning(
     """The slaves' step Motion and per-sub-step DR displacements ``(K, S, 2)`` m, eq. (1)-(3), (10).
 
     Each sub-step's motion comes from :func:`estimators.dvl_motion` on the measured speed and
-    heading ``(K, S)`` with the nominal sigmas the slaves believe; the step's motion composes
-    them as :func:`estimators.compose_motions` does.
+    heading ``(K, S)`` with the nominal white-noise sigmas; the step's motion composes them as
+    :func:`estimators.compose_motions` does. The slaves also know the size of their unknown
+    biases (DVL scale factor, compass bias): their covariance over the whole step is added, as
+    if the bias were drawn anew each step, so that the filters are not overconfident.
     """
     k, n = speed.shape
     sigma = speed_sigma(speed, config)
@@ -76,7 +78,12 @@ def dead_reckoning(
     displacement = substeps.displacement.reshape(k, n, 2)
     # compose_motions over the K sub-steps (displacements and covariances add), done on the
     # (K, S) arrays of one batched dvl_motion call: K separate calls would cost K times as much.
-    return Motion(displacement.sum(0), substeps.covariance.reshape(k, n, 2, 2).sum(0)), displacement
+    white = substeps.covariance.reshape(k, n, 2, 2).sum(0)
+    mean_speed, mean_heading = speed.mean(0), np.arctan2(np.sin(heading).sum(0), np.cos(heading).sum(0))
+    bias = dvl_motion(
+        mean_speed, mean_heading, k * dt, config.dvl_scale_bias_sigma * np.abs(mean_speed), config.heading_bias_sigma
+    )
+    return Motion(displacement.sum(0), white + bias.covariance), displacement
 
 
 def navigation_error(error: np.ndarray, distance: np.ndarray, drift: np.ndarray) -> np.ndarray:

@@ -21,6 +21,8 @@ from coop_auv_env.world import (
 )
 from estimators import Motion, Ranges
 
+MASTER_SPACING = 100.0  # m, between masters at the start
+
 
 @dataclass(frozen=True)
 class SimState:
@@ -117,7 +119,7 @@ class Simulator:
         self.state: SimState | None = None
 
     def initial_vehicles(self) -> VehicleState:
-        """Slaves at their missions' starts heading along them; masters at ``master_start``."""
+        """Slaves at their missions' starts heading along them; masters abreast at ``master_start``."""
         mission, m = self.config.mission, self.n_masters
         slave_pos = self.paths.start[:, 0]
         slave_heading = self.paths.angle[:, 0]
@@ -126,8 +128,11 @@ class Simulator:
         if heading is None:
             heading = np.arctan2(np.sin(slave_heading).mean(), np.cos(slave_heading).mean())
         master_speed = 0.5 * (self.config.master.min_speed + self.config.master.max_speed)
+        # several masters start abreast, MASTER_SPACING apart across their heading
+        across = (np.arange(m) - (m - 1) / 2) * MASTER_SPACING
+        masters = np.asarray(start) + across[:, None] * np.array([-np.sin(heading), np.cos(heading)])
         return VehicleState(
-            position=np.concatenate([np.broadcast_to(start, (m, 2)), slave_pos]),
+            position=np.concatenate([masters, slave_pos]),
             heading=np.concatenate([np.full(m, heading), slave_heading]),
             speed=np.concatenate([np.full(m, master_speed), np.full(self.n_slaves, mission.cruise_speed)]),
             depth=np.concatenate([np.full(m, mission.master_depth), np.full(self.n_slaves, mission.slave_depth)]),

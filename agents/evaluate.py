@@ -1,0 +1,156 @@
+"""Monte Carlo evaluation of master policies: ``coop-auv evaluate`` / ``python -m agents.evaluate``.
+
+    coop-auv evaluate --policies stationary,greedy,runs/ppo/model.zip --episodes 100 --out DIR
+
+Every policy flies the same ``--episodes`` seeded episodes (seeds ``--seed``, ``--seed + 1``,
+...); with several masters each master runs the policy on its own observation. Prints per
+policy the slaves' DR, EKF and MHE RMSE (mean over episodes and 95 % confidence interval,
+normal approximation), the final MHE error, the fraction of time in acoustic contact and the
+master's distance travelled. ``--out DIR`` writes ``results.json``, ``episodes.csv`` (one row per
+policy and episode) and PNG plots: trajectories with estimates, error vs time, a bar chart.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from agents.config_args import add_config_arguments, config_from_args
+from agents.policies import MasterPolicy, make_policy
+from agents.sb3_policy import SB3Policy
+from coop_auv_env.config import EnvConfig
+from coop_auv_env.env import CoopAUVEnv
+from coop_auv_env.pipeline import ESTIMATORS
+
+Z95 = 1.96
+
+
+def load_policy(spec: str) -> MasterPolicy:
+    """A scripted policy by name, or a saved SB3 model by its ``.zip`` path."""
+    return SB3Policy(spec) if spec.endswith(".zip") else make_policy(spec)
+
+
+@dataclass
+class Episode:
+    """One episode's record: errors ``(T, S)`` by estimator, contact ``(T, S)``, true master
+    ``(T + 1, M, 2)`` and slave ``(T + 1, S, 2)`` positions, MHE estimates ``(T + 1, S, 2)``."""
+
+    errors: dict[str, np.ndarray]
+    contact: np.ndarray
+    masters: np.ndarray
+    slaves: np.ndarray
+    mhe: np.ndarray
+    master_return: float
+
+    def metrics(self) -> dict[str, float]:
+        out = {f"{k}_rmse": float(np.sqrt((e**2).mean())) for k, e in self.errors.items()}
+        out["final_mhe_error"] = float(np.sqrt((self.errors["mhe"][-1] ** 2).mean()))
+        out["contact_fraction"] = float(self.contact.mean())
+        out["distance_travelled"] = float(np.linalg.norm(np.diff(self.masters, axis=0), axis=-1).sum(0).mean())
+        out["master_return"] = self.master_return
+        return out
+
+
+def run_episode(env: CoopAUVEnv, policy: MasterPolicy, seed: int) -> Episode:
+    observations, infos = env.reset(seed=seed)
+    policy.reset(env.config, seed)
+    masters = [[infos[a]["true_position"] for a in env.masters]]
+    slaves = [[infos[a]["true_position"] for a in env.slaves]]
+    mhe = [[infos[a]["estimates"]["mhe"] for a in env.slaves]]
+    errors, contact, total = {k: [] for k in ESTIMATORS}, [], 0.0
+    while env.agents:
+        actions = {a: policy.act(observations[a]) for a in env.masters}
+        observations, rewards, _, _, infos = env.step(actions)
+        total += rewards[env.masters[0]]
+        for k in ESTIMATORS:
+            errors[k].append([infos[a]["errors"][k] for a in env.slaves])
+        contact.append([any(p is not None for p in infos[a]["measurements"]["ranges"]) for a in env.slaves])
+        masters.append([infos[a]["true_position"] for a in env.masters])
+        slaves.append([infos[a]["true_position"] for a in env.slaves])
+        mhe.append([infos[a]["estimates"]["mhe"] for a in env.slaves])
+    return Episode(
+        {k: np.array(v) for k, v in errors.items()},
+        np.array(contact),
+        np.array(masters),
+        np.array(slaves),
+        np.array(mhe),
+        total,
+    )
+
+
+def summarize(episodes: list[Episode]) -> dict[str, float]:
+    """Mean over episodes of each metric; ``*_ci``: the 95 % half-width of the RMSE means."""
+    table = [e.metrics() for e in episodes]
+    out = {k: float(np.mean([t[k] for t in table])) for k in table[0]}
+    for k in ESTIMATORS:
+        values = np.array([t[f"{k}_rmse"] for t in table])
+        sd = values.std(ddof=1) if len(values) > 1 else 0.0
+        out[f"{k}_rmse_ci"] = float(Z95 * sd / np.sqrt(len(values)))
+    return out
+
+
+def evaluate(config: EnvConfig, specs: list[str], episodes: int, seed: int) -> dict[str, list[Episode]]:
+    env = CoopAUVEnv(config=config)
+    return {spec: [run_episode(env, load_policy(spec), seed + k) for k in range(episodes)] for spec in specs}
+
+
+def print_table(summary: dict[str, dict[str, float]]) -> None:
+    head = f"{'policy':<28}{'MHE RMSE':>16}{'EKF RMSE':>16}{'DR RMSE':>16}{'final MHE':>11}{'contact':>9}{'dist km':>9}"
+    print(head)
+    for name, s in summary.items():
+        cells = "".join(f"{s[f'{k}_rmse']:>9.2f} ±{s[f'{k}_rmse_ci']:>5.2f}" for k in ("mhe", "ekf", "dr"))
+        label = name if len(name) <= 27 else "…" + name[-26:]
+        tail = f"{s['final_mhe_error']:>11.2f}{s['contact_fraction']:>9.2f}{s['distance_travelled'] / 1000:>9.2f}"
+        print(f"{label:<28}{cells}{tail}")
+    print("RMSE in metres (mean over episodes ± 95 % CI); contact: fraction of slave-steps with a range")
+
+
+def write_outputs(out: Path, config: EnvConfig, results: dict[str, list[Episode]], summary: dict) -> None:
+    from agents import plots  # matplotlib only when writing files
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(summary, indent=2))
+    with open(out / "episodes.csv", "w", newline="") as f:
+        rows = [
+            {"policy": name, "episode": k} | e.metrics() for name, eps in results.items() for k, e in enumerate(eps)
+        ]
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    plots.trajectories(out / "trajectories.png", config, {n: eps[0] for n, eps in results.items()})
+    plots.error_vs_time(out / "error_vs_time.png", config, results)
+    plots.comparison(out / "comparison.png", summary)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="coop-auv evaluate", description=__doc__.splitlines()[0])
+    parser.add_argument("--policies", default="stationary,greedy", help="comma-separated names or model .zip paths")
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    parser.add_argument("--out", type=Path, default=None, help="folder for results.json, episodes.csv, plots")
+    add_config_arguments(parser)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
+    args = build_parser().parse_args(argv)
+    if args.episodes < 1:
+        raise SystemExit("--episodes: must be >= 1")
+    config, _ = config_from_args(args)
+    specs = [s.strip() for s in args.policies.split(",") if s.strip()]
+    results = evaluate(config, specs, args.episodes, args.seed)
+    summary = {name: summarize(eps) for name, eps in results.items()}
+    print_table(summary)
+    if args.out is not None:
+        write_outputs(args.out, config, results, summary)
+        print(f"wrote {args.out}/results.json, episodes.csv, trajectories.png, error_vs_time.png, comparison.png")
+    return summary
+
+
+if __name__ == "__main__":
+    main()

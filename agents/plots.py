@@ -1,0 +1,72 @@
+"""PNG plots of an evaluation (matplotlib's Agg canvas; no display needed)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from coop_auv_env.config import EnvConfig
+
+COLOURS = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray"]
+
+
+def _save(fig: Figure, path: Path) -> None:
+    FigureCanvasAgg(fig)
+    fig.savefig(path, dpi=100, bbox_inches="tight")
+
+
+def trajectories(path: Path, config: EnvConfig, episodes: dict) -> None:
+    """One panel per policy: the masters' and slaves' true tracks and the slaves' MHE tracks."""
+    n = len(episodes)
+    fig = Figure(figsize=(5 * n, 5))
+    x0, x1, y0, y1 = config.mission.area
+    for k, (name, ep) in enumerate(episodes.items()):
+        ax = fig.add_subplot(1, n, k + 1)
+        ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], color="0.6", lw=0.8)
+        for i in range(ep.slaves.shape[1]):
+            ax.plot(*ep.slaves[:, i].T, color="black", lw=1.0, label="slave (true)" if i == 0 else None)
+            ax.plot(*ep.mhe[:, i].T, color="tab:green", lw=0.8, ls="-.", label="slave (MHE)" if i == 0 else None)
+        for j in range(ep.masters.shape[1]):
+            ax.plot(*ep.masters[:, j].T, color="tab:purple", lw=1.2, label="master" if j == 0 else None)
+        ax.set_aspect("equal")
+        ax.set_title(f"{Path(name).parent.name or name}: MHE RMSE {np.sqrt((ep.errors['mhe'] ** 2).mean()):.1f} m")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.legend(loc="upper right", fontsize=7)
+    _save(fig, path)
+
+
+def error_vs_time(path: Path, config: EnvConfig, results: dict) -> None:
+    """Slave MHE error (solid) and EKF error (dashed), mean over slaves and episodes, vs time."""
+    fig = Figure(figsize=(8, 4.5))
+    ax = fig.add_subplot(1, 1, 1)
+    for k, (name, eps) in enumerate(results.items()):
+        colour = COLOURS[k % len(COLOURS)]
+        for estimator, style in (("mhe", "-"), ("ekf", "--")):
+            mean = np.mean([e.errors[estimator].mean(axis=1) for e in eps], axis=0)
+            t = config.decision_interval * np.arange(1, len(mean) + 1)
+            ax.plot(t, mean, color=colour, ls=style, label=f"{name} ({estimator.upper()})")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("mean slave position error (m)")
+    ax.set_yscale("log")
+    ax.legend(fontsize=7)
+    _save(fig, path)
+
+
+def comparison(path: Path, summary: dict) -> None:
+    """Bar chart of DR, EKF and MHE RMSE per policy with 95 % confidence intervals."""
+    fig = Figure(figsize=(max(6, 1.6 * len(summary)), 4.5))
+    ax = fig.add_subplot(1, 1, 1)
+    names = list(summary)
+    x = np.arange(len(names))
+    for k, estimator in enumerate(("dr", "ekf", "mhe")):
+        values = [summary[n][f"{estimator}_rmse"] for n in names]
+        errors = [summary[n][f"{estimator}_rmse_ci"] for n in names]
+        ax.bar(x + (k - 1) * 0.27, values, 0.27, yerr=errors, capsize=3, label=estimator.upper())
+    ax.set_xticks(x, [Path(n).parent.name if n.endswith(".zip") else n for n in names], rotation=20)
+    ax.set_ylabel("slave RMSE (m)")
+    ax.legend()
+    _save(fig, path)

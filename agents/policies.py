@@ -1,0 +1,483 @@
+"""Scripted master policies: classical baselines acting on the master's own observation only.
+
+Every policy reads the raw master observation vector (layout of
+:func:`coop_auv_env.observations.master_observations`: navigation position, cos/sin heading,
+speed, depth, then per slave its reported MHE estimate relative to the master, its standard
+deviations and correlation, and the report's age) plus static knowledge of the
+:class:`~coop_auv_env.config.EnvConfig` (area, vehicle limits, modem range, decision interval,
+sensor sigmas). None of them sees truth. Policies keep a clock by counting :meth:`act` calls,
+so call ``act`` once per env step, starting with the observation of ``reset``.
+
+The greedy planner assumes its master pings at the start of every decision step (``master_0``'s
+TDMA slot, the whole cycle when ``n_masters == 1``).
+
+>>> policy = make_policy("greedy")
+>>> policy.reset(env.config)
+>>> action = policy.act(observations["master_0"])  # (2,) float32 in [-1, 1]
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from coop_auv_env import sensors
+from coop_auv_env.acoustic import believed_range_sigma, loss_probability
+from coop_auv_env.config import AcousticConfig, EnvConfig, VehicleLimits
+from coop_auv_env.observations import MASTER_OWN, MASTER_PER_SLAVE
+from coop_auv_env.world import KinematicLimits, wrap_angle
+
+CRITERIA = ("trace", "logdet")
+
+
+class MasterPolicy(Protocol):
+    """A master controller: ``reset`` at the start of an episode, then ``act`` once per step."""
+
+    name: str
+
+    def reset(self, config: EnvConfig, seed: int | None = None) -> None: ...
+
+    def act(self, observation: np.ndarray) -> np.ndarray: ...
+
+
+# ---------------------------------------------------------------------- observation and commands
+@dataclass(frozen=True)
+class MasterView:
+    """The master observation unpacked (SI units, area frame).
+
+    Attributes:
+        position: ``(2,)`` m, own navigation. heading: rad. speed: m/s.
+        reported: ``(S, 2)`` m, the slaves' last reported MHE estimates (absolute).
+        covariance: ``(S, 2, 2)`` m^2, their reported covariances.
+        age: ``(S,)`` s, time since each reported estimate was made.
+    """
+
+    position: np.ndarray
+    heading: float
+    speed: float
+    reported: np.ndarray
+    covariance: np.ndarray
+    age: np.ndarray
+
+
+def read_observation(observation: np.ndarray, n_slaves: int) -> MasterView:
+    """Unpack a master observation vector of ``n_slaves`` slaves."""
+    o = np.asarray(observation, dtype=float)
+    position = o[:2]
+    slaves = o[MASTER_OWN : MASTER_OWN + MASTER_PER_SLAVE * n_slaves].reshape(n_slaves, MASTER_PER_SLAVE)
+    sx, sy, rho = slaves[:, 2], slaves[:, 3], slaves[:, 4]
+    cross = rho * sx * sy
+    covariance = np.stack([np.stack([sx**2, cross], -1), np.stack([cross, sy**2], -1)], -2)
+    return MasterView(
+        position=position,
+        heading=float(np.arctan2(o[3], o[2])),
+        speed=float(o[4]),
+        reported=position + slaves[:, :2],
+        covariance=covariance,
+        age=slaves[:, 5],
+    )
+
+
+def commanded_speed(command: np.ndarray, limits: VehicleLimits) -> np.ndarray:
+    """m/s, speed command in ``[-1, 1]`` mapped linearly onto ``[min_speed, max_speed]``."""
+    return limits.min_speed + 0.5 * (np.clip(command, -1.0, 1.0) + 1.0) * (limits.max_speed - limits.min_speed)
+
+
+def speed_command(speed: float, limits: VehicleLimits) -> float:
+    """The speed command in ``[-1, 1]`` for ``speed`` m/s (inverse of :func:`commanded_speed`, clipped)."""
+    span = limits.max_speed - limits.min_speed
+    if span <= 0:
+        return 0.0
+    return float(np.clip(2.0 * (speed - limits.min_speed) / span - 1.0, -1.0, 1.0))
+
+
+def turn_command(desired_heading: float, heading: float, config: EnvConfig) -> float:
+    """Turn-rate command closing the heading error within one decision interval (clipped)."""
+    rate = float(wrap_angle(desired_heading - heading)) / config.decision_interval
+    return float(np.clip(rate / config.master.max_turn_rate, -1.0, 1.0))
+
+
+def velocity_action(view: MasterView, velocity: np.ndarray, config: EnvConfig) -> np.ndarray:
+    """Action steering the master onto the ground ``velocity`` ``(2,)`` m/s (speed clipped to the limits)."""
+    speed = float(np.hypot(*velocity))
+    heading = float(np.arctan2(velocity[1], velocity[0])) if speed > 1e-9 else view.heading
+    return np.array([speed_command(speed, config.master), turn_command(heading, view.heading, config)])
+
+
+def unit(vector: np.ndarray, fallback_angle: float) -> np.ndarray:
+    """``vector`` normalized, or the unit vector at ``fallback_angle`` rad if it is (near) zero."""
+    norm = float(np.hypot(*vector))
+    if norm < 1e-6:
+        return np.array([np.cos(fallback_angle), np.sin(fallback_angle)])
+    return vector / norm
+
+
+def left_normal(direction: np.ndarray) -> np.ndarray:
+    """``direction`` turned 90 degrees counter-clockwise."""
+    return np.array([-direction[1], direction[0]])
+
+
+# ---------------------------------------------------------------------- slave reports
+class SlaveTracker:
+    """Slave positions and velocities from successive reports (finite differences, smoothed).
+
+    A new report (its time ``now - age`` later than the stored one) gives a raw velocity
+    ``(reported - previous) / (time difference)``; the estimate moves toward it by ``smoothing``
+    (the first one is taken as is) and is capped at the slaves' ``max_speed``.
+
+    Attributes:
+        time: ``(S,)`` s, when the stored reports were made. reported: ``(S, 2)`` m.
+        velocity: ``(S, 2)`` m/s (zero until a slave has reported twice).
+    """
+
+    def __init__(self, config: EnvConfig, smoothing: float = 0.5) -> None:
+        self.max_speed = config.slave.max_speed
+        self.smoothing = smoothing
+        n = config.n_slaves
+        self.time = np.full(n, -np.inf)
+        self.reported = np.zeros((n, 2))
+        self.velocity = np.zeros((n, 2))
+        self.known = np.zeros(n, dtype=bool)
+
+    def update(self, view: MasterView, now: float) -> None:
+        """Take the reports of ``view``, observed at ``now`` s."""
+        time = now - view.age
+        new = time > self.time + 1e-6
+        seen = new & np.isfinite(self.time)
+        if seen.any():
+            raw = (view.reported[seen] - self.reported[seen]) / (time[seen] - self.time[seen])[:, None]
+            blend = np.where(self.known[seen], self.smoothing, 1.0)[:, None]
+            velocity = self.velocity[seen] + blend * (raw - self.velocity[seen])
+            speed = np.maximum(np.linalg.norm(velocity, axis=1, keepdims=True), 1e-12)
+            self.velocity[seen] = velocity * np.minimum(1.0, self.max_speed / speed)
+            self.known |= seen
+        self.time = np.where(new, time, self.time)
+        self.reported[new] = view.reported[new]
+
+    def positions(self, times: np.ndarray) -> np.ndarray:
+        """``(T, S, 2)`` m, predicted slave positions at absolute ``times`` ``(T,)`` s."""
+        elapsed = np.asarray(times, dtype=float)[:, None] - self.time[None]
+        return self.reported[None] + elapsed[..., None] * self.velocity[None]
+
+    def mean_velocity(self) -> np.ndarray:
+        """``(2,)`` m/s, the slaves' mean estimated velocity."""
+        return self.velocity.mean(axis=0)
+
+
+# ---------------------------------------------------------------------- policies
+class ConstantPolicy:
+    """A fixed action, set from the configuration at :meth:`reset`."""
+
+    name = "constant"
+
+    def __init__(self) -> None:
+        self.action = np.zeros(2, dtype=np.float32)
+
+    def reset(self, config: EnvConfig, seed: int | None = None) -> None:
+        self.action = np.asarray(self.constant(config), dtype=np.float32)
+
+    def constant(self, config: EnvConfig) -> np.ndarray:
+        raise NotImplementedError
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        return self.action.copy()
+
+
+class Stationary(ConstantPolicy):
+    """Loiter: minimum speed, circling at the maximum turn rate (radius ``min_speed / max_turn_rate``)."""
+
+    name = "stationary"
+
+    def constant(self, config: EnvConfig) -> np.ndarray:
+        return np.array([-1.0, 1.0])
+
+
+class Transit(ConstantPolicy):
+    """A straight line along the start heading at ``speed`` m/s (default: the slaves' cruise speed)."""
+
+    name = "transit"
+
+    def __init__(self, speed: float | None = None) -> None:
+        super().__init__()
+        self.speed = speed
+
+    def constant(self, config: EnvConfig) -> np.ndarray:
+        speed = config.mission.cruise_speed if self.speed is None else self.speed
+        return np.array([speed_command(speed, config.master), 0.0])
+
+
+class TrackingPolicy:
+    """Base of the policies that follow the slaves' reports: keeps the clock and a :class:`SlaveTracker`."""
+
+    name = "tracking"
+
+    def reset(self, config: EnvConfig, seed: int | None = None) -> None:
+        self.config = config
+        self.tracker = SlaveTracker(config)
+        self.now = 0.0
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        view = read_observation(observation, self.config.n_slaves)
+        self.tracker.update(view, self.now)
+        action = self.command(view)
+        self.now += self.config.decision_interval
+        return np.clip(action, -1.0, 1.0).astype(np.float32)
+
+    def command(self, view: MasterView) -> np.ndarray:
+        """The ``(2,)`` action for ``view`` (the tracker already holds its reports)."""
+        raise NotImplementedError
+
+    def centroid(self) -> np.ndarray:
+        """``(2,)`` m, the slaves' predicted centroid now."""
+        return self.tracker.positions(np.array([self.now]))[0].mean(axis=0)
+
+    def pursue(self, view: MasterView, point: np.ndarray, point_velocity: np.ndarray, time_constant: float):
+        """Action toward a moving ``point``: its velocity plus the offset closed in ``time_constant`` s."""
+        return velocity_action(view, point_velocity + (point - view.position) / time_constant, self.config)
+
+
+class Circle(TrackingPolicy):
+    """Circle the slaves' estimated centroid counter-clockwise at ``radius`` m, at full speed.
+
+    A guidance vector field in the centroid's frame: tangential on the circle, turning inward
+    (outward) by ``atan(gain * (d - radius) / radius)`` outside (inside); its relative speed is
+    chosen so the ground speed (centroid velocity added) is the maximum speed.
+    """
+
+    name = "circle"
+
+    def __init__(self, radius: float = 300.0, gain: float = 1.0) -> None:
+        self.radius = radius
+        self.gain = gain
+
+    def command(self, view: MasterView) -> np.ndarray:
+        offset = self.centroid() - view.position
+        distance = float(np.hypot(*offset))
+        bearing = float(np.arctan2(offset[1], offset[0]))
+        course = bearing - np.pi / 2 + np.arctan(self.gain * (distance - self.radius) / self.radius)
+        direction = np.array([np.cos(course), np.sin(course)])
+        drift = self.tracker.mean_velocity()
+        along = float(direction @ drift)
+        top = self.config.master.max_speed
+        relative = -along + np.sqrt(max(along**2 - float(drift @ drift) + top**2, 0.0))
+        return velocity_action(view, drift + relative * direction, self.config)
+
+
+class ZigZag(TrackingPolicy):
+    """Zig-zag ahead of the slaves: a point ``lead`` m ahead of their centroid along their mean
+    velocity, swept sideways by a triangle wave of ``amplitude`` m and ``period`` s, pursued."""
+
+    name = "zigzag"
+
+    def __init__(
+        self, amplitude: float = 300.0, lead: float = 200.0, period: float = 900.0, time_constant: float = 60.0
+    ) -> None:
+        self.amplitude, self.lead, self.period, self.time_constant = amplitude, lead, period, time_constant
+
+    def sweep(self) -> tuple[float, float]:
+        """Lateral offset (m) and its rate (m/s) of the triangle wave now."""
+        phase = (self.now / self.period) % 1.0
+        offset = self.amplitude * (1.0 - 4.0 * abs(phase - 0.5))
+        rate = 4.0 * self.amplitude / self.period * (1.0 if phase < 0.5 else -1.0)
+        return offset, rate
+
+    def command(self, view: MasterView) -> np.ndarray:
+        drift = self.tracker.mean_velocity()
+        ahead = unit(drift, view.heading)
+        side = left_normal(ahead)
+        offset, rate = self.sweep()
+        point = self.centroid() + self.lead * ahead + offset * side
+        return self.pursue(view, point, drift + rate * side, self.time_constant)
+
+
+class Abeam(TrackingPolicy):
+    """Hold the slaves' centroid abeam: ``standoff`` m to the side of it, perpendicular to their
+    mean velocity, on the side the master is on, moving with them."""
+
+    name = "abeam"
+
+    def __init__(self, standoff: float = 300.0, time_constant: float = 60.0) -> None:
+        self.standoff, self.time_constant = standoff, time_constant
+
+    def command(self, view: MasterView) -> np.ndarray:
+        drift = self.tracker.mean_velocity()
+        centroid = self.centroid()
+        side = left_normal(unit(drift, view.heading))
+        if float(side @ (view.position - centroid)) < 0:
+            side = -side
+        return self.pursue(view, centroid + self.standoff * side, drift, self.time_constant)
+
+
+# ---------------------------------------------------------------------- greedy information planner
+def predict_master(
+    position: np.ndarray, heading: float, speed: float, commands: np.ndarray, config: EnvConfig, steps: int
+) -> np.ndarray:
+    """``(C, steps * substeps + 1, 2)`` m: master positions at the sub-step boundaries, each of the
+    ``(C, 2)`` commands held for ``steps`` decision steps (eq. 1, Euler sub-steps as the env's).
+
+    Noise-free and closed form: the heading turns at the commanded rate, the speed follows its
+    command with the first-order gain of one sub-step, the current adds.
+    """
+    k = config.substeps * steps
+    dt = config.decision_interval / config.substeps
+    gain = KinematicLimits.stack([(config.master, 1)], dt).speed_gain[0]
+    target = commanded_speed(commands[:, :1], config.master)  # (C, 1)
+    n = np.arange(k)
+    speeds = target + (speed - target) * (1.0 - gain) ** n  # speed during each sub-step (C, k)
+    headings = heading + np.clip(commands[:, 1:], -1.0, 1.0) * config.master.max_turn_rate * dt * n
+    velocity = speeds[..., None] * np.stack([np.cos(headings), np.sin(headings)], -1) + np.asarray(config.current)
+    path = np.cumsum(dt * velocity, axis=1)
+    return position + np.concatenate([np.zeros((len(commands), 1, 2)), path], axis=1)
+
+
+def step_process_noise(velocity: np.ndarray, config: EnvConfig) -> np.ndarray:
+    """``(S, 2, 2)`` m^2: the dead-reckoning covariance a slave at cruise speed reports for one
+    decision step (:func:`coop_auv_env.sensors.dead_reckoning`), oriented along the estimated
+    ``velocity`` ``(S, 2)``; isotropic (the mean variance) where the velocity is unknown (zero)."""
+    k, n = config.substeps, len(velocity)
+    heading = np.broadcast_to(np.arctan2(velocity[:, 1], velocity[:, 0]), (k, n))
+    speed = np.full((k, n), config.mission.cruise_speed)
+    q = sensors.dead_reckoning(speed, heading, config.decision_interval / k, config.sensors)[0].covariance.copy()
+    unknown = np.linalg.norm(velocity, axis=1) < 1e-9
+    q[unknown] = 0.5 * np.trace(q[unknown], axis1=-2, axis2=-1)[:, None, None] * np.eye(2)
+    return q
+
+
+def range_variance(distance: np.ndarray, acoustic: AcousticConfig) -> np.ndarray:
+    """m^2, the range variance the slaves assume (:func:`coop_auv_env.acoustic.believed_range_sigma`)."""
+    return believed_range_sigma(distance, acoustic) ** 2
+
+
+def range_update(covariance: np.ndarray, line_of_sight: np.ndarray, variance: np.ndarray, weight: np.ndarray):
+    """EKF range update ``P+ = (P^-1 + w H^T H / sigma^2)^-1`` in covariance form (batched).
+
+    ``covariance`` ``(..., 2, 2)``; ``line_of_sight`` ``(..., 2)`` the unit vector ``H``;
+    ``variance`` ``(...)`` m^2; ``weight`` ``(...)`` in ``[0, 1]`` (0: no update, ``P+ = P``).
+    Computed as ``P - w P H^T H P / (w H P H^T + sigma^2)``.
+    """
+    ph = covariance @ line_of_sight[..., None]  # (..., 2, 1)
+    innovation = (line_of_sight[..., None, :] @ ph)[..., 0, 0]
+    gain = weight / (weight * innovation + variance)
+    return covariance - gain[..., None, None] * (ph @ np.swapaxes(ph, -1, -2))
+
+
+def ping_update(
+    covariance: np.ndarray, master: np.ndarray, slaves: np.ndarray, config: EnvConfig, loss_weighting: bool
+) -> np.ndarray:
+    """Covariances ``(..., S, 2, 2)`` after a ping from ``master`` ``(..., 1, 2)`` heard at ``slaves``
+    ``(..., S, 2)``: no update beyond the modem range, weighted by the reception probability."""
+    delta = slaves - master
+    distance = np.maximum(np.linalg.norm(delta, axis=-1), 1e-6)
+    acoustic = config.acoustic
+    weight = (distance <= acoustic.max_range).astype(float)
+    if loss_weighting:
+        weight = weight * (1.0 - loss_probability(distance, acoustic))
+    return range_update(covariance, delta / distance[..., None], range_variance(distance, acoustic), weight)
+
+
+def violations(path: np.ndarray, slaves: np.ndarray, config: EnvConfig) -> np.ndarray:
+    """``(C,)`` m, the env's penalized situations summed over a predicted ``path`` ``(C, T, 2)``:
+    distance outside the area, intrusion within ``safety_distance`` of and excess beyond the modem
+    range from the predicted ``slaves`` ``(T, S, 2)``."""
+    x0, x1, y0, y1 = config.mission.area
+    x, y = path[..., 0], path[..., 1]
+    outside = np.maximum.reduce([x0 - x, x - x1, y0 - y, y - y1, np.zeros_like(x)])
+    distance = np.linalg.norm(path[:, :, None] - slaves[None], axis=-1)  # (C, T, S)
+    intrusion = np.maximum(config.reward.safety_distance - distance, 0.0).sum(-1)
+    excess = np.maximum(distance - config.acoustic.max_range, 0.0).mean(-1)
+    return (outside + intrusion + excess).sum(-1)
+
+
+def uncertainty_cost(covariance: np.ndarray, criterion: str) -> np.ndarray:
+    """``(C,)`` sum over slaves of ``trace`` (m^2) or ``logdet`` of ``(C, S, 2, 2)`` covariances."""
+    if criterion == "trace":
+        return np.trace(covariance, axis1=-2, axis2=-1).sum(-1)
+    return np.linalg.slogdet(covariance)[1].sum(-1)
+
+
+def command_grid(n_speeds: int, n_turns: int) -> np.ndarray:
+    """``(n_speeds * n_turns, 2)`` candidate commands spanning ``[-1, 1]^2``."""
+    speed, turn = np.meshgrid(np.linspace(-1, 1, n_speeds), np.linspace(-1, 1, n_turns), indexing="ij")
+    return np.column_stack([speed.ravel(), turn.ravel()])
+
+
+class Greedy(TrackingPolicy):
+    """Greedy information planner: the command of a grid minimizing the slaves' predicted uncertainty.
+
+    Each step, every candidate command is held for ``lookahead`` steps: the master's path is
+    predicted (:func:`predict_master`), each slave moves with its estimated velocity, its reported
+    covariance is brought to now (process noise for the report's age, plus the last ping if it was
+    heard, i.e. the report is fresh) and then, per step, updated with the ping the master sends
+    at the step's start (:func:`ping_update`) and grown by :func:`step_process_noise`. The cost is
+    the criterion of the final covariances plus ``penalty`` (m^2 per m) times :func:`violations`.
+    """
+
+    name = "greedy"
+
+    def __init__(
+        self,
+        lookahead: int = 4,
+        n_speeds: int = 3,
+        n_turns: int = 7,
+        criterion: str = "logdet",
+        loss_weighting: bool = True,
+        penalty: float = 1e3,
+    ) -> None:
+        if criterion not in CRITERIA:
+            raise ValueError(f"criterion: must be one of {CRITERIA}, got {criterion!r}")
+        self.lookahead, self.criterion, self.loss_weighting, self.penalty = (
+            lookahead,
+            criterion,
+            loss_weighting,
+            penalty,
+        )
+        self.commands = command_grid(n_speeds, n_turns)
+
+    def reset(self, config: EnvConfig, seed: int | None = None) -> None:
+        super().reset(config, seed)
+        self.last_ping: np.ndarray | None = None
+
+    def current_covariance(self, view: MasterView, process: np.ndarray) -> np.ndarray:
+        """``(S, 2, 2)``: reported covariances with the last ping (if heard) and the age's process noise."""
+        covariance = view.covariance
+        interval = self.config.decision_interval
+        if self.last_ping is not None:
+            heard = view.age <= 1.5 * interval
+            updated = ping_update(covariance, self.last_ping[None], view.reported, self.config, loss_weighting=False)
+            covariance = np.where(heard[:, None, None], updated, covariance)
+        return covariance + (view.age / interval)[:, None, None] * process
+
+    def command(self, view: MasterView) -> np.ndarray:
+        config, steps = self.config, self.lookahead
+        interval, k = config.decision_interval, config.substeps
+        path = predict_master(view.position, view.heading, view.speed, self.commands, config, steps)
+        times = self.now + interval / k * np.arange(steps * k + 1)
+        slaves = self.tracker.positions(times)  # (T, S, 2)
+        process = step_process_noise(self.tracker.velocity, config)
+        covariance = np.broadcast_to(self.current_covariance(view, process), (len(self.commands),) + process.shape)
+        for j in range(steps):
+            ping = path[:, j * k, None]  # (C, 1, 2)
+            covariance = ping_update(covariance, ping, slaves[j * k], config, self.loss_weighting) + process
+        cost = uncertainty_cost(covariance, self.criterion) + self.penalty * violations(path, slaves, config)
+        self.last_ping = view.position.copy()
+        return self.commands[int(np.argmin(cost))]
+
+
+SCRIPTED: dict[str, Callable[[], MasterPolicy]] = {
+    "stationary": Stationary,
+    "transit": Transit,
+    "circle": Circle,
+    "zigzag": ZigZag,
+    "abeam": Abeam,
+    "greedy": Greedy,
+}
+
+
+def make_policy(name: str) -> MasterPolicy:
+    """A new scripted policy of the given name (its default parameters)."""
+    if name not in SCRIPTED:
+        raise ValueError(f"policy: unknown name {name!r}; allowed: {sorted(SCRIPTED)}")
+    return SCRIPTED[name]()

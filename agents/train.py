@@ -1,0 +1,103 @@
+"""Train a master path policy with Stable-Baselines3: ``coop-auv train`` / ``python -m agents.train``.
+
+    coop-auv train --algo ppo --timesteps 100000 --n-envs 4 --seed 0 --out runs/ppo
+
+Writes to ``--out``: ``model.zip`` and ``run.json`` (algorithm, seed, budget and the environment
+configuration, so evaluation rebuilds the same env), ``checkpoints/`` every ``--checkpoint-freq``
+steps, ``eval/`` (the evaluation callback's log and ``best_model.zip``), and TensorBoard logs in
+``tb/``. ``--resume CHECKPOINT.zip`` continues a run from a checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from stable_baselines3 import PPO, SAC
+from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+from stable_baselines3.common.vec_env import VecMonitor
+
+from agents.config_args import add_config_arguments, config_from_args
+from agents.vec_env import MasterVecEnv
+
+ALGORITHMS = {"ppo": PPO, "sac": SAC}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="coop-auv train", description=__doc__.splitlines()[0])
+    parser.add_argument("--algo", default="ppo", choices=sorted(ALGORITHMS))
+    parser.add_argument("--timesteps", type=int, default=100_000, help="environment steps (all envs together)")
+    parser.add_argument("--n-envs", type=int, default=4, help="envs stepped together (per master)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("runs/ppo"))
+    parser.add_argument("--resume", type=Path, default=None, help="a checkpoint .zip to continue from")
+    parser.add_argument("--checkpoint-freq", type=int, default=25_000, help="steps between checkpoints")
+    parser.add_argument("--eval-freq", type=int, default=25_000, help="steps between evaluations")
+    parser.add_argument("--eval-episodes", type=int, default=4)
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_config_arguments(parser)
+    return parser
+
+
+def make_model(args: argparse.Namespace, env: MasterVecEnv):
+    algo = ALGORITHMS[args.algo]
+    if args.resume is not None:
+        return algo.load(args.resume, env=env, tensorboard_log=str(args.out / "tb"))
+    # PPO: shorter rollouts than the default 2048 so several updates fit a small budget
+    options = {"n_steps": 512, "batch_size": 256, "gae_lambda": 0.95, "gamma": 0.99} if args.algo == "ppo" else {}
+    return algo("MlpPolicy", env, seed=args.seed, tensorboard_log=str(args.out / "tb"), verbose=0, **options)
+
+
+def train(argv: list[str] | None = None) -> Path:
+    """Run the training the arguments describe; returns the saved model's path."""
+    args = build_parser().parse_args(argv)
+    config, overrides = config_from_args(args)
+    if args.timesteps < 1 or args.n_envs < 1:
+        raise ValueError("--timesteps and --n-envs: must be >= 1")
+    args.out.mkdir(parents=True, exist_ok=True)
+    env = VecMonitor(MasterVecEnv(config, args.n_envs))
+    eval_env = VecMonitor(MasterVecEnv(config, 1))
+    eval_env.seed(10_000 + args.seed)  # evaluation episodes apart from the training seeds
+    per_env = max(env.num_envs, 1)
+    callbacks = [
+        CheckpointCallback(max(args.checkpoint_freq // per_env, 1), str(args.out / "checkpoints"), "model"),
+        EvalCallback(
+            eval_env,
+            n_eval_episodes=args.eval_episodes,
+            eval_freq=max(args.eval_freq // per_env, 1),
+            best_model_save_path=str(args.out / "eval"),
+            log_path=str(args.out / "eval"),
+            deterministic=True,
+        ),
+    ]
+    model = make_model(args, env)
+    model.learn(
+        total_timesteps=args.timesteps,
+        callback=callbacks,
+        progress_bar=not args.no_progress,
+        reset_num_timesteps=args.resume is None,
+        tb_log_name=args.algo,
+    )
+    path = args.out / "model.zip"
+    model.save(path)
+    run = {
+        "algo": args.algo,
+        "seed": args.seed,
+        "timesteps": int(model.num_timesteps),
+        "n_envs": args.n_envs,
+        "preset": args.preset,
+        "overrides": overrides,
+    }
+    (args.out / "run.json").write_text(json.dumps(run, indent=2, default=str))
+    env.close()
+    eval_env.close()
+    return path
+
+
+def main(argv: list[str] | None = None) -> None:
+    print(f"saved {train(argv)}")
+
+
+if __name__ == "__main__":
+    main()

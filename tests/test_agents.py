@@ -1,0 +1,107 @@
+"""The master view for SB3, training and evaluation: Gymnasium's and SB3's env checkers,
+parameter sharing, seeded training, resume, and the evaluation outputs."""
+
+import json
+
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3 import PPO
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import agents
+from agents.config_args import parse_overrides
+from agents.evaluate import main as evaluate_main
+from agents.master_env import MasterEnv
+from agents.train import train
+from agents.vec_env import MasterVecEnv
+from coop_auv_env import make_config
+
+TINY = ["--set", "max_cycles=20", "--no-progress", "--n-envs", "2", "--eval-freq", "40", "--checkpoint-freq", "40"]
+
+
+def test_master_env_passes_gymnasium_and_sb3_checkers():
+    gym_check_env(MasterEnv(max_cycles=30), skip_render_check=True)
+    sb3_check_env(MasterEnv(max_cycles=30))
+
+
+def test_registered_with_gymnasium():
+    env = gymnasium.make(agents.ENV_ID, max_cycles=5, n_slaves=2)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (6 + 6 * 2,)
+
+
+def test_master_env_seeded_resets_repeat_episodes():
+    a, b = MasterEnv(max_cycles=30), MasterEnv(max_cycles=30)
+    for env in (a, b):
+        env.reset(seed=3)
+    for _ in range(20):
+        step_a, step_b = a.step(np.array([0.5, 0.2])), b.step(np.array([0.5, 0.2]))
+        np.testing.assert_array_equal(step_a[0], step_b[0])
+    np.testing.assert_array_equal(a.reset()[0], b.reset()[0])  # the next episode is seeded too
+
+
+def test_normalized_observation_is_of_order_one():
+    env = MasterEnv(max_cycles=60)
+    env.reset(seed=0)
+    values = [env.step(env.action_space.sample())[0] for _ in range(60)]
+    assert np.abs(values).max() < 5.0 and np.abs(values).mean() < 1.0
+
+
+def test_parameter_sharing_gives_one_slot_per_master_and_follows_sb3_reset_semantics():
+    config = make_config(n_masters=2, max_cycles=3)
+    vec = MasterVecEnv(config, n_envs=2)
+    assert vec.num_envs == 4
+    vec.seed(0)
+    obs = vec.reset()
+    assert obs.shape == (4, 6 + 6 * 3)
+    for _ in range(3):
+        obs, rewards, dones, infos = vec.step(np.zeros((4, 2)))
+    assert rewards.shape == (4,) and dones.all()
+    for info in infos:
+        assert vec.observation_space.contains(info["terminal_observation"])
+    # the two masters of an env see different things; the auto-reset starts the next episode
+    assert not np.array_equal(obs[0], obs[1])
+    assert all(env.agents for env in vec.envs)
+
+
+def test_training_is_seeded_saves_its_config_and_resumes(tmp_path):
+    paths = [train(["--timesteps", "64", "--out", str(tmp_path / name), *TINY]) for name in ("a", "b")]
+    params = [PPO.load(p).policy.state_dict() for p in paths]
+    for key in params[0]:
+        np.testing.assert_array_equal(params[0][key].numpy(), params[1][key].numpy())
+    run = json.loads((tmp_path / "a" / "run.json").read_text())
+    assert run["algo"] == "ppo" and run["overrides"] == {"max_cycles": 20} and run["timesteps"] >= 64
+    checkpoint = sorted((tmp_path / "a" / "checkpoints").glob("*.zip"))[-1]
+    resumed = train(["--timesteps", "64", "--out", str(tmp_path / "c"), "--resume", str(checkpoint), *TINY])
+    assert PPO.load(resumed).num_timesteps > PPO.load(checkpoint).num_timesteps
+
+
+def test_evaluate_writes_results_and_is_reproducible(tmp_path, capsys):
+    model = train(["--timesteps", "64", "--out", str(tmp_path / "run"), *TINY])
+    argv = ["--policies", f"stationary,transit,{model}", "--episodes", "2", "--set", "max_cycles=15"]
+    first = evaluate_main([*argv, "--out", str(tmp_path / "eval")])
+    again = evaluate_main(argv)
+    assert first == again
+    results = json.loads((tmp_path / "eval" / "results.json").read_text())
+    for name in ("stationary", "transit", str(model)):
+        for key in ("mhe_rmse", "ekf_rmse", "dr_rmse", "mhe_rmse_ci", "ekf_rmse_ci", "dr_rmse_ci", "contact_fraction"):
+            assert np.isfinite(results[name][key])
+    for png in ("trajectories.png", "error_vs_time.png", "comparison.png"):
+        assert (tmp_path / "eval" / png).read_bytes()[:4] == b"\x89PNG"
+    lines = (tmp_path / "eval" / "episodes.csv").read_text().strip().splitlines()
+    assert len(lines) == 1 + 3 * 2
+    assert "MHE RMSE" in capsys.readouterr().out
+
+
+def test_bad_policy_and_override_arguments():
+    with pytest.raises(ValueError, match="policy"):
+        evaluate_main(["--policies", "teleport", "--episodes", "1"])
+    with pytest.raises(ValueError, match="--set: expected KEY=VALUE"):
+        parse_overrides(["n_slaves"])
+    assert parse_overrides(["n_slaves=4", "backend=casadi", "area=(0, 1e3, 0, 1e3)"]) == {
+        "n_slaves": 4,
+        "backend": "casadi",
+        "area": (0, 1e3, 0, 1e3),
+    }

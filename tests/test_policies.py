@@ -1,0 +1,127 @@
+"""Scripted master policies: interface, prediction helpers against independent oracles, behaviour,
+and a small Monte Carlo showing the greedy information planner beats the trivial baselines."""
+
+import numpy as np
+import pytest
+
+from agents.policies import (
+    SCRIPTED,
+    Greedy,
+    MasterView,
+    SlaveTracker,
+    make_policy,
+    predict_master,
+    range_update,
+    read_observation,
+    step_process_noise,
+)
+from coop_auv_env import coop_auv_v0, make_config, sensors
+
+
+def episode(name, seed, steps, **env_kwargs):
+    """Per step: the master's action, its true position, the slaves' true positions and MHE errors."""
+    env = coop_auv_v0.parallel_env(max_cycles=steps, **env_kwargs)
+    obs, infos = env.reset(seed=seed)
+    policy = make_policy(name)
+    policy.reset(env.config, seed)
+    log = {"start": infos["master_0"]["true_position"], "action": [], "master": [], "slaves": [], "mhe": []}
+    while env.agents:
+        action = policy.act(obs["master_0"])
+        obs, _, _, _, infos = env.step({"master_0": action})
+        log["action"].append(action)
+        log["master"].append(infos["master_0"]["true_position"])
+        log["slaves"].append([infos[s]["true_position"] for s in env.slaves])
+        log["mhe"].append([infos[s]["errors"]["mhe"] for s in env.slaves])
+    return {k: np.asarray(v) for k, v in log.items()}
+
+
+@pytest.mark.parametrize("name", sorted(SCRIPTED))
+def test_actions_are_finite_and_in_bounds(name):
+    actions = episode(name, seed=3, steps=40)["action"]
+    assert actions.shape == (40, 2) and actions.dtype == np.float32
+    assert np.isfinite(actions).all() and (np.abs(actions) <= 1.0).all()
+
+
+def test_make_policy_names_and_errors():
+    for name in SCRIPTED:
+        assert make_policy(name).name == name
+    with pytest.raises(ValueError, match=r"'nope'.*abeam.*greedy.*transit"):
+        make_policy("nope")
+    with pytest.raises(ValueError, match="criterion"):
+        Greedy(criterion="volume")
+
+
+def test_range_update_equals_information_form(rng):
+    a = rng.standard_normal((5, 2, 2))
+    cov = a @ np.swapaxes(a, -1, -2) + 0.1 * np.eye(2)
+    angle = rng.uniform(-np.pi, np.pi, 5)
+    los = np.stack([np.cos(angle), np.sin(angle)], -1)
+    variance, weight = rng.uniform(0.5, 4.0, 5), rng.uniform(0.0, 1.0, 5)
+    information = (
+        np.linalg.inv(cov) + weight[:, None, None] * los[:, :, None] * los[:, None, :] / variance[:, None, None]
+    )
+    np.testing.assert_allclose(range_update(cov, los, variance, weight), np.linalg.inv(information), rtol=1e-10)
+
+
+def test_range_along_x_leaves_y_alone():
+    cov = np.diag([4.0, 9.0])
+    updated = range_update(cov, np.array([1.0, 0.0]), np.array(1.0), np.array(1.0))
+    np.testing.assert_allclose(updated, np.diag([4.0 / 5.0, 9.0]))  # 1 / (1/4 + 1/1)
+    np.testing.assert_allclose(range_update(cov, np.array([0.6, 0.8]), np.array(1.0), np.array(0.0)), cov)
+
+
+@pytest.mark.parametrize("command", [(0.5, 0.3), (-1.0, -1.0), (1.0, 0.0)])
+def test_master_prediction_matches_the_simulator(command):
+    steps = 6
+    env = coop_auv_v0.parallel_env(max_cycles=steps, master_nav_drift=0.0, current=(0.1, -0.05))
+    obs, _ = env.reset(seed=1)
+    view = read_observation(obs["master_0"], env.config.n_slaves)
+    path = predict_master(view.position, view.heading, view.speed, np.array([command]), env.config, steps)
+    k = env.config.substeps
+    for step in range(1, steps + 1):
+        _, _, _, _, infos = env.step({"master_0": np.array(command, dtype=np.float32)})
+        np.testing.assert_allclose(infos["master_0"]["navigation"], infos["master_0"]["true_position"])
+        np.testing.assert_allclose(path[0, step * k], infos["master_0"]["true_position"], atol=0.03)
+
+
+def test_process_noise_is_the_dead_reckoning_covariance():
+    config = make_config()
+    k, heading = config.substeps, 0.7
+    speed = np.full((k, 1), config.mission.cruise_speed)
+    motion, _ = sensors.dead_reckoning(speed, np.full((k, 1), heading), config.decision_interval / k, config.sensors)
+    velocity = np.array([[np.cos(heading), np.sin(heading)], [0.0, 0.0]])
+    q = step_process_noise(velocity, config)
+    np.testing.assert_allclose(q[0], motion.covariance[0], rtol=1e-10)
+    np.testing.assert_allclose(q[1], 0.5 * np.trace(motion.covariance[0]) * np.eye(2), rtol=1e-12)
+
+
+def test_tracker_differences_successive_reports():
+    config = make_config(n_slaves=2)
+    tracker = SlaveTracker(config, smoothing=0.5)
+    start, velocity = np.array([[100.0, 200.0], [300.0, 300.0]]), np.array([[1.0, -0.5], [0.0, 1.0]])
+    for step, ages in enumerate([(0.0, 0.0), (0.0, 15.0), (0.0, 30.0), (0.0, 15.0)]):  # slave 1: one report lost
+        now, age = 15.0 * step, np.array(ages)
+        reported = start + velocity * (now - age)[:, None]
+        tracker.update(MasterView(np.zeros(2), 0.0, 1.0, reported, np.broadcast_to(np.eye(2), (2, 2, 2)), age), now)
+    np.testing.assert_allclose(tracker.velocity, velocity, atol=1e-12)
+    np.testing.assert_allclose(tracker.positions(np.array([60.0]))[0], start + 60.0 * velocity)
+
+
+def test_stationary_loiters_near_its_start():
+    log = episode("stationary", seed=0, steps=100)
+    assert np.linalg.norm(log["master"] - log["start"], axis=1).max() < 100.0
+
+
+def test_circle_keeps_its_radius_around_the_slaves():
+    radius = make_policy("circle").radius
+    log = episode("circle", seed=0, steps=120)
+    distance = np.linalg.norm(log["master"] - log["slaves"].mean(axis=1), axis=1)[30:]  # after the transient
+    assert abs(distance.mean() - radius) < 0.1 * radius
+    assert (np.abs(distance - radius) < 0.25 * radius).all()
+
+
+def test_greedy_beats_stationary_and_transit():
+    seeds, steps = range(4), 100
+    names = ("greedy", "stationary", "transit")
+    error = {name: np.mean([episode(name, s, steps)["mhe"].mean() for s in seeds]) for name in names}
+    assert error["greedy"] < error["stationary"] and error["greedy"] < error["transit"], error
