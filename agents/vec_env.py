@@ -22,8 +22,9 @@ from coop_auv_env.env import CoopAUVEnv
 class MasterVecEnv(VecEnv):
     """``n_envs`` parallel envs of ``config``, one vector slot per master.
 
-    The episodes are seeded from :meth:`seed` (``PPO(..., seed=s)`` calls it): env ``e`` starts
-    with seed ``s + e`` and later episodes draw from that env's generator.
+    The episodes are seeded from :meth:`seed` (``PPO(..., seed=s)`` calls it): SB3 gives slot
+    ``i`` the seed ``s + i``, so env ``e`` starts with its first master's seed ``s + e M``; later
+    episodes draw from that env's generator.
     """
 
     def __init__(self, config: EnvConfig, n_envs: int = 1) -> None:

@@ -53,7 +53,9 @@ class CoopAUVEnv(ParallelEnv):
     ## Observation space
     Float32 vectors; positions in metres in the area frame, times in seconds, clipped to finite
     bounds (:func:`coop_auv_env.observations.bounds`: positions within the area widened by its
-    size on each side, times within the episode). Nothing in them is truth. Slave
+    size on each side, times within the episode). Nothing in them is truth, except that a
+    master's heading and speed come from its high-grade INS, taken as exact. The uncertainty
+    (index 2-4) is the covariance of the MHE's arrival filter at the newest node. Slave
     (``9 + 5 M + 1``):
 
     | index | meaning | units |

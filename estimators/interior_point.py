@@ -173,20 +173,28 @@ def build_iteration(problem: WindowProblem, constrained: bool, settings: SolverS
         nu_t = ca.fmax(nu, 2 * ca.mmax(lam_t))
         logsum_t = ca.sum1(ca.log(s_t))
         r_t = res(z_t, p)
-        merit = f - mu * logsum + nu_t * ca.sum1(ca.fabs(g + s))
-        merit_t = 0.5 * ca.dot(r_t, r_t) - mu * logsum_t + nu_t * ca.sum1(ca.fabs(con(z_t, p) + s_t))
+        barrier, barrier_t = f - mu * logsum, 0.5 * ca.dot(r_t, r_t) - mu * logsum_t
+        theta, theta_t = ca.sum1(ca.fabs(g + s)), ca.sum1(ca.fabs(con(z_t, p) + s_t))
+        merit, merit_t = barrier + nu_t * theta, barrier_t + nu_t * theta_t
     else:
         alpha = 1.0
         z_t, s_t, lam_t, nu_t, logsum_t = z + dz, s, lam, nu, logsum
         r_t = res(z_t, p)
         merit, merit_t = f, 0.5 * ca.dot(r_t, r_t)
-    # sufficient decrease (Armijo); a step whose predicted decrease is below the merit's
-    # round-off cannot be judged by it and is taken. A NaN trial is always rejected.
-    predicted = 0.5 * alpha * ca.dot(dz, -rhs)
-    roundoff = predicted <= 1e-13 * (1 + ca.fabs(merit))
+    # Unconstrained: sufficient decrease (Armijo) against the quadratic model. Interior point: a
+    # filter with the current point as its only entry: the step must lower the l1 merit, the
+    # barrier objective or the infeasibility. A step whose predicted decrease is below the
+    # merit's round-off cannot be judged by it and is taken.
+    predicted = 0.5 * alpha * ca.dot(dz, rhs)  # > 0 for a descent step: rhs = -gradient
+    roundoff = ca.fabs(predicted) <= 1e-13 * (1 + ca.fabs(merit))
+    if m:
+        tiny = 1e-12 * (1 + ca.fabs(merit))
+        better = ca.logic_or(barrier_t <= barrier + tiny, theta_t <= (1 - 1e-5) * theta)
+        decrease = ca.logic_or(ca.logic_or(merit_t <= merit + tiny, better), roundoff)
+    else:
+        decrease = ca.logic_or(merit_t <= merit - 1e-4 * predicted, roundoff)
     # Only a positive definite damped Hessian gives a descent step; else damp more (as IPOPT's
     # inertia correction), which keeps Newton away from saddles and far basins.
-    decrease = ca.logic_or(merit_t <= merit - 1e-4 * predicted, roundoff)
     accept = ca.logic_and(ca.logic_and(decrease, merit_t == merit_t), definite)
     stepped = ca.if_else(
         accept,

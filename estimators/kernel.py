@@ -16,6 +16,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import warnings
 from pathlib import Path
 
 import casadi as ca
@@ -24,6 +25,7 @@ import numpy as np
 from estimators.interior_point import IterationFunctions
 
 _DRIVER = r"""
+#include <math.h>
 #include <string.h>
 #define NV {nv}
 #define NZ {nz}
@@ -54,8 +56,14 @@ int coop_auv_run(long long batch, long long max_iter, const casadi_real* z0, con
                  casadi_real* out) {{
   int failures = 0;
   #pragma omp parallel for schedule(static) reduction(+:failures) if(batch >= 32)
-  for (long long b = 0; b < batch; ++b)
-    failures += run_one(z0 + b * NZ, p + b * NP, out + b * (NZ + 2), max_iter);
+  for (long long b = 0; b < batch; ++b) {{
+    casadi_real* row = out + b * (NZ + 2);
+    if (run_one(z0 + b * NZ, p + b * NP, row, max_iter)) {{  /* an evaluation error: this problem fails */
+      for (int k = 0; k < NZ + 1; ++k) row[k] = NAN;
+      row[NZ + 1] = (casadi_real)max_iter;
+      failures += 1;
+    }}
+  }}
   return failures;
 }}
 """
@@ -112,7 +120,9 @@ class Kernel:
     """Batched ``init -> step* -> finish`` of one problem shape.
 
     ``run(z0, p, max_iter)`` takes ``(B, n_z)`` guesses and ``(B, n_p)`` parameters and returns
-    ``(z, max_g, iterations)``; ``iterations == max_iter`` means not converged.
+    ``(z, max_g, iterations)``; ``iterations == max_iter`` means not converged, and a problem
+    whose evaluation failed has NaN in ``z``. If compiling fails the kernel warns and runs on
+    CasADi's virtual machine.
     """
 
     def __init__(self, funcs: IterationFunctions, compile: bool = True) -> None:
@@ -122,7 +132,12 @@ class Kernel:
         compiler = _compiler() if compile else None
         self._lib = None
         if compiler is not None:
-            self._lib = ctypes.CDLL(str(_build(_source(funcs, self.nz, self.n_p), compiler)))
+            try:
+                library = _build(_source(funcs, self.nz, self.n_p), compiler)
+            except (subprocess.CalledProcessError, OSError) as error:
+                warnings.warn(f"fast backend: compiling the kernel failed ({error}); using CasADi's VM", stacklevel=2)
+                return
+            self._lib = ctypes.CDLL(str(library))
             self._lib.coop_auv_run.restype = ctypes.c_int
             ptr = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
             self._lib.coop_auv_run.argtypes = [ctypes.c_longlong, ctypes.c_longlong, ptr, ptr, ptr]
@@ -136,8 +151,7 @@ class Kernel:
         if self._lib is not None:
             out = np.empty((b, self.nz + 2))
             z0c, pc = np.ascontiguousarray(z0, float), np.ascontiguousarray(p, float)
-            if self._lib.coop_auv_run(b, max_iter, z0c, pc, out):
-                out[:, :] = np.nan  # an evaluation error in C: every problem reports failure
+            self._lib.coop_auv_run(b, max_iter, z0c, pc, out)  # a failed problem's row is NaN
             return out[:, : self.nz], out[:, self.nz], out[:, self.nz + 1].astype(int)
         return self._run_virtual(z0, p, max_iter)
 

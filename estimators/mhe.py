@@ -16,6 +16,11 @@ from estimators.measurements import Fixes, Motion, Ranges
 from estimators.problem import WindowData, WindowProblem
 
 
+def is_count(value) -> bool:
+    """A whole number (int or numpy integer), not a bool or a float."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
 @lru_cache(maxsize=256)
 def window_problem(nodes: int, slots: int, fixes: bool, range_model: str, kinds: tuple) -> WindowProblem:
     """One shared :class:`WindowProblem` per shape, so its symbolic parts are built once."""
@@ -49,7 +54,7 @@ class EstimationProblemSpec:
     process_floor: float = 1e-6
 
     def __post_init__(self) -> None:
-        if int(self.slots) != self.slots or self.slots < 0:
+        if not is_count(self.slots) or self.slots < 0:
             raise ValueError(f"slots: must be an integer >= 0, got {self.slots}")
         ekf.check_range_model(self.range_model)
         if not isinstance(self.constraints, Constraints):
@@ -81,11 +86,20 @@ def resolve_backend(backend: str | FastBackend | IpoptBackend) -> FastBackend | 
     return make_backend(backend) if isinstance(backend, str) else backend
 
 
-def solve_window(spec, backend, data: WindowData, guess: np.ndarray):
-    """Solve one window for all vehicles; returns ``(positions (B, n, 2), status (B,))``."""
+def solve_window(
+    spec: EstimationProblemSpec, backend, data: WindowData, guess: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Solve one window for all vehicles; returns ``(positions (B, n, 2), status (B,))``.
+
+    Never raises for a numerical failure: a linear-algebra error while packing (a covariance
+    that lost definiteness) or inside the backend marks every vehicle ``FAILED``.
+    """
     problem = spec.problem(data.nodes)
-    params = problem.pack(data, spec.constraints, spec.process_floor)
-    result = backend.solve(problem, guess.reshape(len(guess), -1), params)
+    try:
+        params = problem.pack(data, spec.constraints, spec.process_floor)
+        result = backend.solve(problem, guess.reshape(len(guess), -1), params)
+    except (np.linalg.LinAlgError, FloatingPointError, RuntimeError):
+        return np.full(guess.shape, np.nan), np.full(len(guess), SolveStatus.FAILED)
     z = result.z.reshape(len(guess), data.nodes, 2)
     failed = ~np.isfinite(z).all(axis=(1, 2))
     status = np.where(failed, SolveStatus.FAILED, np.where(result.converged, SolveStatus.OK, SolveStatus.NOT_CONVERGED))
@@ -143,7 +157,7 @@ class MovingHorizonEstimator:
         gate: float | None = None,
         process_floor: float = 1e-6,
     ) -> None:
-        if int(window) != window or window < 1:
+        if not is_count(window) or window < 1:
             raise ValueError(f"window: must be an integer >= 1, got {window}")
         if gate is not None and not gate > 0:
             raise ValueError(f"gate: must be > 0 or None, got {gate}")

@@ -80,3 +80,20 @@ def test_block_tridiagonal_solve_equals_dense_solve(rng):
     np.testing.assert_allclose(np.asarray(x_num).ravel(), np.linalg.solve(h, b), rtol=1e-10)
     assert float(ok) == 1.0
     assert float(f(-h, b)[1]) == 0.0
+
+
+def test_unconstrained_iterations_never_raise_the_cost():
+    """The globalization: from a 30 m prior, every accepted Newton step lowers the cost."""
+    from estimators.interior_point import SolverSettings, build_iteration
+
+    problem, guess, p, _ = window_problems(3, 32, 6, Constraints())
+    funcs = build_iteration(problem, False, SolverSettings())
+    cost = ca.Function("f", list(problem.symbols), [0.5 * ca.sumsqr(problem.residuals)])
+    for b in range(len(guess)):
+        v = funcs.init(guess[b], p[b])
+        previous = float(cost(guess[b], p[b]))
+        for _ in range(20):
+            v, _ = funcs.step(v, p[b])
+            now = float(cost(np.asarray(v).ravel()[: problem.n_z], p[b]))
+            assert now <= previous * (1 + 1e-12) + 1e-12
+            previous = now

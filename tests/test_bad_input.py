@@ -57,6 +57,8 @@ EYE = np.broadcast_to(np.eye(2), (2, 2, 2)).copy()
         (lambda: MovingHorizonEstimator(np.zeros((2, 2)), EYE, range_model="tdoa"), "range_model: must be one of"),
         (lambda: MovingHorizonEstimator(np.zeros((2, 2)), EYE, gate=-1.0), "gate: must be > 0"),
         (lambda: MovingHorizonEstimator(np.zeros((2, 2)), EYE, slots=-1), "slots: must be an integer >= 0"),
+        (lambda: MovingHorizonEstimator(np.zeros((2, 2)), EYE, slots=1.0), "slots: must be an integer >= 0"),
+        (lambda: MovingHorizonEstimator(np.zeros((2, 2)), EYE, window=2.5), "window: must be an integer >= 1"),
         (lambda: MovingHorizonEstimator(np.zeros((2, 2)), EYE, process_floor=0.0), "process_floor: must be > 0"),
         (lambda: MovingHorizonEstimator(np.zeros((2, 2)), np.zeros((2, 2, 2))), "cov: must be positive definite"),
         (lambda: ExtendedKalmanFilter(np.full((2, 2), np.nan), EYE), "mean: must be finite"),
