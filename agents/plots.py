@@ -20,11 +20,12 @@ def _save(fig: Figure, path: Path) -> None:
 
 def trajectories(path: Path, config: EnvConfig, episodes: dict) -> None:
     """One panel per policy: the masters' and slaves' true tracks and the slaves' MHE tracks."""
-    n = len(episodes)
-    fig = Figure(figsize=(5 * n, 5))
+    cols = min(len(episodes), 4)
+    rows = -(-len(episodes) // cols)
+    fig = Figure(figsize=(5 * cols, 5 * rows))
     x0, x1, y0, y1 = config.mission.area
     for k, (name, ep) in enumerate(episodes.items()):
-        ax = fig.add_subplot(1, n, k + 1)
+        ax = fig.add_subplot(rows, cols, k + 1)
         ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], color="0.6", lw=0.8)
         for i in range(ep.slaves.shape[1]):
             ax.plot(*ep.slaves[:, i].T, color="black", lw=1.0, label="slave (true)" if i == 0 else None)

@@ -79,7 +79,8 @@ class CoopAUVEnv(ParallelEnv):
 
     ## Rewards
     Master (per step, about ``[-1, 0]`` plus penalties, never positive): minus the mean over
-    slaves of ``min(MHE error / error_scale, 1)``, minus ``area_exit_penalty`` outside the area,
+    slaves of ``min(MHE error / error_scale, 1)``, minus ``area_exit_penalty`` outside the area (ramped up over the
+    first tenth of the area's size outside),
     ``contact_loss_penalty`` times the fraction of slaves beyond modem range, ``safety_penalty``
     when closer than ``safety_distance`` to a slave, and ``effort_weight |a|^2 / 2``. Slave: its
     own error term plus ``progress_weight`` times its mission progress (1 per step at cruise).

@@ -10,6 +10,8 @@ import numpy as np
 
 from coop_auv_env.config import EnvConfig
 
+AREA_RAMP = 0.1  # the area-exit penalty reaches its full weight this fraction of the area's size out
+
 
 def error_term(errors: np.ndarray, config: EnvConfig) -> np.ndarray:
     """``-error_weight * min(error / error_scale, 1)``: about ``[-1, 0]`` per step."""
@@ -17,9 +19,12 @@ def error_term(errors: np.ndarray, config: EnvConfig) -> np.ndarray:
     return -r.error_weight * np.minimum(errors / r.error_scale, 1.0)
 
 
-def outside_area(positions: np.ndarray, area: tuple[float, float, float, float]) -> np.ndarray:
-    x, y = positions[..., 0], positions[..., 1]
-    return (x < area[0]) | (x > area[1]) | (y < area[2]) | (y > area[3])
+def distance_outside(positions: np.ndarray, area: tuple[float, float, float, float]) -> np.ndarray:
+    """m, how far each position lies outside the area (0 inside)."""
+    x0, x1, y0, y1 = area
+    dx = np.maximum(np.maximum(x0 - positions[..., 0], positions[..., 0] - x1), 0.0)
+    dy = np.maximum(np.maximum(y0 - positions[..., 1], positions[..., 1] - y1), 0.0)
+    return np.hypot(dx, dy)
 
 
 def master_rewards(
@@ -31,8 +36,9 @@ def master_rewards(
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """``(M,)`` master rewards and their terms.
 
-    Terms: the team's mean slave MHE error (:func:`error_term`); ``area_exit_penalty`` while the
-    master is outside the operating area; ``contact_loss_penalty`` times the fraction of slaves
+    Terms: the team's mean slave MHE error (:func:`error_term`); outside the operating area,
+    ``area_exit_penalty`` times the distance outside over ``AREA_RAMP`` of the area's size
+    (capped at 1), so the penalty points back into the area; ``contact_loss_penalty`` times the fraction of slaves
     beyond its modem range; ``safety_penalty`` while any slave is closer than ``safety_distance``
     (horizontal, true positions); ``effort_weight * |a|^2 / 2`` for the clipped action ``a``.
 
@@ -40,11 +46,12 @@ def master_rewards(
         mhe_errors: ``(S,)`` m. masters: ``(M, 2)``, slaves: ``(S, 2)`` true positions, m.
         actions: ``(M, 2)`` clipped master actions.
     """
-    r = config.reward
+    r, area = config.reward, config.mission.area
+    ramp = AREA_RAMP * max(area[1] - area[0], area[3] - area[2])
     distance = np.linalg.norm(masters[:, None, :] - slaves[None, :, :], axis=-1)
     terms = {
         "error": np.full(len(masters), error_term(mhe_errors, config).mean()),
-        "area_exit": -r.area_exit_penalty * outside_area(masters, config.mission.area),
+        "area_exit": -r.area_exit_penalty * np.minimum(distance_outside(masters, area) / ramp, 1.0),
         "contact_loss": -r.contact_loss_penalty * (distance > config.acoustic.max_range).mean(axis=1),
         "safety": -r.safety_penalty * (distance < r.safety_distance).any(axis=1),
         "effort": -r.effort_weight * 0.5 * (actions**2).sum(axis=1),
