@@ -3,25 +3,26 @@
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
 from stable_baselines3 import PPO, SAC
 
 from agents.master_env import normalize_observation
-from coop_auv_env.config import EnvConfig
+from coop_auv_env.config import EnvConfig, make_config
 from coop_auv_env.observations import MASTER_OWN, MASTER_PER_SLAVE
 
 ALGORITHMS = {"ppo": PPO, "sac": SAC}
 
 
-def algorithm_of(path: Path) -> str:
-    """The algorithm recorded in the run's ``run.json`` (beside the model or its parent), else PPO."""
+def run_record(path: Path) -> dict:
+    """The ``run.json`` of the run a model belongs to (beside it or one folder up), or ``{}``."""
     for folder in (path.parent, path.parent.parent):
         run = folder / "run.json"
         if run.exists():
-            return json.loads(run.read_text())["algo"]
-    return "ppo"
+            return json.loads(run.read_text())
+    return {}
 
 
 class SB3Policy:
@@ -36,7 +37,8 @@ class SB3Policy:
         if not self.path.is_file():
             raise ValueError(f"policy: no model file at {self.path}")
         self.name = str(self.path)
-        self.model = ALGORITHMS[algorithm_of(self.path)].load(self.path, device="cpu")
+        self.run = run_record(self.path)
+        self.model = ALGORITHMS[self.run.get("algo", "ppo")].load(self.path, device="cpu")
         self.config: EnvConfig | None = None
 
     def reset(self, config: EnvConfig, seed: int | None = None) -> None:
@@ -44,6 +46,8 @@ class SB3Policy:
         given = MASTER_OWN + MASTER_PER_SLAVE * config.n_slaves
         if trained != given:
             raise ValueError(f"policy {self.name}: trained on {trained} observations, this env has {given}")
+        if self.run and make_config(self.run["preset"], **self.run["overrides"]) != config:
+            warnings.warn(f"policy {self.name}: evaluated on another configuration than trained on", stacklevel=2)
         self.config = config
 
     def act(self, observation: np.ndarray) -> np.ndarray:

@@ -172,7 +172,8 @@ class EstimatorConfig(Section):
 
     window: int = knob(6, 1, 1000, integer=True)  #: MHE window N
     backend: str = knob("fast", choices=BACKENDS)
-    range_model: str = knob("range", choices=RANGE_MODELS)  #: "squared" is the paper's eq. (5)
+    range_model: str = knob("range", choices=RANGE_MODELS)  #: "squared": squared ranges, eq. (5)
+    paired: bool = knob(False, boolean=True)  #: eq. (4)-(5): each node also reuses the previous ping
     gate: float | None = knob(9.0, 0.0, math.inf, open_lo=True, optional=True)  #: chi2 (1 dof) gate
     constrain_area: bool = knob(True, boolean=True)  #: eq. (8): estimates stay in the area
     noise_bound: float | None = knob(None, 0.0, math.inf, open_lo=True, optional=True)  #: sigma
@@ -292,6 +293,7 @@ def paper_preset() -> dict[str, Any]:
         "heading_time_constant": 10.0,
         "window": 6,
         "range_model": "squared",
+        "paired": True,
         "gate": None,
         "constrain_max_range": False,
         "initial_sigma": 30.0,
@@ -320,7 +322,7 @@ def make_config(preset: str = "realistic", **overrides: Any) -> EnvConfig:
       ``max_speed_change``, ``slave_depth``, ``master_depth``, ``master_start``,
       ``master_start_heading``.
     - estimator: ``window``, ``backend`` ("fast" | "casadi"), ``range_model`` ("range" |
-      "squared"), ``gate``, ``constrain_area``, ``noise_bound``, ``constrain_max_range``,
+      "squared"), ``paired``, ``gate``, ``constrain_area``, ``noise_bound``, ``constrain_max_range``,
       ``initial_sigma`` (m).
     - reward: ``error_scale`` (m), ``error_weight``, ``area_exit_penalty``,
       ``contact_loss_penalty``, ``safety_distance`` (m), ``safety_penalty``, ``effort_weight``,

@@ -4,7 +4,9 @@ One estimation node per env step, at the step's end. The MHE window therefore sp
 env steps (decision intervals; in the realistic preset one acoustic cycle each); the sub-steps
 of a decision interval are dead-reckoned into that step's :class:`estimators.Motion`, and every
 range heard during the interval is moved to the node by the slave's own dead reckoning from its
-reception time (the ``offset`` of :class:`estimators.Ranges`).
+reception time (the ``offset`` of :class:`estimators.Ranges`). With ``paired`` (the paper's
+model, eq. 4-5) every node also carries the previous node's ranges moved forward by the step's
+dead reckoning, so each ping is used twice (at its own node and the next), as the paper does.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from estimators import (
     MovingHorizonEstimator,
     Ranges,
     make_backend,
+    paired_ranges,
 )
 
 ESTIMATORS = ("dr", "ekf", "mhe")
@@ -60,6 +63,7 @@ class SlavePipeline:
         self.constraints = estimator_constraints(config)
         self.backend = make_backend(config.estimator.backend)
         self.filters: dict[str, DeadReckoning | ExtendedKalmanFilter | MovingHorizonEstimator] = {}
+        self.previous: Ranges | None = None
 
     def reset(self, mean: np.ndarray, cov: np.ndarray) -> Estimates:
         """Start every estimator from the same prior (the GPS fix before diving)."""
@@ -71,16 +75,20 @@ class SlavePipeline:
                 mean,
                 cov,
                 window=est.window,
-                slots=self.config.n_masters,
+                slots=self.config.n_masters * (2 if est.paired else 1),
                 range_model=est.range_model,
                 constraints=self.constraints,
                 backend=self.backend,
                 gate=est.gate,
             ),
         }
+        self.previous = Ranges.empty(len(mean), self.config.n_masters)
         return self.estimates()
 
     def step(self, motion: Motion, ranges: Ranges) -> Estimates:
+        """Feed one step's motion and the ranges heard in it to every estimator."""
+        if self.config.estimator.paired:
+            ranges, self.previous = paired_ranges(ranges, self.previous, motion), ranges
         self.filters["dr"].step(motion)
         self.filters["ekf"].step(motion, ranges)
         self.filters["mhe"].step(motion, ranges)
