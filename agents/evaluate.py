@@ -6,7 +6,8 @@ Every policy flies the same ``--episodes`` seeded episodes (seeds ``--seed``, ``
 ...); with several masters each master runs the policy on its own observation. Prints per
 policy the slaves' DR, EKF and MHE RMSE (mean over episodes and 95 % confidence interval,
 normal approximation), the final MHE error, the fraction of time in acoustic contact and the
-master's distance travelled. ``--out DIR`` writes ``results.json``, ``episodes.csv`` (one row per
+master's distance travelled, and the paired difference of each policy's MHE RMSE to the first
+policy's on the same seeds. ``--out DIR`` writes ``results.json``, ``episodes.csv`` (one row per
 policy and episode) and PNG plots: trajectories with estimates, error vs time, a bar chart.
 """
 
@@ -94,6 +95,24 @@ def summarize(episodes: list[Episode]) -> dict[str, float]:
     return out
 
 
+def paired_difference(episodes: list[Episode], reference: list[Episode]) -> tuple[float, float]:
+    """Mean and 95 % half-width of the per-episode MHE RMSE difference to ``reference`` (the same
+    seeds, so the episodes' own difficulty cancels)."""
+    diff = np.array([a.metrics()["mhe_rmse"] - b.metrics()["mhe_rmse"] for a, b in zip(episodes, reference)])
+    sd = diff.std(ddof=1) if len(diff) > 1 else 0.0
+    return float(diff.mean()), float(Z95 * sd / np.sqrt(len(diff)))
+
+
+def summarize_all(results: dict[str, list[Episode]]) -> dict[str, dict[str, float]]:
+    """:func:`summarize` per policy plus the paired MHE difference to the first policy."""
+    reference = next(iter(results))
+    summary = {}
+    for name, episodes in results.items():
+        diff, ci = paired_difference(episodes, results[reference])
+        summary[name] = summarize(episodes) | {"mhe_rmse_minus_first": diff, "mhe_rmse_minus_first_ci": ci}
+    return summary
+
+
 def evaluate(config: EnvConfig, specs: list[str], episodes: int, seed: int) -> dict[str, list[Episode]]:
     env = CoopAUVEnv(config=config)
     return {spec: [run_episode(env, load_policy(spec), seed + k) for k in range(episodes)] for spec in specs}
@@ -101,13 +120,15 @@ def evaluate(config: EnvConfig, specs: list[str], episodes: int, seed: int) -> d
 
 def print_table(summary: dict[str, dict[str, float]]) -> None:
     head = f"{'policy':<28}{'MHE RMSE':>16}{'EKF RMSE':>16}{'DR RMSE':>16}{'final MHE':>11}{'contact':>9}{'dist km':>9}"
-    print(head)
+    print(head + f"{'MHE - first':>17}")
     for name, s in summary.items():
         cells = "".join(f"{s[f'{k}_rmse']:>9.2f} ±{s[f'{k}_rmse_ci']:>5.2f}" for k in ("mhe", "ekf", "dr"))
         label = name if len(name) <= 27 else "…" + name[-26:]
         tail = f"{s['final_mhe_error']:>11.2f}{s['contact_fraction']:>9.2f}{s['distance_travelled'] / 1000:>9.2f}"
-        print(f"{label:<28}{cells}{tail}")
-    print("RMSE in metres (mean over episodes ± 95 % CI); contact: fraction of slave-steps with a range")
+        paired = f"{s['mhe_rmse_minus_first']:>10.2f} ±{s['mhe_rmse_minus_first_ci']:>5.2f}"
+        print(f"{label:<28}{cells}{tail}{paired}")
+    print("RMSE in metres (mean over episodes ± 95 % CI); contact: fraction of slave-steps with a range;")
+    print("MHE - first: per-episode MHE RMSE minus the first policy's on the same seed (mean ± 95 % CI)")
 
 
 def write_outputs(out: Path, config: EnvConfig, results: dict[str, list[Episode]], summary: dict) -> None:
@@ -144,7 +165,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     config, _ = config_from_args(args)
     specs = [s.strip() for s in args.policies.split(",") if s.strip()]
     results = evaluate(config, specs, args.episodes, args.seed)
-    summary = {name: summarize(eps) for name, eps in results.items()}
+    summary = summarize_all(results)
     print_table(summary)
     if args.out is not None:
         write_outputs(args.out, config, results, summary)

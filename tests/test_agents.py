@@ -1,6 +1,7 @@
 """The master view for SB3, training and evaluation: Gymnasium's and SB3's env checkers,
 parameter sharing, seeded training, resume, and the evaluation outputs."""
 
+import csv
 import json
 
 import gymnasium
@@ -81,13 +82,26 @@ def test_training_is_seeded_saves_its_config_and_resumes(tmp_path):
 def test_evaluate_writes_results_and_is_reproducible(tmp_path, capsys):
     model = train(["--timesteps", "64", "--out", str(tmp_path / "run"), *TINY])
     argv = ["--policies", f"stationary,transit,{model}", "--episodes", "2", "--set", "max_cycles=15"]
-    first = evaluate_main([*argv, "--out", str(tmp_path / "eval")])
-    again = evaluate_main(argv)
+    with pytest.warns(UserWarning, match="another configuration than trained on"):  # trained on 20 steps
+        first = evaluate_main([*argv, "--out", str(tmp_path / "eval")])
+        again = evaluate_main(argv)
     assert first == again
     results = json.loads((tmp_path / "eval" / "results.json").read_text())
     for name in ("stationary", "transit", str(model)):
         for key in ("mhe_rmse", "ekf_rmse", "dr_rmse", "mhe_rmse_ci", "ekf_rmse_ci", "dr_rmse_ci", "contact_fraction"):
             assert np.isfinite(results[name][key])
+    assert results["stationary"]["mhe_rmse_minus_first"] == 0.0
+    expected = (
+        np.mean(
+            [
+                float(r["mhe_rmse"])
+                for r in csv.DictReader(open(tmp_path / "eval" / "episodes.csv"))
+                if r["policy"] == "transit"
+            ]
+        )
+        - results["stationary"]["mhe_rmse"]
+    )
+    assert results["transit"]["mhe_rmse_minus_first"] == pytest.approx(expected)
     for png in ("trajectories.png", "error_vs_time.png", "comparison.png"):
         assert (tmp_path / "eval" / png).read_bytes()[:4] == b"\x89PNG"
     lines = (tmp_path / "eval" / "episodes.csv").read_text().strip().splitlines()
