@@ -14,14 +14,12 @@ import argparse
 import json
 from pathlib import Path
 
-from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 from stable_baselines3.common.vec_env import VecMonitor
 
 from agents.config_args import add_config_arguments, config_from_args
+from agents.sb3_policy import ALGORITHMS
 from agents.vec_env import MasterVecEnv
-
-ALGORITHMS = {"ppo": PPO, "sac": SAC}
 
 
 def build_parser() -> argparse.ArgumentParser:

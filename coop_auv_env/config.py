@@ -11,13 +11,14 @@ import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
+from estimators import BACKENDS
+from estimators.ekf import RANGE_MODELS
+
 KNOT = 1852.0 / 3600.0  #: m/s
 DEG = math.pi / 180.0  #: rad
 
 PRESETS = ("paper", "realistic")
 PATTERNS = ("lawnmower", "curved")
-BACKENDS = ("fast", "casadi")
-RANGE_MODELS = ("range", "squared")
 
 
 def knob(default: Any, lo: float | None = None, hi: float | None = None, *, open_lo: bool = False, **meta: Any):

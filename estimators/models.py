@@ -12,9 +12,13 @@ numpy arrays (the EKF) and on CasADi symbols (the MHE problem).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from estimators.measurements import Motion
+
+Scalar = Any  #: a numpy array or a CasADi SX expression: the model functions take either
 
 
 def dvl_motion(
@@ -59,7 +63,7 @@ def compose_motions(motions: list[Motion]) -> Motion:
     )
 
 
-def reception_offset(dx, dy, anchor_x, anchor_y, offset_x, offset_y):
+def reception_offset(dx: Scalar, dy: Scalar, anchor_x: Scalar, anchor_y: Scalar, offset_x: Scalar, offset_y: Scalar):
     """Horizontal vector from the master at send time to the slave at reception.
 
     ``(dx, dy)`` is the slave's position at the estimation node; ``offset`` is the slave's
@@ -68,13 +72,21 @@ def reception_offset(dx, dy, anchor_x, anchor_y, offset_x, offset_y):
     return dx - offset_x - anchor_x, dy - offset_y - anchor_y
 
 
-def squared_slant_range(x, y, anchor_x, anchor_y, depth_difference, offset_x, offset_y):
+def squared_slant_range(
+    x: Scalar,
+    y: Scalar,
+    anchor_x: Scalar,
+    anchor_y: Scalar,
+    depth_difference: Scalar,
+    offset_x: Scalar,
+    offset_y: Scalar,
+) -> Scalar:
     """Squared slant range between the broadcast master position and the slave (eq. 4)."""
     ex, ey = reception_offset(x, y, anchor_x, anchor_y, offset_x, offset_y)
     return ex * ex + ey * ey + depth_difference * depth_difference
 
 
-def range_residual(x, y, m, model: str):
+def range_residual(x: Scalar, y: Scalar, m: dict, model: str) -> Scalar:
     """Normalized residual ``(h(x) - z) / sigma`` of one range slot.
 
     ``m`` maps the slot's fields (see :class:`estimators.measurements.Ranges`) to arrays or
