@@ -131,12 +131,14 @@ class ExtendedKalmanFilter:
     def step(self, motion: Motion, ranges: Ranges | None = None, fixes: Fixes | None = None) -> np.ndarray:
         """Predict with ``motion``, update with ``ranges`` and ``fixes``; return the new mean."""
         check_batch("motion", motion.batch, self.batch)
+        for name, data in (("ranges", ranges), ("fixes", fixes)):
+            if data is not None:
+                check_batch(name, data.batch, self.batch)
         mean, cov = predict(self.mean, self.cov, motion)
+        used = self.used
         if ranges is not None:
-            check_batch("ranges", ranges.batch, self.batch)
-            mean, cov, self.used = update_ranges(mean, cov, ranges, self.range_model, self.gate)
+            mean, cov, used = update_ranges(mean, cov, ranges, self.range_model, self.gate)
         if fixes is not None:
-            check_batch("fixes", fixes.batch, self.batch)
             mean, cov = update_fixes(mean, cov, fixes)
-        self.mean, self.cov = mean, cov
+        self.mean, self.cov, self.used = mean, cov, used
         return mean

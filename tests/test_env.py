@@ -176,7 +176,9 @@ def test_out_of_bounds_actions_are_clipped():
     a.reset(seed=0), b.reset(seed=0)
     big = a.step({"master_0": np.array([5.0, -9.0]), "slave_0": np.array([3.0, 3.0])})
     clipped = b.step({"master_0": np.array([1.0, -1.0]), "slave_0": np.array([1.0, 1.0])})
-    np.testing.assert_array_equal(big[0]["master_0"], clipped[0]["master_0"])
+    for agent in ("master_0", "slave_0"):
+        np.testing.assert_array_equal(big[0][agent], clipped[0][agent])
+        assert big[1][agent] == clipped[1][agent]
 
 
 def test_stepping_after_the_end_raises():
