@@ -41,7 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
 def make_model(args: argparse.Namespace, env: MasterVecEnv):
     algo = ALGORITHMS[args.algo]
     if args.resume is not None:
-        return algo.load(args.resume, env=env, tensorboard_log=str(args.out / "tb"))
+        model = algo.load(args.resume, env=env, tensorboard_log=str(args.out / "tb"))
+        model.set_random_seed(args.seed)  # seeds torch, numpy and the envs' next episodes
+        return model
     # PPO: shorter rollouts than the default 2048 so several updates fit a small budget
     options = {"n_steps": 512, "batch_size": 256, "gae_lambda": 0.95, "gamma": 0.99} if args.algo == "ppo" else {}
     return algo("MlpPolicy", env, seed=args.seed, tensorboard_log=str(args.out / "tb"), verbose=0, **options)
