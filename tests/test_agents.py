@@ -119,3 +119,15 @@ def test_bad_policy_and_override_arguments():
         "backend": "casadi",
         "area": (0, 1e3, 0, 1e3),
     }
+
+
+@pytest.mark.parametrize("command", ["train", "evaluate"])
+def test_console_script_dispatches_subcommands(command, capsys):
+    from agents.cli import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main([command, "--help"])
+    assert exit_info.value.code == 0 and f"coop-auv {command}" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fly"])
+    assert exit_info.value.code == 2
