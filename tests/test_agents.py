@@ -131,3 +131,15 @@ def test_console_script_dispatches_subcommands(command, capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(["fly"])
     assert exit_info.value.code == 2
+
+
+def test_sac_option_trains_and_its_model_is_loaded_as_sac(tmp_path):
+    from stable_baselines3 import SAC
+
+    from agents.evaluate import load_policy
+
+    path = train(["--algo", "sac", "--timesteps", "120", "--out", str(tmp_path / "sac"), *TINY])
+    policy = load_policy(str(path))
+    assert isinstance(policy.model, SAC)
+    policy.reset(make_config(max_cycles=20))
+    assert policy.act(np.zeros(6 + 6 * 3, np.float32)).shape == (2,)
