@@ -13,6 +13,14 @@ from coop_auv_env.config import EnvConfig
 COLOURS = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray"]
 
 
+def short_name(policy: str) -> str:
+    """A model's path without ``runs/`` and ``.zip`` (``ppo_1m/eval/best_model``); names as they are."""
+    if not policy.endswith(".zip"):
+        return policy
+    parts = Path(policy).with_suffix("").parts
+    return "/".join(parts[1:] if parts[0] == "runs" and len(parts) > 1 else parts)
+
+
 def _save(fig: Figure, path: Path) -> None:
     FigureCanvasAgg(fig)
     fig.savefig(path, dpi=100, bbox_inches="tight")
@@ -33,7 +41,7 @@ def trajectories(path: Path, config: EnvConfig, episodes: dict) -> None:
         for j in range(ep.masters.shape[1]):
             ax.plot(*ep.masters[:, j].T, color="tab:purple", lw=1.2, label="master" if j == 0 else None)
         ax.set_aspect("equal")
-        ax.set_title(f"{Path(name).parent.name or name}: MHE RMSE {np.sqrt((ep.errors['mhe'] ** 2).mean()):.1f} m")
+        ax.set_title(f"{short_name(name)}: MHE RMSE {np.sqrt((ep.errors['mhe'] ** 2).mean()):.1f} m")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         ax.legend(loc="upper right", fontsize=7)
@@ -49,7 +57,7 @@ def error_vs_time(path: Path, config: EnvConfig, results: dict) -> None:
         for estimator, style in (("mhe", "-"), ("ekf", "--")):
             mean = np.mean([e.errors[estimator].mean(axis=1) for e in eps], axis=0)
             t = config.decision_interval * np.arange(1, len(mean) + 1)
-            ax.plot(t, mean, color=colour, ls=style, label=f"{name} ({estimator.upper()})")
+            ax.plot(t, mean, color=colour, ls=style, label=f"{short_name(name)} ({estimator.upper()})")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("mean slave position error (m)")
     ax.set_yscale("log")
@@ -67,7 +75,7 @@ def comparison(path: Path, summary: dict) -> None:
         values = [summary[n][f"{estimator}_rmse"] for n in names]
         errors = [summary[n][f"{estimator}_rmse_ci"] for n in names]
         ax.bar(x + (k - 1) * 0.27, values, 0.27, yerr=errors, capsize=3, label=estimator.upper())
-    ax.set_xticks(x, [Path(n).parent.name if n.endswith(".zip") else n for n in names], rotation=20)
+    ax.set_xticks(x, [short_name(n) for n in names], rotation=20)
     ax.set_ylabel("slave RMSE (m)")
     ax.legend()
     _save(fig, path)
