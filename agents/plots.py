@@ -18,7 +18,7 @@ def short_name(policy: str) -> str:
     if not policy.endswith(".zip"):
         return policy
     parts = Path(policy).with_suffix("").parts
-    return "/".join(parts[1:] if parts[0] == "runs" and len(parts) > 1 else parts)
+    return str(Path(*(parts[1:] if parts[0] == "runs" and len(parts) > 1 else parts)))
 
 
 def _save(fig: Figure, path: Path) -> None:
