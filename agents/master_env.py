@@ -43,6 +43,11 @@ def normalize_observation(observation: np.ndarray, config: EnvConfig) -> np.ndar
     return np.clip((observation - centre) / width, -5.0, 5.0).astype(np.float32)
 
 
+def normalized_space(config: EnvConfig) -> gym.spaces.Box:
+    """The space of :func:`normalize_observation`'s output."""
+    return gym.spaces.Box(-5.0, 5.0, (MASTER_OWN + MASTER_PER_SLAVE * config.n_slaves,), np.float32)
+
+
 class MasterEnv(gym.Env):
     """Gymnasium env of ``master_0`` in ``coop_auv_v0`` (slaves on their missions).
 
@@ -61,7 +66,7 @@ class MasterEnv(gym.Env):
         self.config = config if config is not None else make_config(preset, **overrides)
         self.parallel_env = CoopAUVEnv(config=self.config, render_mode=render_mode)
         self.render_mode = render_mode
-        self.observation_space = gym.spaces.Box(-5.0, 5.0, self.parallel_env.observation_space("master_0").shape)
+        self.observation_space = normalized_space(self.config)
         self.action_space = self.parallel_env.action_space("master_0")
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:

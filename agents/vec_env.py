@@ -10,11 +10,10 @@ from __future__ import annotations
 
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
-from agents.master_env import normalize_observation
+from agents.master_env import normalize_observation, normalized_space
 from coop_auv_env.config import EnvConfig
 from coop_auv_env.env import CoopAUVEnv
 
@@ -34,8 +33,7 @@ class MasterVecEnv(VecEnv):
         self.envs = [CoopAUVEnv(config=config) for _ in range(n_envs)]
         self.m = config.n_masters
         first = self.envs[0]
-        space = gym.spaces.Box(-5.0, 5.0, first.observation_space("master_0").shape)
-        super().__init__(n_envs * self.m, space, first.action_space("master_0"))
+        super().__init__(n_envs * self.m, normalized_space(config), first.action_space("master_0"))
         self._actions: np.ndarray | None = None
 
     def _env_seed(self, e: int) -> int | None:

@@ -236,18 +236,23 @@ class CoopAUVEnv(ParallelEnv):
 
     def _reset_infos(self, nav: np.ndarray) -> dict:
         """Truth and the prior every estimator starts from (to rerun them offline)."""
-        sim, est = self.sim.state, self.estimates
+        sim = self.sim.state
         infos = {
             agent: {"true_position": sim.masters.position[j].copy(), "navigation": nav[j].copy()}
             for j, agent in enumerate(self.masters)
         }
         for i, agent in enumerate(self.slaves):
-            infos[agent] = {
-                "true_position": sim.slaves.position[i].copy(),
-                "estimates": {k: est.mean[k][i].copy() for k in ESTIMATORS},
-                "covariances": {k: est.cov[k][i].copy() for k in ESTIMATORS},
-            }
+            infos[agent] = self._slave_info(i, sim.slaves.position[i])
         return infos
+
+    def _slave_info(self, i: int, true_position: np.ndarray) -> dict:
+        """Slave ``i``'s truth and its DR, EKF and MHE estimates and covariances."""
+        est = self.estimates
+        return {
+            "true_position": true_position.copy(),
+            "estimates": {k: est.mean[k][i].copy() for k in ESTIMATORS},
+            "covariances": {k: est.cov[k][i].copy() for k in ESTIMATORS},
+        }
 
     def _infos(self, result: StepResult, errors: dict, terms: dict) -> dict:
         est: Estimates = self.estimates
@@ -264,10 +269,7 @@ class CoopAUVEnv(ParallelEnv):
                 "solver_fallbacks": fallbacks,
             }
         for i, agent in enumerate(self.slaves):
-            infos[agent] = {
-                "true_position": result.slaves.position[i].copy(),
-                "estimates": {k: est.mean[k][i].copy() for k in ESTIMATORS},
-                "covariances": {k: est.cov[k][i].copy() for k in ESTIMATORS},
+            infos[agent] = self._slave_info(i, result.slaves.position[i]) | {
                 "errors": {k: float(errors[k][i]) for k in ESTIMATORS},
                 "measurements": slave_measurements(result, i),
                 "solver_status": SolveStatus(est.status[i]).name,
