@@ -6,7 +6,8 @@ wavefront, travelling at the TRUE sound speed from the master's true position at
 reaches the slave's true position; it converts the travel time into a range with the ASSUMED
 sound speed (section II-C).
 
-Arrays have the env axis ``E`` first; the ping schedule is the same for every env.
+Arrays have the env axis ``E`` first; the ping schedule is the same for every env. The delivery
+of each (slave, master) pair is a compiled numba loop (:func:`_deliver`).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit, vectorize
 
 from coop_auv_env.config import AcousticConfig
 from coop_auv_env.noise import StepNoise, draw_per_env
@@ -32,23 +34,20 @@ class Track:
     times: np.ndarray
     positions: np.ndarray
 
-    def substep(self, t: np.ndarray) -> np.ndarray:
-        """Index of the sub-step holding each time (the first or last one outside the step)."""
-        k = ((t - self.times[0]) // (self.times[1] - self.times[0])).astype(int)
-        return np.minimum(np.maximum(k, 0), len(self.times) - 2)
-
     def at(self, t: np.ndarray) -> np.ndarray:
-        """Positions ``(E, V, J, 2)`` of vehicle ``v`` at times ``t[e, v, j]`` (extrapolated outside the step)."""
-        dt = self.times[1] - self.times[0]
-        k = self.substep(t)
-        envs, rows = batch_rows(t)
-        before, after = self.positions[envs, k, rows], self.positions[envs, k + 1, rows]
-        return before + ((t - self.times[k]) / dt)[..., None] * (after - before)
+        """Positions ``(E, V, 2)`` of vehicle ``v`` at time ``t[v]`` (extrapolated outside the step)."""
+        return _positions_at(np.asarray(t, dtype=float), self.times, self.positions)
 
 
-def batch_rows(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Index arrays of the env and vehicle axes of ``t (E, V, J)``, for fancy indexing."""
-    return np.arange(t.shape[0])[:, None, None], np.arange(t.shape[1])[None, :, None]
+@njit(cache=True)
+def _positions_at(t, times, positions):
+    """The kernel of :meth:`Track.at`."""
+    n_envs, _, n_vehicles, _ = positions.shape
+    out = np.empty((n_envs, n_vehicles, 2))
+    for e in range(n_envs):
+        for v in range(n_vehicles):
+            out[e, v] = _position_at(t[v], times, positions[e, :, v])
+    return out
 
 
 def send_times(t0: float, t1: float, n_masters: int, slot: float) -> tuple[np.ndarray, np.ndarray]:
@@ -57,24 +56,6 @@ def send_times(t0: float, t1: float, n_masters: int, slot: float) -> tuple[np.nd
     cycle = slot * n_masters
     t = np.ceil((t0 - offset) / cycle - 1e-9) * cycle + offset
     return t, t < t1 - 1e-9 * cycle
-
-
-def reception_times(
-    send_time: np.ndarray, source: np.ndarray, depth_difference: np.ndarray, receivers: Track, sound_speed: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Reception time ``(E, S, J)`` s and slant distance ``(E, S, J)`` m of pings sent at
-    ``send_time (E, J)`` from ``source (E, J, 2)``.
-
-    Solves the light-time equation ``t - t_send = |p_slave(t) - p_master(t_send)| / c`` (the slave
-    moves while the ping flies) by fixed-point iteration, a contraction with factor ``v / c``.
-    """
-    send_time, source = send_time[:, None], source[:, None]
-    t = np.broadcast_to(send_time, depth_difference.shape)
-    for _ in range(LIGHT_TIME_ITERATIONS):
-        delta = receivers.at(t) - source
-        distance = np.sqrt(delta[..., 0] ** 2 + delta[..., 1] ** 2 + depth_difference**2)
-        t = send_time + distance / sound_speed
-    return t, distance
 
 
 @dataclass(frozen=True)
@@ -152,15 +133,6 @@ class ReceiverData:
     measured_depth: np.ndarray
     dr_displacement: np.ndarray
 
-    def offset(self, t: np.ndarray) -> np.ndarray:
-        """``(E, S, J, 2)`` m, DR displacement from times ``t (E, S, J)`` to the end of the step."""
-        times, d = self.track.times, self.dr_displacement
-        dt = times[1] - times[0]
-        k = self.track.substep(t)
-        after = np.concatenate([np.cumsum(d[:, ::-1], axis=1)[:, ::-1], np.zeros_like(d[:, :1])], axis=1)
-        envs, rows = batch_rows(t)
-        return after[envs, k + 1, rows] + ((times[k + 1] - t) / dt)[..., None] * d[envs, k, rows]
-
 
 def believed_range_sigma(measured: np.ndarray, config: AcousticConfig) -> np.ndarray:
     """m, the range standard deviation a slave assumes: white noise, quantization
@@ -174,10 +146,16 @@ def believed_range_sigma(measured: np.ndarray, config: AcousticConfig) -> np.nda
 
 def loss_probability(distance: np.ndarray, config: AcousticConfig) -> np.ndarray:
     """Packet loss rising quadratically from ``loss_near`` at 0 m to ``loss_far`` at ``max_range``."""
-    if not np.isfinite(config.max_range):
-        return np.full_like(distance, config.loss_near)
-    fraction = np.minimum(distance / config.max_range, 1.0)
-    return config.loss_near + (config.loss_far - config.loss_near) * fraction**2
+    return packet_loss(distance, config.max_range, config.loss_near, config.loss_far)
+
+
+@vectorize(["float64(float64, float64, float64, float64)"], cache=True)
+def packet_loss(distance: float, max_range: float, loss_near: float, loss_far: float) -> float:
+    """:func:`loss_probability` from the configuration's numbers (a ufunc, also for kernels)."""
+    if not np.isfinite(max_range):
+        return loss_near
+    fraction = min(distance / max_range, 1.0)
+    return loss_near + (loss_far - loss_near) * fraction**2
 
 
 def start_bursts(burst: np.ndarray, t0: float, t1: float, config: AcousticConfig, u: np.ndarray) -> np.ndarray:
@@ -202,80 +180,154 @@ def channel_step(
     ``new_pings = (send_time, sent, source, source_depth, anchor, anchor_depth)`` for each master:
     the pings of this step, ``send_time`` and ``sent`` (masters that ping) ``(M,)`` as the
     schedule is shared, the rest ``(E, M, ...)``. The returned Ranges have one row per slave of
-    every env (``E * S``, env-major), the estimators' batch. Candidates are the
-    pending previous pings and this step's, side by side as ``2 M`` columns; a master's newer
-    ping replaces its older one (a ping older than one cycle is abandoned). Beyond ``max_range``
-    nothing is ever heard; otherwise a reception is lost with :func:`loss_probability`, gets
-    Gaussian noise and quantization, and may be a multipath outlier (positive bias) or, during an
-    interference burst, a false early detection.
+    every env (``E * S``, env-major), the estimators' batch. Each master has two candidate pings,
+    its pending previous one and this step's; a newer ping replaces the older one (a ping older
+    than one cycle is abandoned). Beyond ``max_range`` nothing is ever heard; otherwise a
+    reception is lost with :func:`loss_probability`, gets Gaussian noise and quantization, and may
+    be a multipath outlier (positive bias) or, during an interference burst, a false early detection.
     """
     send_time, sent, source, source_depth, anchor, anchor_depth = new_pings
-    n_envs, n_slaves, n_masters = state.pending.shape
-    cand_send = np.concatenate([state.send_time, np.broadcast_to(send_time, state.send_time.shape)], 1)
-    cand_source = np.concatenate([state.source, source], 1)
-    cand_depth = receivers.depth[..., None] - np.concatenate([state.source_depth, source_depth], 1)[:, None]
-    pending = np.concatenate([state.pending, np.broadcast_to(sent, state.pending.shape)], 2)
-    safe_send = np.where(np.isfinite(cand_send), cand_send, t0)
-    t_rx, distance = reception_times(safe_send, cand_source, cand_depth, receivers.track, config.sound_speed)
-    arrived = pending & (t_rx <= t1)
-    newer = arrived[..., n_masters:]
-    arrived[..., :n_masters] &= ~newer
-
+    e, s, m = state.pending.shape
     burst = start_bursts(state.burst, t0, t1, config, noise.burst)
-    u = noise.channel
-    travel = state.assumed_sound_speed[:, None, None] * (t_rx - safe_send[:, None])
-    in_burst = (t_rx >= burst[..., :1]) & (t_rx < burst[..., 1:])
-    multipath = u[:, 1] < config.multipath_rate
-    measured = travel + config.range_sigma * noise.range + multipath * config.multipath_bias * (0.5 + u[:, 2])
-    measured = np.where(in_burst, travel * u[:, 3], measured)
-    if config.range_resolution > 0:
-        measured = np.round(measured / config.range_resolution) * config.range_resolution
-    heard = arrived & (distance <= config.max_range) & (u[:, 0] >= loss_probability(distance, config))
-    heard &= measured > 0
-
-    def per_slot(values: np.ndarray, fill: float) -> np.ndarray:
-        """``(E, S, 2M, ...)`` candidates -> ``(E, S, M, ...)`` slots, newer ping first, ``fill`` if neither."""
-        old, new = values[:, :, :n_masters], values[:, :, n_masters:]
-        mask_new, mask_old = newer, arrived[..., :n_masters]
-        extra = (slice(None),) * 3 + (None,) * (values.ndim - 3)
-        return np.where(mask_new[extra], new, np.where(mask_old[extra], old, fill))
-
-    def rows(values: np.ndarray) -> np.ndarray:
-        """``(E, S, M, ...)`` -> ``(E * S, M, ...)``: the estimators' batch."""
-        return values.reshape(n_envs * n_slaves, *values.shape[2:])
-
-    def broadcast(values: np.ndarray) -> np.ndarray:
-        """Per-candidate values ``(E, 2M, ...)`` -> ``(E, S, 2M, ...)``."""
-        return np.broadcast_to(values[:, None], (n_envs, n_slaves, *values.shape[1:]))
-
-    heard_slot = per_slot(heard, False).astype(bool)
-    anchor_slot = per_slot(broadcast(np.concatenate([state.anchor, anchor], 1)), 0.0)
-    anchor_depth_slot = per_slot(broadcast(np.concatenate([state.anchor_depth, anchor_depth], 1)), 0.0)
-    range_slot = np.where(heard_slot, per_slot(measured, 1.0), 1.0)
-    offset = per_slot(receivers.offset(np.where(arrived, t_rx, t1)), 0.0)
+    heard, outlier, pending = (np.zeros((e, s, m), bool) for _ in range(3))
+    log_send, log_reception, log_range = (np.full((e, s, m), np.nan) for _ in range(3))
+    measured, depth_difference = np.ones((e, s, m)), np.zeros((e, s, m))
+    heard_anchor, offset = np.zeros((e, s, m, 2)), np.zeros((e, s, m, 2))
+    _deliver(
+        state.send_time, state.source, state.source_depth, state.anchor, state.anchor_depth, state.pending,
+        send_time, sent, source, source_depth, anchor, anchor_depth,
+        receivers.track.times, receivers.track.positions, receivers.depth, receivers.measured_depth,
+        receivers.dr_displacement, burst, state.assumed_sound_speed, noise.range, noise.channel,
+        t0, t1, config.sound_speed, config.range_sigma, config.range_resolution, config.max_range,
+        config.loss_near, config.loss_far, config.multipath_rate, config.multipath_bias,
+        heard, outlier, pending, log_send, log_reception, log_range,
+        measured, heard_anchor, depth_difference, offset,
+    )  # fmt: skip
+    rows = e * s
     ranges = Ranges(
-        range=rows(range_slot),
-        sigma=rows(believed_range_sigma(range_slot, config)),
-        anchor=rows(np.where(heard_slot[..., None], anchor_slot, 0.0)),
-        depth_difference=rows(np.where(heard_slot, receivers.measured_depth[..., None] - anchor_depth_slot, 0.0)),
-        offset=rows(np.where(heard_slot[..., None], offset, 0.0)),
-        mask=rows(heard_slot),
+        range=measured.reshape(rows, m),
+        sigma=believed_range_sigma(measured, config).reshape(rows, m),
+        anchor=heard_anchor.reshape(rows, m, 2),
+        depth_difference=depth_difference.reshape(rows, m),
+        offset=offset.reshape(rows, m, 2),
+        mask=heard.reshape(rows, m),
     )
-    log = PingLog(
-        send_time=per_slot(broadcast(cand_send), np.nan),
-        reception_time=per_slot(t_rx, np.nan),
-        true_range=per_slot(distance, np.nan),
-        heard=heard_slot,
-        outlier=heard_slot & per_slot(multipath | in_burst, False).astype(bool),
-    )
+    log = PingLog(log_send, log_reception, log_range, heard, outlier)
     next_state = ChannelState(
         send_time=np.where(sent, send_time, state.send_time),
         source=np.where(sent[:, None], source, state.source),
         source_depth=np.where(sent, source_depth, state.source_depth),
         anchor=np.where(sent[:, None], anchor, state.anchor),
         anchor_depth=np.where(sent, anchor_depth, state.anchor_depth),
-        pending=np.where(sent, (pending & ~arrived)[..., n_masters:], (pending & ~arrived)[..., :n_masters]),
+        pending=pending,
         burst=burst,
         assumed_sound_speed=state.assumed_sound_speed,
     )
     return next_state, ranges, log
+
+
+@njit(cache=True)
+def _deliver(
+    old_send, old_source, old_depth, old_anchor, old_anchor_depth, old_pending,
+    send_time, sent, source, source_depth, anchor, anchor_depth,
+    times, track, receiver_depth, measured_depth, dr_displacement, burst, assumed_sound_speed,
+    normal, uniform,
+    t0, t1, sound_speed, range_sigma, resolution, max_range, loss_near, loss_far, multipath_rate, multipath_bias,
+    heard, outlier, pending, log_send, log_reception, log_range,
+    measured, heard_anchor, depth_difference, offset,
+):  # fmt: skip
+    """The kernel of :func:`channel_step`: fills the ``(E, S, M)`` outputs. Master ``m``'s older
+    ping draws noise column ``m``, its ping of this step column ``M + m``."""
+    n_envs, n_slaves, n_masters = old_pending.shape
+    for e in range(n_envs):
+        for i in range(n_slaves):
+            for m in range(n_masters):
+                path = times, track[e, :, i], receiver_depth[e, i], sound_speed
+                t_new, d_new = _arrival(sent[m], send_time[m], source[e, m], source_depth[e, m], path)
+                new_arrives = t_new <= t1
+                t_old, d_old = np.inf, 0.0
+                if not new_arrives:  # the older ping still counts until the newer one arrives
+                    t_old, d_old = _arrival(
+                        old_pending[e, i, m], old_send[e, m], old_source[e, m], old_depth[e, m], path
+                    )
+                old_arrives = t_old <= t1
+                pending[e, i, m] = (not new_arrives) if sent[m] else (old_pending[e, i, m] and not old_arrives)
+                if new_arrives:
+                    c, t_send, t_rx, distance = n_masters + m, send_time[m], t_new, d_new
+                    where, where_depth = anchor[e, m], anchor_depth[e, m]
+                elif old_arrives:
+                    c, t_send, t_rx, distance = m, old_send[e, m], t_old, d_old
+                    where, where_depth = old_anchor[e, m], old_anchor_depth[e, m]
+                else:
+                    continue
+                log_send[e, i, m], log_reception[e, i, m], log_range[e, i, m] = t_send, t_rx, distance
+                # eq. (4): range = travel time x the assumed sound speed, with noise and outliers
+                u = uniform[e, :, i, c]
+                travel = assumed_sound_speed[e] * (t_rx - t_send)
+                multipath = u[1] < multipath_rate
+                jammed = burst[e, i, 0] <= t_rx and t_rx < burst[e, i, 1]
+                r = travel + range_sigma * normal[e, i, c] + multipath * multipath_bias * (0.5 + u[2])
+                if jammed:  # a false early detection during an interference burst
+                    r = travel * u[3]
+                if resolution > 0:
+                    r = np.round(r / resolution) * resolution
+                loss = packet_loss(distance, max_range, loss_near, loss_far)
+                if distance <= max_range and u[0] >= loss and r > 0:
+                    heard[e, i, m], outlier[e, i, m] = True, multipath or jammed
+                    measured[e, i, m], depth_difference[e, i, m] = r, measured_depth[e, i] - where_depth
+                    heard_anchor[e, i, m] = where
+                    offset[e, i, m] = _dead_reckoned_offset(t_rx, times, dr_displacement[e, :, i])
+
+
+@njit(cache=True)
+def _arrival(waiting, t_send, source, source_depth, path):
+    """Reception time (s; ``inf`` if the ping is not ``waiting``) and slant distance (m) of a
+    ping sent at ``t_send`` from ``source``; ``path = (times, track, receiver depth, sound speed)``."""
+    if not waiting:
+        return np.inf, 0.0
+    times, track, depth, sound_speed = path
+    return _light_time(t_send, source, depth - source_depth, times, track, sound_speed)
+
+
+@njit(cache=True)
+def _substep(t, times):
+    """Index of the sub-step holding ``t`` (the first or last one outside the step)."""
+    k = np.floor((t - times[0]) / (times[1] - times[0]))
+    return int(min(max(k, 0.0), len(times) - 2.0))
+
+
+@njit(cache=True)
+def _position_at(t, times, track):
+    """``(x, y)`` m on the piecewise-linear ``track (K + 1, 2)`` at ``t`` (extrapolated outside)."""
+    k = _substep(t, times)
+    w = (t - times[k]) / (times[1] - times[0])
+    return track[k, 0] + w * (track[k + 1, 0] - track[k, 0]), track[k, 1] + w * (track[k + 1, 1] - track[k, 1])
+
+
+@njit(cache=True)
+def _light_time(t_send, source, depth_difference, times, track, sound_speed):
+    """Reception time (s) and slant distance (m) of a ping sent at ``t_send`` from ``source``
+    to a receiver on the piecewise-linear ``track (K + 1, 2)`` at ``times``.
+
+    Solves ``t - t_send = |p(t) - source| / c`` (the slave moves while the ping flies) by
+    fixed-point iteration, a contraction with factor ``v / c``; ``p`` is extrapolated outside the step.
+    """
+    t, distance = t_send, 0.0
+    for _ in range(LIGHT_TIME_ITERATIONS):
+        x, y = _position_at(t, times, track)
+        dx, dy = x - source[0], y - source[1]
+        distance = np.sqrt(dx**2 + dy**2 + depth_difference**2)
+        t = t_send + distance / sound_speed
+    return t, distance
+
+
+@njit(cache=True)
+def _dead_reckoned_offset(t, times, displacement):
+    """``(x, y)`` m, the dead-reckoning displacement from ``t`` to the step's end, from the
+    sub-steps' displacements ``(K, 2)`` (constant velocity within each)."""
+    k = _substep(t, times)
+    fraction = (times[k + 1] - t) / (times[1] - times[0])
+    x, y = fraction * displacement[k, 0], fraction * displacement[k, 1]
+    for j in range(k + 1, len(displacement)):
+        x, y = x + displacement[j, 0], y + displacement[j, 1]
+    return x, y

@@ -16,13 +16,7 @@ import numpy as np
 from coop_auv_env import acoustic, sensors
 from coop_auv_env.config import EnvConfig
 from coop_auv_env.noise import StepNoise
-from coop_auv_env.world import (
-    KinematicLimits,
-    MissionPaths,
-    VehicleState,
-    integrate,
-    line_of_sight_turn_rate,
-)
+from coop_auv_env.world import KinematicLimits, MissionPaths, VehicleState, fly
 from estimators import Motion, Ranges
 
 MASTER_SPACING = 100.0  # m, between masters at the start
@@ -200,23 +194,12 @@ class Simulator:
         t1 = (state.steps + 1) * cfg.decision_interval
         times = t0 + dt * np.arange(k_sub + 1)
 
-        vehicles, segment, laps = state.vehicles, state.segment, state.laps
-        e, v = self.n_envs, m + self.n_slaves
-        positions = np.empty((e, k_sub + 1, v, 2))
-        headings = np.empty((e, k_sub, v))
-        speeds = np.empty_like(headings)
-        turn = np.empty((e, v))
-        turn[:, :m] = master_turn
-        positions[:, 0] = vehicles.position
-        for k in range(k_sub):
-            headings[:, k], speeds[:, k] = vehicles.heading, vehicles.speed
-            segment, laps, _, cross = self.paths.track(segment, laps, vehicles.position[:, m:])
-            turn[:, m:] = line_of_sight_turn_rate(
-                self.paths, segment, cross, vehicles.heading[:, m:], offset, cfg.mission, dt
-            )
-            vehicles = integrate(vehicles, speed_command, turn, self.limits, self.current, dt)
-            positions[:, k + 1] = vehicles.position
-        segment, laps, along, _ = self.paths.track(segment, laps, vehicles.position[:, m:])
+        flight = fly(
+            state.vehicles, state.segment, state.laps, (speed_command, master_turn, offset),
+            self.limits, self.paths, cfg.mission, self.current, dt, k_sub,
+        )  # fmt: skip
+        vehicles, positions, headings, speeds = flight.end, flight.positions, flight.headings, flight.speeds
+        segment, laps, along = flight.segment, flight.laps, flight.along
 
         sensor_cfg = cfg.sensors
         measured_speed = sensors.measure_speed(speeds[..., m:], state.biases, sensor_cfg, noise.speed)
@@ -229,9 +212,9 @@ class Simulator:
         step_length = np.linalg.norm(np.diff(master_positions, axis=1), axis=-1)
         nav_error = sensors.navigation_error(state.nav_error, step_length, state.biases.master_drift)
         send_time, sent = acoustic.send_times(t0, t1, m, cfg.acoustic.slot_duration)
-        at_send = np.broadcast_to(np.where(sent, send_time, t0)[:, None], (e, m, 1))
-        source = acoustic.Track(times, master_positions).at(at_send)[:, :, 0]
-        anchor = source + acoustic.Track(times, nav_error).at(at_send)[:, :, 0]
+        at_send = np.where(sent, send_time, t0)
+        source = acoustic.Track(times, master_positions).at(at_send)
+        anchor = source + acoustic.Track(times, nav_error).at(at_send)
         receivers = acoustic.ReceiverData(
             acoustic.Track(times, positions[:, :, m:]), vehicles.depth[:, m:], slave_depth, displacement
         )

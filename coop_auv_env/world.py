@@ -1,7 +1,8 @@
 """Batched vehicle kinematics (eq. 1 plus depth), slave missions and their waypoint autopilot.
 
-Vehicles are along axis ``-2`` of positions ``(..., V, 2)`` and axis ``-1`` of the other fields,
-so leading batch axes (vectorized envs) broadcast through :func:`integrate`.
+Arrays have the env axis ``E`` first and vehicles last (positions ``(E, V, 2)``). The sub-step
+loop of :func:`fly` is compiled with numba: it is a few scalar operations per vehicle, which numpy
+would spend hundreds of small calls on.
 """
 
 from __future__ import annotations
@@ -9,12 +10,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from coop_auv_env.config import EnvConfig, MissionConfig, VehicleLimits
 
-QUARTER_TURN = np.array([0.0, np.pi / 2])  #: cos(phi - QUARTER_TURN) = (cos phi, sin phi)
 
-
+@njit(cache=True)
 def wrap_angle(angle: np.ndarray) -> np.ndarray:
     """Angle in ``[-pi, pi)``, rad."""
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
@@ -67,30 +68,130 @@ class KinematicLimits:
         )
 
 
-def integrate(
-    state: VehicleState,
-    speed_command: np.ndarray,
-    turn_rate: np.ndarray,
+@dataclass(frozen=True)
+class Flight:
+    """The true motion of ``E`` envs' ``V`` vehicles over the ``K`` sub-steps of one decision step.
+
+    Attributes:
+        positions: ``(E, K + 1, V, 2)`` m at the sub-step boundaries (straight lines in between).
+        headings, speeds: ``(E, K, V)`` rad and m/s held during each sub-step.
+        end: the vehicles at the step's end.
+        segment, laps: ``(E, S)`` the slaves' mission segment and completed laps at the end.
+        along: ``(E, S)`` m, each slave's along-track position on its segment at the end.
+    """
+
+    positions: np.ndarray
+    headings: np.ndarray
+    speeds: np.ndarray
+    end: VehicleState
+    segment: np.ndarray
+    laps: np.ndarray
+    along: np.ndarray
+
+
+def fly(
+    start: VehicleState,
+    segment: np.ndarray,
+    laps: np.ndarray,
+    commands: tuple[np.ndarray, np.ndarray, np.ndarray],
     limits: KinematicLimits,
+    paths: MissionPaths,
+    mission: MissionConfig,
     current: np.ndarray,
     dt: float,
-) -> VehicleState:
-    """One explicit-Euler sub-step of eq. (1) with an ocean current and bounded inputs.
+    substeps: int,
+) -> Flight:
+    """``substeps`` explicit-Euler sub-steps of eq. (1) with an ocean current and bounded inputs.
 
+    ``commands = (speed (E, V), master turn rate (E, M), slave cross-track offset (E, S))``; the
+    first ``M`` vehicles are masters, steered by their turn-rate command, the others slaves,
+    steered by a line-of-sight autopilot along their mission shifted sideways by the offset:
+    desired heading ``alpha + atan2(offset - e, lookahead)`` with ``alpha`` the segment direction
+    and ``e`` the cross-track error, the heading error closed in ``heading_time_constant`` (never
+    faster than one sub-step). Per sub-step:
     ``x += dt (v cos phi + c_x)``, ``y += dt (v sin phi + c_y)``; then the heading turns at the
     commanded rate clipped to ``max_turn_rate`` and the speed responds to its command (clipped to
-    ``[min_speed, max_speed]``) with first-order gain ``speed_gain``. Within a sub-step the
-    vehicle therefore moves in a straight line at constant velocity.
+    ``[min_speed, max_speed]``) with first-order gain ``speed_gain``. Within a sub-step a vehicle
+    therefore moves in a straight line at constant velocity.
     """
-    unit = np.cos(state.heading[..., None] - QUARTER_TURN)  # (cos phi, sin phi)
-    turn = np.minimum(np.maximum(turn_rate, -limits.max_turn_rate), limits.max_turn_rate)
-    command = np.minimum(np.maximum(speed_command, limits.min_speed), limits.max_speed)
-    return VehicleState(
-        position=state.position + dt * (state.speed[..., None] * unit + current),
-        heading=wrap_angle(state.heading + dt * turn),
-        speed=state.speed + limits.speed_gain * (command - state.speed),
-        depth=state.depth,
-    )
+    speed_command, master_turn, offset = commands
+    e, v = start.heading.shape
+    positions = np.empty((e, substeps + 1, v, 2))
+    headings, speeds = np.empty((e, substeps, v)), np.empty((e, substeps, v))
+    end_heading, end_speed = np.empty((e, v)), np.empty((e, v))
+    segment, laps, along = segment.copy(), laps.copy(), np.empty(segment.shape)
+    _fly(
+        start.position, start.heading, start.speed, segment, laps,
+        speed_command, master_turn, offset,
+        limits.min_speed, limits.max_speed, limits.max_turn_rate, limits.speed_gain,
+        paths.start, paths.tangent, paths.length, paths.angle, paths.count,
+        mission.lookahead, max(mission.heading_time_constant, dt), current, dt,
+        positions, headings, speeds, end_heading, end_speed, along,
+    )  # fmt: skip
+    end = VehicleState(positions[:, -1].copy(), end_heading, end_speed, start.depth)
+    return Flight(positions, headings, speeds, end, segment, laps, along)
+
+
+@njit(cache=True)
+def _fly(
+    position, heading, speed, segment, laps,
+    speed_command, master_turn, offset,
+    min_speed, max_speed, max_turn_rate, speed_gain,
+    path_start, path_tangent, path_length, path_angle, path_count,
+    lookahead, heading_time_constant, current, dt,
+    positions, headings, speeds, end_heading, end_speed, along,
+):  # fmt: skip
+    """The kernel of :func:`fly`: fills the output arrays and ``segment``, ``laps`` in place."""
+    n_envs, n_steps, n_vehicles = headings.shape
+    n_masters = master_turn.shape[1]
+    for e in range(n_envs):
+        for i in range(n_vehicles):
+            x, y, phi, u = position[e, i, 0], position[e, i, 1], heading[e, i], speed[e, i]
+            command = min(max(speed_command[e, i], min_speed[i]), max_speed[i])
+            positions[e, 0, i, 0], positions[e, 0, i, 1] = x, y
+            for k in range(n_steps):
+                headings[e, k, i], speeds[e, k, i] = phi, u
+                if i < n_masters:
+                    turn = master_turn[e, i]
+                else:
+                    s = i - n_masters
+                    seg, lap, _, cross = _track(path_start[s], path_tangent[s], path_length[s], path_count[s],
+                                                segment[e, s], laps[e, s], x, y)  # fmt: skip
+                    segment[e, s], laps[e, s] = seg, lap
+                    desired = path_angle[s, seg] + np.arctan2(offset[e, s] - cross, lookahead)
+                    turn = wrap_angle(desired - phi) / heading_time_constant
+                x += dt * (u * np.cos(phi) + current[0])
+                y += dt * (u * np.sin(phi) + current[1])
+                phi = wrap_angle(phi + dt * min(max(turn, -max_turn_rate[i]), max_turn_rate[i]))
+                u += speed_gain[i] * (command - u)
+                positions[e, k + 1, i, 0], positions[e, k + 1, i, 1] = x, y
+            end_heading[e, i], end_speed[e, i] = phi, u
+            if i >= n_masters:
+                s = i - n_masters
+                seg, lap, a, _ = _track(path_start[s], path_tangent[s], path_length[s], path_count[s],
+                                        segment[e, s], laps[e, s], x, y)  # fmt: skip
+                segment[e, s], laps[e, s], along[e, s] = seg, lap, a
+
+
+@njit(cache=True)
+def _locate(start, tangent, x, y):
+    """Along-track and cross-track (left positive) coordinates, m, of ``(x, y)`` on a segment."""
+    rx, ry = x - start[0], y - start[1]
+    return rx * tangent[0] + ry * tangent[1], tangent[0] * ry - tangent[1] * rx
+
+
+@njit(cache=True)
+def _track(start, tangent, length, count, segment, laps, x, y):
+    """Advance one slave past the segments whose end it crossed; ``(segment, laps, along, cross)``."""
+    along, cross = _locate(start[segment], tangent[segment], x, y)
+    for _ in range(count):
+        if along < length[segment]:
+            break
+        segment += 1
+        if segment >= count:
+            segment, laps = 0, laps + 1
+        along, cross = _locate(start[segment], tangent[segment], x, y)
+    return segment, laps, along, cross
 
 
 def lawnmower_paths(mission: MissionConfig, n_slaves: int) -> list[np.ndarray]:
@@ -155,31 +256,6 @@ class MissionPaths:
         build = lawnmower_paths if mission.pattern == "lawnmower" else curved_paths
         return cls(build(mission, config.n_slaves))
 
-    def locate(self, segment: np.ndarray, position: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Along-track and cross-track (left positive) coordinates, m, on each slave's segment.
-
-        ``segment`` is ``(..., S)`` and ``position`` ``(..., S, 2)``: leading axes (envs) broadcast.
-        """
-        rel = position - self.start[self.rows, segment]
-        t = self.tangent[self.rows, segment]
-        return rel[..., 0] * t[..., 0] + rel[..., 1] * t[..., 1], t[..., 0] * rel[..., 1] - t[..., 1] * rel[..., 0]
-
-    def track(
-        self, segment: np.ndarray, laps: np.ndarray, position: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Advance past segments whose end the slave crossed; return ``(segment, laps, along, cross)``."""
-        along, cross = self.locate(segment, position)
-        for _ in range(int(self.count.max())):
-            passed = along >= self.length[self.rows, segment]
-            if not passed.any():
-                break
-            following = segment + 1
-            wrapped = passed & (following >= self.count)
-            segment = np.where(passed, np.where(wrapped, 0, following), segment)
-            laps = laps + wrapped
-            along, cross = self.locate(segment, position)
-        return segment, laps, along, cross
-
     def progress(self, segment: np.ndarray, laps: np.ndarray, along: np.ndarray) -> np.ndarray:
         """``(..., S)`` m travelled along the mission path."""
         seg_length = self.length[self.rows, segment]
@@ -188,22 +264,3 @@ class MissionPaths:
             + self.cumulative[self.rows, segment]
             + np.minimum(np.maximum(along, 0.0), seg_length)
         )
-
-
-def line_of_sight_turn_rate(
-    paths: MissionPaths,
-    segment: np.ndarray,
-    cross: np.ndarray,
-    heading: np.ndarray,
-    cross_track_offset: np.ndarray,
-    mission: MissionConfig,
-    dt: float,
-) -> np.ndarray:
-    """Turn-rate command, rad/s, of a line-of-sight autopilot tracking the path shifted sideways.
-
-    Desired heading ``alpha + atan2(offset - e, lookahead)`` with ``alpha`` the segment direction
-    and ``e`` the cross-track error; the heading error is closed in ``heading_time_constant``
-    (never faster than one sub-step).
-    """
-    desired = paths.angle[paths.rows, segment] + np.arctan2(cross_track_offset - cross, mission.lookahead)
-    return wrap_angle(desired - heading) / max(mission.heading_time_constant, dt)

@@ -171,6 +171,28 @@ def test_speed_and_turn_limits_hold():
             assert np.all(ground[:, group] <= limits.max_speed * dt + 1e-9)
 
 
+def test_a_constant_turn_traces_the_euler_polygon_and_slaves_hold_their_lane():
+    """Oracles in closed form. Explicit Euler with a constant speed ``v`` and turn rate ``w``
+    moves along chords of length ``v dt`` that turn by ``w dt``: the vertices lie on a circle of
+    radius ``v dt / (2 sin(w dt / 2))``. A slave told to follow its lawnmower lane at zero
+    offset stays on the lane's line while on it."""
+    config = make_config("realistic", current=(0.0, 0.0), **NOISE_OFF)
+    sim, results = run(config, seed=0, steps=40, turn=0.5)
+    dt, v = sim.dt, 0.5 * (config.master.min_speed + config.master.max_speed)
+    w = 0.5 * config.master.max_turn_rate
+    track = np.concatenate([r.master_track[0, :-1, 0] for r in results])
+    radius = v * dt / (2 * np.sin(w * dt / 2))
+    # the centre is on the left of the initial heading, one radius out, shifted back half a chord
+    p0, phi0 = track[0], sim.initial_vehicles().heading[0, 0]
+    half_chord = np.sqrt(radius**2 - (v * dt / 2) ** 2)
+    centre = p0 + 0.5 * v * dt * np.array([np.cos(phi0), np.sin(phi0)])
+    centre += half_chord * np.array([-np.sin(phi0), np.cos(phi0)])
+    np.testing.assert_allclose(np.linalg.norm(track - centre, axis=1), radius, rtol=1e-9)
+    lane_y = sim.paths.start[:, 0, 1]  # the first lane of each slave's strip is horizontal
+    on_lane = np.stack([r.slave_track[0, -1] for r in results[:20]])
+    np.testing.assert_allclose(on_lane[..., 1], np.broadcast_to(lane_y, on_lane.shape[:2]), atol=1e-9)
+
+
 def flatten(value) -> list:
     if dataclasses.is_dataclass(value):
         return [x for f in dataclasses.fields(value) for x in flatten(getattr(value, f.name))]
