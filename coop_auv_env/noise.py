@@ -42,8 +42,10 @@ class StepNoise:
     @classmethod
     def draw(cls, rngs: list[np.random.Generator], substeps: int, n_slaves: int, n_masters: int) -> StepNoise:
         normal, uniform = _layout(substeps, n_slaves, n_masters)
-        normals = draw_per_env(rngs, lambda rng: rng.standard_normal(normal.size))
-        uniforms = draw_per_env(rngs, lambda rng: rng.random(uniform.size))
+        normals, uniforms = np.empty((len(rngs), normal.size)), np.empty((len(rngs), uniform.size))
+        for rng, normal_row, uniform_row in zip(rngs, normals, uniforms):  # written in place: no stacking
+            rng.standard_normal(out=normal_row)
+            rng.random(out=uniform_row)
         return cls(**normal.split(normals), **uniform.split(uniforms))
 
 
