@@ -9,11 +9,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from coop_auv_env.config import SensorConfig
 from coop_auv_env.noise import draw_per_env
 from estimators import Motion
-from estimators.models import dvl_arrays
+from estimators.models import dvl_step
 
 
 @dataclass(frozen=True)
@@ -44,7 +45,13 @@ class SensorBiases:
 
 def speed_sigma(speed: np.ndarray, config: SensorConfig) -> np.ndarray:
     """m/s, DVL noise std: ``dvl_sigma_fraction * |speed| + dvl_sigma_floor``."""
-    return config.dvl_sigma_fraction * np.abs(speed) + config.dvl_sigma_floor
+    return dvl_sigma(speed, config.dvl_sigma_fraction, config.dvl_sigma_floor)
+
+
+@njit(cache=True)
+def dvl_sigma(speed, fraction: float, floor: float):
+    """:func:`speed_sigma` from the configuration's numbers (for arrays and in kernels)."""
+    return fraction * np.abs(speed) + floor
 
 
 def measure_speed(speed: np.ndarray, biases: SensorBiases, config: SensorConfig, normal: np.ndarray) -> np.ndarray:
@@ -69,25 +76,46 @@ def dead_reckoning(
     """The slaves' step Motion and per-sub-step DR displacements ``(E, K, S, 2)`` m, eq. (1)-(3), (10).
 
     The Motion has one row per slave of every env, ``E * S`` rows (env-major), the estimators'
-    batch. Each sub-step's motion comes from :func:`estimators.models.dvl_arrays` on the measured speed and
+    batch. Each sub-step's motion is :func:`estimators.models.dvl_step` of the measured speed and
     heading ``(E, K, S)`` with the nominal white-noise sigmas; the step's motion composes them as
-    :func:`estimators.compose_motions` does. The slaves also know the size of their unknown
-    biases (DVL scale factor, compass bias): their covariance over the whole step is added, as
-    if the bias were drawn anew each step, so that the filters are not overconfident.
+    :func:`estimators.compose_motions` does (displacements and covariances add). The slaves also
+    know the size of their unknown biases (DVL scale factor, compass bias): their covariance over
+    the whole step, at the mean speed and heading, is added as if the bias were drawn anew each
+    step, so that the filters are not overconfident.
     """
     e, k, n = speed.shape
-    sigma = speed_sigma(speed, config)
-    displacement, covariance = dvl_arrays(speed.ravel(), heading.ravel(), dt, sigma.ravel(), config.heading_sigma)
-    displacement = displacement.reshape(e, k, n, 2)
-    # compose_motions over the K sub-steps (displacements and covariances add), done on the
-    # (E, K, S) arrays of one batched call: K separate calls would cost K times as much.
-    white = covariance.reshape(e, k, n, 2, 2).sum(1).reshape(-1, 2, 2)
-    mean_speed = speed.mean(1).ravel()
-    mean_heading = np.arctan2(np.sin(heading).sum(1), np.cos(heading).sum(1)).ravel()
-    _, bias = dvl_arrays(
-        mean_speed, mean_heading, k * dt, config.dvl_scale_bias_sigma * np.abs(mean_speed), config.heading_bias_sigma
-    )
-    return Motion(displacement.sum(1).reshape(-1, 2), white + bias), displacement
+    displacement, step = np.empty((e, k, n, 2)), np.empty((e, n, 2))
+    covariance = np.empty((e, n, 2, 2))
+    _compose_dvl(
+        speed, heading, dt, config.dvl_sigma_fraction, config.dvl_sigma_floor, config.heading_sigma,
+        config.dvl_scale_bias_sigma, config.heading_bias_sigma, displacement, step, covariance,
+    )  # fmt: skip
+    return Motion(step.reshape(-1, 2), covariance.reshape(-1, 2, 2)), displacement
+
+
+@njit(cache=True)
+def _compose_dvl(
+    speed, heading, dt, sigma_fraction, sigma_floor, sigma_heading, scale_bias, heading_bias,
+    displacement, step, covariance,
+):  # fmt: skip
+    """The kernel of :func:`dead_reckoning`: fills ``displacement``, ``step`` and ``covariance``."""
+    n_envs, n_substeps, n_slaves = speed.shape
+    for e in range(n_envs):
+        for i in range(n_slaves):
+            x = y = xx = xy = yy = speed_sum = cos_sum = sin_sum = 0.0
+            for k in range(n_substeps):
+                v, phi = speed[e, k, i], heading[e, k, i]
+                dx, dy, cxx, cxy, cyy = dvl_step(v, phi, dt, dvl_sigma(v, sigma_fraction, sigma_floor), sigma_heading)
+                displacement[e, k, i, 0], displacement[e, k, i, 1] = dx, dy
+                x, y, xx, xy, yy = x + dx, y + dy, xx + cxx, xy + cxy, yy + cyy
+                speed_sum, cos_sum, sin_sum = speed_sum + v, cos_sum + np.cos(phi), sin_sum + np.sin(phi)
+            mean_speed = speed_sum / n_substeps
+            _, _, bxx, bxy, byy = dvl_step(
+                mean_speed, np.arctan2(sin_sum, cos_sum), n_substeps * dt, scale_bias * abs(mean_speed), heading_bias
+            )
+            step[e, i, 0], step[e, i, 1] = x, y
+            covariance[e, i, 0, 0], covariance[e, i, 1, 1] = xx + bxx, yy + byy
+            covariance[e, i, 0, 1] = covariance[e, i, 1, 0] = xy + bxy
 
 
 def navigation_error(error: np.ndarray, distance: np.ndarray, drift: np.ndarray) -> np.ndarray:

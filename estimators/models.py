@@ -15,6 +15,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from estimators.measurements import Motion
 
@@ -28,23 +29,7 @@ def dvl_motion(
     sigma_speed: float | np.ndarray,
     sigma_heading: float | np.ndarray,
 ) -> Motion:
-    """Dead-reckoning displacement over ``dt`` from DVL speed and compass heading, as a Motion
-    (:func:`dvl_arrays` gives its displacement ``(B, 2)`` and covariance ``(B, 2, 2)``)."""
-    return Motion(*dvl_arrays(speed, heading, dt, sigma_speed, sigma_heading))
-
-
-def dvl_arrays(
-    speed: np.ndarray,
-    heading: np.ndarray,
-    dt: float | np.ndarray,
-    sigma_speed: float | np.ndarray,
-    sigma_heading: float | np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Dead-reckoning displacement over ``dt`` from DVL speed and compass heading.
-
-    Displacement ``dt * v * (cos phi, sin phi)`` (eq. 1-2, 9) and its covariance
-    ``F_u diag(sigma_v^2, sigma_phi^2) F_u^T`` (eq. 3, 10) with
-    ``F_u = dt [[cos phi, -v sin phi], [sin phi, v cos phi]]`` (eq. 12).
+    """Dead-reckoning Motion over ``dt`` from DVL speed and compass heading (:func:`dvl_step` per row).
 
     Args:
         speed: measured speed through water, m/s, shape ``(B,)``.
@@ -53,19 +38,40 @@ def dvl_arrays(
         sigma_speed: standard deviation of the speed, m/s (scalar or ``(B,)``).
         sigma_heading: standard deviation of the heading, rad (scalar or ``(B,)``).
     """
-    speed = np.asarray(speed, dtype=float)
-    heading = np.asarray(heading, dtype=float)
-    dt = np.broadcast_to(np.asarray(dt, dtype=float), speed.shape)
+    rows = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (speed, heading, dt, sigma_speed, sigma_heading)))
+    displacement, covariance = np.empty((len(rows[0]), 2)), np.empty((len(rows[0]), 2, 2))
+    _dvl_rows(*rows, displacement, covariance)
+    return Motion(displacement, covariance)
+
+
+@njit(cache=True)
+def dvl_step(speed, heading, dt, sigma_speed, sigma_heading):
+    """One dead-reckoning step from DVL speed and compass heading: ``(dx, dy, xx, xy, yy)``.
+
+    Displacement ``dt * v * (cos phi, sin phi)`` (eq. 1-2, 9) and the entries of its covariance
+    ``F_u diag(sigma_v^2, sigma_phi^2) F_u^T`` (eq. 3, 10) with
+    ``F_u = dt [[cos phi, -v sin phi], [sin phi, v cos phi]]`` (eq. 12), written out: variance
+    ``sigma_v^2`` along the track and ``v^2 sigma_phi^2`` across it.
+    """
     cos, sin = np.cos(heading), np.sin(heading)
-    displacement = np.stack([dt * speed * cos, dt * speed * sin], axis=-1)
-    # F_u diag(var_v, var_phi) F_u^T written out: along-track variance var_v, across-track v^2 var_phi
-    var_v = np.asarray(sigma_speed, dtype=float) ** 2
-    var_across = speed**2 * np.asarray(sigma_heading, dtype=float) ** 2
+    var_v, var_across = sigma_speed**2, speed**2 * sigma_heading**2
     dt2 = dt * dt
-    xx = dt2 * (cos * cos * var_v + sin * sin * var_across)
-    yy = dt2 * (sin * sin * var_v + cos * cos * var_across)
-    xy = dt2 * cos * sin * (var_v - var_across)
-    return displacement, np.stack([np.stack([xx, xy], -1), np.stack([xy, yy], -1)], -2)
+    return (
+        dt * speed * cos,
+        dt * speed * sin,
+        dt2 * (cos * cos * var_v + sin * sin * var_across),
+        dt2 * cos * sin * (var_v - var_across),
+        dt2 * (sin * sin * var_v + cos * cos * var_across),
+    )
+
+
+@njit(cache=True)
+def _dvl_rows(speed, heading, dt, sigma_speed, sigma_heading, displacement, covariance):
+    """:func:`dvl_step` of every row, written into ``displacement (B, 2)`` and ``covariance (B, 2, 2)``."""
+    for b in range(len(speed)):
+        dx, dy, xx, xy, yy = dvl_step(speed[b], heading[b], dt[b], sigma_speed[b], sigma_heading[b])
+        displacement[b, 0], displacement[b, 1] = dx, dy
+        covariance[b, 0, 0], covariance[b, 0, 1], covariance[b, 1, 0], covariance[b, 1, 1] = xx, xy, xy, yy
 
 
 def compose_motions(motions: list[Motion]) -> Motion:
