@@ -38,7 +38,8 @@ def dvl_motion(
         sigma_speed: standard deviation of the speed, m/s (scalar or ``(B,)``).
         sigma_heading: standard deviation of the heading, rad (scalar or ``(B,)``).
     """
-    rows = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (speed, heading, dt, sigma_speed, sigma_heading)))
+    columns = (speed, heading, dt, sigma_speed, sigma_heading)
+    rows = [v.copy() for v in np.broadcast_arrays(*(np.asarray(c, dtype=float) for c in columns))]  # writeable
     displacement, covariance = np.empty((len(rows[0]), 2)), np.empty((len(rows[0]), 2, 2))
     _dvl_rows(*rows, displacement, covariance)
     return Motion(displacement, covariance)
