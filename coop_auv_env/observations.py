@@ -26,8 +26,11 @@ MASTER_PER_SLAVE = 8  # reported estimate relative to own nav (2), sigma (2), co
 
 def uncertainty(cov: np.ndarray) -> np.ndarray:
     """``(..., 3)``: standard deviations along x and y and their correlation."""
-    sx, sy = np.sqrt(cov[..., 0, 0]), np.sqrt(cov[..., 1, 1])
-    return np.stack([sx, sy, np.clip(cov[..., 0, 1] / (sx * sy), -1.0, 1.0)], -1)
+    out = np.empty(cov.shape[:-2] + (3,))
+    sigma = out[..., :2]
+    np.sqrt(np.diagonal(cov, axis1=-2, axis2=-1), out=sigma)
+    out[..., 2] = np.minimum(np.maximum(cov[..., 0, 1] / (sigma[..., 0] * sigma[..., 1]), -1.0), 1.0)
+    return out
 
 
 def bounds(config: EnvConfig) -> dict[str, tuple[float, float]]:
@@ -156,7 +159,7 @@ class Reports:
 def slave_observations(step_time: float, estimates: Estimates, sensors: np.ndarray, heard: Heard) -> np.ndarray:
     """``(E, S, dim)`` slave observations; ``sensors`` is ``(E, S, 3)`` speed, heading, depth."""
     e, n = sensors.shape[:2]
-    speed, heading, depth = np.moveaxis(sensors, -1, 0)[..., None]
+    speed, heading, depth = sensors[..., 0:1], sensors[..., 1:2], sensors[..., 2:3]
     mean, cov = rows_to_envs(estimates.mean["mhe"], e), rows_to_envs(estimates.cov["mhe"], e)
     own = np.concatenate([mean, uncertainty(cov), speed, np.cos(heading), np.sin(heading), depth], -1)
     since = np.minimum(step_time - heard.reception_time, step_time)
@@ -168,7 +171,7 @@ def slave_observations(step_time: float, estimates: Estimates, sensors: np.ndarr
 def master_observations(step_time: float, nav: np.ndarray, own: np.ndarray, reports: Reports) -> np.ndarray:
     """``(E, M, dim)`` master observations; ``nav`` is ``(E, M, 2)``, ``own`` ``(E, M, 3)``
     heading, speed, depth."""
-    heading, speed, depth = np.moveaxis(own, -1, 0)[..., None]
+    heading, speed, depth = own[..., 0:1], own[..., 1:2], own[..., 2:3]
     head = np.concatenate([nav, np.cos(heading), np.sin(heading), speed, depth], -1)
     relative = reports.mean - nav[..., None, :]
     age = (step_time - reports.time)[..., None]
