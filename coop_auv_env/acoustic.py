@@ -12,7 +12,9 @@ of each (slave, master) pair is a compiled numba loop (:func:`_deliver`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, vectorize
@@ -158,14 +160,6 @@ def packet_loss(distance: float, max_range: float, loss_near: float, loss_far: f
     return loss_near + (loss_far - loss_near) * fraction**2
 
 
-def start_bursts(burst: np.ndarray, t0: float, t1: float, config: AcousticConfig, u: np.ndarray) -> np.ndarray:
-    """Start an interference burst (Poisson rate ``burst_rate``) for slaves not in one;
-    ``burst (E, S, 2)``, ``u (E, 2, S)`` uniforms."""
-    starts = (burst[..., 1] <= t0) & (u[:, 0] < -np.expm1(-config.burst_rate * (t1 - t0)))
-    begin = t0 + u[:, 1] * (t1 - t0)
-    return np.where(starts[..., None], np.stack([begin, begin + config.burst_duration], -1), burst)
-
-
 def channel_step(
     state: ChannelState,
     config: AcousticConfig,
@@ -188,21 +182,27 @@ def channel_step(
     """
     send_time, sent, source, source_depth, anchor, anchor_depth = new_pings
     e, s, m = state.pending.shape
-    burst = start_bursts(state.burst, t0, t1, config, noise.burst)
+    burst = state.burst.copy()  # updated in place by the kernel
+    burst_start = -math.expm1(-config.burst_rate * (t1 - t0))  # Poisson: P(a burst starts in the step)
     heard, outlier, pending = (np.zeros((e, s, m), bool) for _ in range(3))
     log_send, log_reception, log_range = (np.full((e, s, m), np.nan) for _ in range(3))
     measured, depth_difference = np.ones((e, s, m)), np.zeros((e, s, m))
     heard_anchor, offset = np.zeros((e, s, m, 2)), np.zeros((e, s, m, 2))
-    _deliver(
-        state.send_time, state.source, state.source_depth, state.anchor, state.anchor_depth, state.pending,
-        send_time, sent, source, source_depth, anchor, anchor_depth,
-        receivers.track.times, receivers.track.positions, receivers.depth, receivers.measured_depth,
-        receivers.dr_displacement, burst, state.assumed_sound_speed, noise.range, noise.channel,
-        t0, t1, config.sound_speed, config.range_sigma, config.range_resolution, config.max_range,
-        config.loss_near, config.loss_far, config.multipath_rate, config.multipath_bias,
-        heard, outlier, pending, log_send, log_reception, log_range,
-        measured, heard_anchor, depth_difference, offset,
+    constants = _Constants(
+        t0, t1, config.sound_speed, config.range_sigma, config.range_resolution, config.max_range, config.loss_near,
+        config.loss_far, config.multipath_rate, config.multipath_bias, burst_start, config.burst_duration,
     )  # fmt: skip
+    _deliver(
+        (state.send_time, state.source, state.source_depth, state.anchor, state.anchor_depth, state.pending),
+        (send_time, sent, source, source_depth, anchor, anchor_depth),
+        (receivers.track.times, receivers.track.positions, receivers.depth, receivers.measured_depth),
+        receivers.dr_displacement,
+        (noise.burst, noise.range, noise.channel),
+        state.assumed_sound_speed,
+        constants,
+        burst,
+        (heard, outlier, pending, log_send, log_reception, log_range, measured, heard_anchor, depth_difference, offset),
+    )
     rows = e * s
     ranges = Ranges(
         range=measured.reshape(rows, m),
@@ -226,23 +226,44 @@ def channel_step(
     return next_state, ranges, log
 
 
+class _Constants(NamedTuple):
+    """The step's times and the configuration's numbers that :func:`_deliver` needs."""
+
+    t0: float
+    t1: float
+    sound_speed: float
+    range_sigma: float
+    resolution: float
+    max_range: float
+    loss_near: float
+    loss_far: float
+    multipath_rate: float
+    multipath_bias: float
+    burst_start: float  #: probability that a burst starts in the step
+    burst_duration: float
+
+
 @njit(cache=True)
-def _deliver(
-    old_send, old_source, old_depth, old_anchor, old_anchor_depth, old_pending,
-    send_time, sent, source, source_depth, anchor, anchor_depth,
-    times, track, receiver_depth, measured_depth, dr_displacement, burst, assumed_sound_speed,
-    normal, uniform,
-    t0, t1, sound_speed, range_sigma, resolution, max_range, loss_near, loss_far, multipath_rate, multipath_bias,
-    heard, outlier, pending, log_send, log_reception, log_range,
-    measured, heard_anchor, depth_difference, offset,
-):  # fmt: skip
-    """The kernel of :func:`channel_step`: fills the ``(E, S, M)`` outputs. Master ``m``'s older
-    ping draws noise column ``m``, its ping of this step column ``M + m``."""
+def _deliver(old, new, receivers, dr_displacement, noise, assumed_sound_speed, const, burst, out):
+    """The kernel of :func:`channel_step`: fills the ``(E, S, M)`` arrays of ``out`` and starts
+    interference bursts in ``burst``. ``old`` and ``new`` are the older and this step's pings as
+    in :class:`ChannelState` (``new``'s times and flags ``(M,)``); master ``m``'s older ping
+    draws noise column ``m``, its ping of this step column ``M + m``; ``const``: :class:`_Constants`."""
+    old_send, old_source, old_depth, old_anchor, old_anchor_depth, old_pending = old
+    send_time, sent, source, source_depth, anchor, anchor_depth = new
+    times, track, receiver_depth, measured_depth = receivers
+    burst_uniform, normal, uniform = noise
+    heard, outlier, pending, log_send, log_reception, log_range, measured, heard_anchor, depth_difference, offset = out
+    t0, t1 = const.t0, const.t1
     n_envs, n_slaves, n_masters = old_pending.shape
     for e in range(n_envs):
         for i in range(n_slaves):
+            # a slave not in a burst starts one (Poisson, rate burst_rate) at a uniform time of the step
+            if burst[e, i, 1] <= t0 and burst_uniform[e, 0, i] < const.burst_start:
+                burst[e, i, 0] = t0 + burst_uniform[e, 1, i] * (t1 - t0)
+                burst[e, i, 1] = burst[e, i, 0] + const.burst_duration
             for m in range(n_masters):
-                path = times, track[e, :, i], receiver_depth[e, i], sound_speed
+                path = times, track[e, :, i], receiver_depth[e, i], const.sound_speed
                 t_new, d_new = _arrival(sent[m], send_time[m], source[e, m], source_depth[e, m], path)
                 new_arrives = t_new <= t1
                 t_old, d_old = np.inf, 0.0
@@ -264,15 +285,15 @@ def _deliver(
                 # eq. (4): range = travel time x the assumed sound speed, with noise and outliers
                 u = uniform[e, :, i, c]
                 travel = assumed_sound_speed[e] * (t_rx - t_send)
-                multipath = u[1] < multipath_rate
+                multipath = u[1] < const.multipath_rate
                 jammed = burst[e, i, 0] <= t_rx and t_rx < burst[e, i, 1]
-                r = travel + range_sigma * normal[e, i, c] + multipath * multipath_bias * (0.5 + u[2])
+                r = travel + const.range_sigma * normal[e, i, c] + multipath * const.multipath_bias * (0.5 + u[2])
                 if jammed:  # a false early detection during an interference burst
                     r = travel * u[3]
-                if resolution > 0:
-                    r = np.round(r / resolution) * resolution
-                loss = packet_loss(distance, max_range, loss_near, loss_far)
-                if distance <= max_range and u[0] >= loss and r > 0:
+                if const.resolution > 0:
+                    r = np.round(r / const.resolution) * const.resolution
+                loss = packet_loss(distance, const.max_range, const.loss_near, const.loss_far)
+                if distance <= const.max_range and u[0] >= loss and r > 0:
                     heard[e, i, m], outlier[e, i, m] = True, multipath or jammed
                     measured[e, i, m], depth_difference[e, i, m] = r, measured_depth[e, i] - where_depth
                     heard_anchor[e, i, m] = where
