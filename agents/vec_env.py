@@ -119,13 +119,13 @@ class MasterVecEnv(VecEnv):
         return obs, rewards.astype(np.float32), np.full(self.num_envs, step.truncated), infos
 
     def _infos(self, step: Transition) -> list[dict]:
-        info = self.batch.infos(step)
+        info = {k: v.tolist() for k, v in self.batch.infos(step).items()}  # Python numbers, converted at once
         errors = {k: info[f"mean_errors_{k}"] for k in step.errors}
         return [
             {
-                "mean_errors": {k: float(v[e]) for k, v in errors.items()},
-                "contact_fraction": float(info["contact_fraction"][e, j]),
-                "solver_fallbacks": int(info["solver_fallbacks"][e]),
+                "mean_errors": {k: v[e] for k, v in errors.items()},
+                "contact_fraction": info["contact_fraction"][e][j],
+                "solver_fallbacks": info["solver_fallbacks"][e],
                 "TimeLimit.truncated": step.truncated,
             }
             for e in range(self.n_envs)

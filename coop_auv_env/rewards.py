@@ -48,10 +48,11 @@ def master_rewards(
     """
     r, area = config.reward, config.mission.area
     ramp = AREA_RAMP * max(area[1] - area[0], area[3] - area[2])
-    distance = np.linalg.norm(masters[..., :, None, :] - slaves[..., None, :, :], axis=-1)  # (E, M, S)
+    delta = masters[..., :, None, :] - slaves[..., None, :, :]
+    distance = np.sqrt(delta[..., 0] ** 2 + delta[..., 1] ** 2)  # (E, M, S)
     team_error = error_term(mhe_errors, config).mean(axis=-1, keepdims=True)
     terms = {
-        "error": np.broadcast_to(team_error, masters.shape[:-1]),
+        "error": np.repeat(team_error, masters.shape[-2], axis=-1),
         "area_exit": -r.area_exit_penalty * np.minimum(distance_outside(masters, area) / ramp, 1.0),
         "contact_loss": -r.contact_loss_penalty * (distance > config.acoustic.max_range).mean(axis=-1),
         "safety": -r.safety_penalty * (distance < r.safety_distance).any(axis=-1),
