@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from estimators.measurements import Fixes, Motion, Ranges, check_covariance, finite_array
-from estimators.models import range_residual, reception_offset
 
 RANGE_MODELS = ("range", "squared")
 
@@ -16,23 +16,19 @@ def check_range_model(model: str) -> str:
     return model
 
 
-def normalized_range_residual(
-    position: np.ndarray, slot: dict[str, np.ndarray], model: str
-) -> tuple[np.ndarray, np.ndarray]:
-    """Residual ``(h(x) - z) / sigma`` of one range slot and its gradient in ``x``, eq. (7).
-
-    Returns ``(r, a)`` with shapes ``(B,)`` and ``(B, 2)``: the measurement Jacobian ``H`` divided
-    by the slot's standard deviation.
-    """
-    x, y = position[:, 0], position[:, 1]
-    r = range_residual(x, y, slot, model)
-    ex, ey = reception_offset(x, y, slot["anchor_x"], slot["anchor_y"], slot["offset_x"], slot["offset_y"])
-    if model == "range":
-        h = np.sqrt(ex * ex + ey * ey + slot["depth_difference"] ** 2)
-        scale = 1.0 / (h * slot["sigma"])
-    else:
-        scale = 2.0 / (2.0 * slot["range"] * slot["sigma"])
-    return r, np.stack([ex * scale, ey * scale], -1)
+@njit(cache=True)
+def slot_residual(x, y, z, sigma, anchor_x, anchor_y, depth_difference, offset_x, offset_y, squared):
+    """Normalized residual ``r = (h(x) - z) / sigma`` of one range slot at ``(x, y)`` and its
+    gradient ``a = H / sigma`` (eq. 5, 7), as :func:`estimators.models.range_residual` computes
+    them for the MHE; returns ``(r, a_x, a_y)``."""
+    ex, ey = x - offset_x - anchor_x, y - offset_y - anchor_y  # models.reception_offset
+    q = ex * ex + ey * ey + depth_difference * depth_difference
+    if squared:
+        scale = 2.0 / (2.0 * z * sigma)
+        return (q - z * z) / (2.0 * z * sigma), ex * scale, ey * scale
+    h = np.sqrt(q)
+    scale = 1.0 / (h * sigma)
+    return (h - z) / sigma, ex * scale, ey * scale
 
 
 def predict(mean: np.ndarray, cov: np.ndarray, motion: Motion) -> tuple[np.ndarray, np.ndarray]:
@@ -40,20 +36,44 @@ def predict(mean: np.ndarray, cov: np.ndarray, motion: Motion) -> tuple[np.ndarr
     return mean + motion.displacement, cov + motion.covariance
 
 
-def _scalar_update(mean, cov, r, a, mask, gate):
-    """Joseph-form update with one normalized scalar measurement (unit variance), eq. (13)-(17).
+@njit(cache=True)
+def _slot_gains(mean, cov, j, z, sigma, anchor, depth_difference, offset, mask, squared, gate):
+    """Gain of every row's slot ``j`` (a normalized scalar measurement, unit variance), eq. (13)-(17).
 
-    Returns the new mean and covariance and where the measurement was used: heard (``mask``)
-    and, with a ``gate``, its normalized innovation squared ``r^2 / S`` at most ``gate``.
+    A heard slot is used unless its normalized innovation squared ``r^2 / S`` exceeds ``gate``.
+    Returns the updated mean, ``I - K H`` and ``K`` (identity and zero where unused) and ``used``.
     """
-    pa = np.einsum("bij,bj->bi", cov, a)
-    s = np.einsum("bi,bi->b", a, pa) + 1.0  # eq. (15), R = 1 after normalization
-    use = mask if gate is None else mask & (r * r <= gate * s)
-    gain = np.where(use[:, None], pa / s[:, None], 0.0)  # eq. (16)
-    mean = mean - gain * r[:, None]  # eq. (17): K (z - h) with z - h = -r sigma
-    i_ka = np.eye(2) - gain[:, :, None] * a[:, None, :]
-    cov = i_ka @ cov @ np.swapaxes(i_ka, 1, 2) + gain[:, :, None] * gain[:, None, :]
-    return mean, cov, use
+    batch = mean.shape[0]
+    mean, gain, used = mean.copy(), np.zeros((batch, 2)), np.zeros(batch, dtype=np.bool_)
+    i_kh = np.zeros((batch, 2, 2))
+    for b in range(batch):
+        i_kh[b, 0, 0] = i_kh[b, 1, 1] = 1.0
+        if not mask[b, j]:
+            continue
+        r, a0, a1 = slot_residual(
+            mean[b, 0],
+            mean[b, 1],
+            z[b, j],
+            sigma[b, j],
+            anchor[b, j, 0],
+            anchor[b, j, 1],
+            depth_difference[b, j],
+            offset[b, j, 0],
+            offset[b, j, 1],
+            squared,
+        )
+        pa0 = cov[b, 0, 0] * a0 + cov[b, 0, 1] * a1
+        pa1 = cov[b, 1, 0] * a0 + cov[b, 1, 1] * a1
+        s = a0 * pa0 + a1 * pa1 + 1.0  # eq. (15), R = 1 after normalization
+        if not r * r <= gate * s:
+            continue
+        g0, g1 = pa0 / s, pa1 / s  # eq. (16)
+        mean[b, 0] -= g0 * r  # eq. (17): K (z - h) with z - h = -r sigma
+        mean[b, 1] -= g1 * r
+        i_kh[b, 0, 0], i_kh[b, 0, 1] = 1.0 - g0 * a0, -(g0 * a1)
+        i_kh[b, 1, 0], i_kh[b, 1, 1] = -(g1 * a0), 1.0 - g1 * a1
+        gain[b, 0], gain[b, 1], used[b] = g0, g1, True
+    return mean, i_kh, gain, used
 
 
 def update_ranges(
@@ -63,17 +83,21 @@ def update_ranges(
     model: str = "range",
     gate: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Sequential EKF update with each heard range slot, eq. (13)-(17).
+    """Sequential EKF update with each heard range slot, eq. (13)-(17), in Joseph form.
 
     A slot whose normalized innovation squared exceeds ``gate`` (a chi-square quantile with one
     degree of freedom, e.g. 9 for 3 sigma) is rejected as an outlier.
 
     Returns the updated mean and covariance and the ``(B, J)`` mask of slots actually used.
     """
-    used = np.zeros_like(ranges.mask)
-    for j in range(ranges.slots):
-        r, a = normalized_range_residual(mean, ranges.slot(j), model)
-        mean, cov, used[:, j] = _scalar_update(mean, cov, r, a, ranges.mask[:, j], gate)
+    r, squared, gate = ranges, model == "squared", np.inf if gate is None else float(gate)
+    used = np.zeros_like(r.mask)
+    for j in range(r.slots):
+        mean, i_kh, gain, used[:, j] = _slot_gains(
+            mean, cov, j, r.range, r.sigma, r.anchor, r.depth_difference, r.offset, r.mask, squared, gate
+        )
+        # numpy's matmul (BLAS may fuse multiply-adds): plain arithmetic would round differently
+        cov = i_kh @ cov @ np.swapaxes(i_kh, 1, 2) + gain[:, :, None] * gain[:, None, :]
     return mean, cov, used
 
 

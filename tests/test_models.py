@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from estimators import Motion, Ranges, compose_motions, dvl_motion, paired_ranges
-from estimators.ekf import normalized_range_residual
+from estimators.ekf import slot_residual
 from estimators.models import range_residual
 
 
@@ -42,14 +42,16 @@ def _slot(rng, b):
 
 
 @pytest.mark.parametrize("model", ["range", "squared"])
-def test_range_gradient_matches_finite_differences(rng, model):
+def test_ekf_residual_is_the_model_and_its_gradient_matches_finite_differences(rng, model):
     slot, x = _slot(rng, 6), rng.normal(0, 300, (6, 2))
-    r, a = normalized_range_residual(x, slot, model)
+    fields = [slot[k] for k in ("range", "sigma", "anchor_x", "anchor_y", "depth_difference", "offset_x", "offset_y")]
+    r, *a = np.array([slot_residual(*x[b], *(f[b] for f in fields), model == "squared") for b in range(6)]).T
+    np.testing.assert_allclose(r, range_residual(*x.T, slot, model), rtol=1e-13)
     for k in range(2):
         step = np.zeros(2)
         step[k] = 1e-5
         fd = (range_residual(*(x + step).T, slot, model) - range_residual(*(x - step).T, slot, model)) / 2e-5
-        np.testing.assert_allclose(a[:, k], fd, rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(a[k], fd, rtol=1e-6, atol=1e-9)
 
 
 def test_range_model_is_the_slant_distance_at_reception(rng):
