@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
 from enum import IntEnum
 from functools import lru_cache
@@ -13,7 +12,7 @@ from estimators import ekf
 from estimators.backends import FastBackend, IpoptBackend, make_backend
 from estimators.constraints import Constraints
 from estimators.measurements import Fixes, Motion, Ranges
-from estimators.problem import WindowData, WindowProblem
+from estimators.problem import RANGE_FIELDS, WindowArrays, WindowData, WindowProblem, range_block
 
 
 def is_count(value) -> bool:
@@ -87,7 +86,7 @@ def resolve_backend(backend: str | FastBackend | IpoptBackend) -> FastBackend | 
 
 
 def solve_window(
-    spec: EstimationProblemSpec, backend, data: WindowData, guess: np.ndarray
+    spec: EstimationProblemSpec, backend, data: WindowData | WindowArrays, guess: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Solve one window for all vehicles; returns ``(positions (B, n, 2), status (B,))``.
 
@@ -104,6 +103,54 @@ def solve_window(
     failed = ~np.isfinite(z).all(axis=(1, 2))
     status = np.where(failed, SolveStatus.FAILED, np.where(result.converged, SolveStatus.OK, SolveStatus.NOT_CONVERGED))
     return z, status
+
+
+class WindowRing:
+    """The newest ``capacity`` nodes of an MHE in preallocated node-major ring buffers: a new
+    node overwrites the oldest row, and :meth:`push` returns the window as :class:`WindowArrays`
+    (views of the buffers, valid until the next push)."""
+
+    def __init__(self, capacity: int, batch: int, slots: int, fixes: bool) -> None:
+        self.capacity = c = capacity
+        f = capacity if fixes else 0
+        self.prior_mean, self.prior_cov = np.zeros((c, batch, 2)), np.zeros((c, batch, 2, 2))
+        self.displacement, self.process_cov = np.zeros((c, batch, 2)), np.zeros((c, batch, 2, 2))
+        self.ranges = np.zeros((c, batch, slots, len(RANGE_FIELDS)))
+        self.fix_position, self.fix_cov, self.fix_mask = (
+            np.zeros((f, batch, 2)),
+            np.zeros((f, batch, 2, 2)),
+            np.zeros((f, batch)),
+        )
+        self.count = 0  #: nodes pushed so far
+
+    def push(
+        self, prior_mean, prior_cov, motion: Motion | None, ranges: Ranges | None, used, fixes: Fixes | None
+    ) -> WindowArrays:
+        """Add a node: the filter's prediction there (the arrival cost once it is the oldest), the
+        motion that reached it, its ranges with the gated mask ``used``, its fixes."""
+        row = self.count % self.capacity
+        self.prior_mean[row], self.prior_cov[row] = prior_mean, prior_cov
+        if motion is not None:
+            self.displacement[row], self.process_cov[row] = motion.displacement, motion.covariance
+        if ranges is not None:
+            self.ranges[row] = range_block(ranges, used)
+        if fixes is not None:
+            self.fix_position[row], self.fix_cov[row], self.fix_mask[row] = fixes.position, fixes.covariance, fixes.mask
+        self.count += 1
+        nodes = min(self.count, self.capacity)
+        first = (self.count - nodes) % self.capacity
+        return WindowArrays(
+            self.prior_mean[first],
+            self.prior_cov[first],
+            self.displacement,
+            self.process_cov,
+            self.ranges,
+            self.fix_position,
+            self.fix_cov,
+            self.fix_mask,
+            first,
+            nodes,
+        )
 
 
 class MovingHorizonEstimator:
@@ -166,14 +213,13 @@ class MovingHorizonEstimator:
         self.backend = resolve_backend(backend)
         self.mean, self.cov = ekf.check_prior(mean, cov)
         b = self.batch
-        ranges, node_fixes = self.spec.node_inputs(b, None, None)
-        self._motions: deque[Motion] = deque(maxlen=max(self.window - 1, 1))
-        self._ranges: deque[Ranges | None] = deque([ranges], maxlen=self.window)
-        self._fixes: deque[Fixes | None] = deque([node_fixes], maxlen=self.window)
-        self._priors: deque[tuple[np.ndarray, np.ndarray]] = deque([(self.mean, self.cov)], maxlen=self.window)
-        self.trajectory = self.mean[:, None, :].copy()
         self.status = np.full(b, SolveStatus.OK)
         self.used = np.zeros((b, self.spec.slots), dtype=bool)
+        self._floor = self.spec.process_floor * np.eye(2)
+        self._ring = WindowRing(self.window, b, self.spec.slots, self.spec.fixes)
+        ranges, fixes = self.spec.node_inputs(b, None, None)
+        self._ring.push(self.mean, self.cov, None, ranges, self.used, fixes)  # node 0: the prior
+        self.trajectory = self.mean[:, None, :].copy()
 
     @property
     def batch(self) -> int:
@@ -185,30 +231,16 @@ class MovingHorizonEstimator:
         ranges, fixes = self.spec.node_inputs(self.batch, ranges, fixes)
         # the filter predicts from the MHE estimate, with the same process covariance as the window
         prior_mean, prior_cov = ekf.predict(self.mean, self.cov, motion)
-        prior_cov = prior_cov + self.spec.process_floor * np.eye(2)
+        prior_cov = prior_cov + self._floor
         post_mean, post_cov = prior_mean, prior_cov
         if ranges is not None:
             post_mean, post_cov, self.used = ekf.update_ranges(
                 post_mean, post_cov, ranges, self.spec.range_model, self.gate
             )
-            ranges = ranges.with_mask(self.used)
         if fixes is not None:
             post_mean, post_cov = ekf.update_fixes(post_mean, post_cov, fixes)
-
-        if self.window > 1:
-            self._motions.append(motion)
-        self._ranges.append(ranges)
-        self._fixes.append(fixes)
-        self._priors.append((prior_mean, prior_cov))
-        nodes = len(self._priors)
-        arrival_mean, arrival_cov = self._priors[0]
-        data = WindowData(
-            arrival_mean,
-            arrival_cov,
-            list(self._motions) if self.window > 1 else [],
-            list(self._ranges) if self.spec.slots else None,
-            list(self._fixes) if self.spec.fixes else None,
-        )
+        data = self._ring.push(prior_mean, prior_cov, motion, ranges, self.used, fixes)
+        nodes = data.nodes
         # warm start: the previous window's estimates of the nodes still in it, then the prediction
         guess = np.concatenate([self.trajectory[:, self.trajectory.shape[1] - (nodes - 1) :], prior_mean[:, None]], 1)
         z, self.status = solve_window(self.spec, self.backend, data, guess)

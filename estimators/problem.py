@@ -18,10 +18,11 @@ Constraints ``g(z) <= 0`` (eq. 8), each scaled to metres: the operating area, th
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import casadi as ca
 import numpy as np
+from numba import njit
 
 from estimators.constraints import Constraints
 from estimators.ekf import check_range_model
@@ -31,20 +32,97 @@ from estimators.models import range_residual, squared_slant_range
 RANGE_FIELDS = ("range", "sigma", "anchor_x", "anchor_y", "depth_difference", "offset_x", "offset_y", "mask")
 
 
-def sqrt_information(cov: np.ndarray) -> np.ndarray:
-    """Upper-triangular ``L`` with ``L^T L = cov^-1`` for a ``(..., 2, 2)`` covariance.
+@njit(cache=True)
+def _put_sqrt_information(out, k, a, b, d) -> bool:
+    """Write the upper-triangular ``L`` with ``L^T L = cov^-1`` of ``cov = [[a, b], [b, d]]``
+    row-major at ``out[k : k + 4]``; ``False`` (and nothing usable written) unless ``cov`` is
+    positive definite.
 
-    For ``cov = [[a, b], [b, d]]`` with determinant ``D``: ``L = [[sqrt(d / D), -b / sqrt(d D)],
-    [0, 1 / sqrt(d)]]``. Raises ``LinAlgError`` unless every covariance is positive definite.
+    With determinant ``D``: ``L = [[sqrt(d / D), -b / sqrt(d D)], [0, 1 / sqrt(d)]]``.
     """
-    a, b, d = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
     det = a * d - b * b
-    if not (np.all(d > 0) and np.all(det > 0)):
-        raise np.linalg.LinAlgError("sqrt_information: a covariance is not positive definite")
+    if not (d > 0 and det > 0):
+        return False
     root_d = np.sqrt(d)
-    zero = np.zeros_like(d)
-    top = np.stack([np.sqrt(d / det), -b / (root_d * np.sqrt(det))], -1)
-    return np.stack([top, np.stack([zero, 1.0 / root_d], -1)], -2)
+    out[k], out[k + 1] = np.sqrt(d / det), -b / (root_d * np.sqrt(det))
+    out[k + 2], out[k + 3] = 0.0, 1.0 / root_d
+    return True
+
+
+@njit(cache=True)
+def _pack_rows(out, arrival_mean, arrival_cov, displacement, process_cov, floor, ranges, fixes, tail, first, nodes):
+    """Fill each row of ``out`` in :attr:`WindowProblem.segments` order from node-major ring
+    buffers (see :class:`WindowArrays`); ``fixes`` is ``(position, covariance, mask)``.
+    Returns whether every covariance was positive definite."""
+    fix_position, fix_cov, fix_mask = fixes
+    rows, ok = ranges.shape[0], True
+    for b in range(out.shape[0]):
+        row = out[b]
+        row[0], row[1] = arrival_mean[b, 0], arrival_mean[b, 1]
+        ok &= _put_sqrt_information(row, 2, arrival_cov[b, 0, 0], arrival_cov[b, 0, 1], arrival_cov[b, 1, 1])
+        k = 6
+        for i in range(1, nodes):  # the motion that reached node i
+            n = (first + i) % rows
+            row[k], row[k + 1] = displacement[n, b, 0], displacement[n, b, 1]
+            k += 2
+        for i in range(1, nodes):
+            c = process_cov[(first + i) % rows, b]
+            ok &= _put_sqrt_information(row, k, c[0, 0] + floor, c[0, 1], c[1, 1] + floor)
+            k += 4
+        for i in range(nodes):
+            for value in ranges[(first + i) % rows, b].ravel():
+                row[k] = value
+                k += 1
+        if fix_mask.shape[0]:
+            for i in range(nodes):
+                n = (first + i) % rows
+                row[k], row[k + 1] = fix_position[n, b, 0], fix_position[n, b, 1]
+                k += 2
+            for i in range(nodes):
+                c = fix_cov[(first + i) % rows, b]
+                ok &= _put_sqrt_information(row, k, c[0, 0], c[0, 1], c[1, 1])
+                k += 4
+            for i in range(nodes):
+                row[k] = fix_mask[(first + i) % rows, b]
+                k += 1
+        row[k:] = tail
+    return ok
+
+
+def range_block(r: Ranges, mask: np.ndarray | None = None) -> np.ndarray:
+    """``(B, J, len(RANGE_FIELDS))`` numeric slot fields in ``RANGE_FIELDS`` order (the mask
+    ``mask``, default ``r.mask``, as 0/1)."""
+    mask = r.mask if mask is None else mask
+    fields = [r.range[..., None], r.sigma[..., None], r.anchor, r.depth_difference[..., None], r.offset]
+    return np.concatenate(fields + [mask[..., None]], axis=-1, dtype=float)
+
+
+@dataclass(frozen=True)
+class WindowArrays:
+    """A window's numeric data in node-major, ring-buffer form, so the MHE packs its buffers in place.
+
+    Row ``(first + i) % C`` of each ``(C, B, ...)`` array holds node ``i`` of the window and the
+    motion that reached it (unused for node 0).
+
+    Attributes:
+        arrival_mean, arrival_cov: ``(B, 2)``, ``(B, 2, 2)``, as in :class:`WindowData`.
+        displacement, process_cov: ``(C, B, 2)``, ``(C, B, 2, 2)``, the motions.
+        ranges: ``(C, B, J, len(RANGE_FIELDS))``, each node's :func:`range_block`.
+        fix_position, fix_cov, fix_mask: ``(C, B, 2)``, ``(C, B, 2, 2)``, ``(C, B)`` (0/1);
+            ``C = 0`` without fixes.
+        first: the row of the window's first node. nodes: ``n``.
+    """
+
+    arrival_mean: np.ndarray
+    arrival_cov: np.ndarray
+    displacement: np.ndarray
+    process_cov: np.ndarray
+    ranges: np.ndarray
+    fix_position: np.ndarray
+    fix_cov: np.ndarray
+    fix_mask: np.ndarray
+    first: int
+    nodes: int
 
 
 @dataclass(frozen=True)
@@ -68,6 +146,32 @@ class WindowData:
     @property
     def nodes(self) -> int:
         return len(self.motions) + 1
+
+    def arrays(self, slots: int, fixes: bool) -> WindowArrays:
+        """The same window as :class:`WindowArrays` (``first = 0``) with ``slots`` range slots per
+        node and, if ``fixes``, position fixes."""
+        b, n = self.arrival_mean.shape[0], self.nodes
+        ranges = np.zeros((n, b, 0, len(RANGE_FIELDS)))
+        if slots:
+            if self.ranges is None or len(self.ranges) != n or any(r.slots != slots for r in self.ranges):
+                raise ValueError(f"data.ranges: need {n} range sets of {slots} slots")
+            ranges = np.stack([range_block(r) for r in self.ranges])
+        if fixes and (self.fixes is None or len(self.fixes) != n):
+            raise ValueError(f"data.fixes: need {n} fix sets")
+        node_fixes = self.fixes if fixes else []
+        no_motion = [np.zeros((b, 2))], [np.zeros((b, 2, 2))]  # nothing moves the vehicle to node 0
+        return WindowArrays(
+            self.arrival_mean,
+            self.arrival_cov,
+            np.stack(no_motion[0] + [m.displacement for m in self.motions]),
+            np.stack(no_motion[1] + [m.covariance for m in self.motions]),
+            ranges,
+            np.array([f.position for f in node_fixes]).reshape(-1, b, 2),
+            np.array([f.covariance for f in node_fixes]).reshape(-1, b, 2, 2),
+            np.array([f.mask for f in node_fixes], dtype=float).reshape(-1, b),
+            0,
+            n,
+        )
 
 
 @dataclass(frozen=True)
@@ -196,57 +300,44 @@ class WindowProblem:
         return ca.vertcat(*g) if g else ca.SX(0, 1)
 
     # ------------------------------------------------------------------ numeric side
-    def pack(self, data: WindowData, constraints: Constraints, process_floor: float) -> np.ndarray:
+    def pack(self, data: WindowData | WindowArrays, constraints: Constraints, process_floor: float) -> np.ndarray:
         """The ``(B, n_p)`` parameter matrix of ``data``; ``process_floor`` (m^2) is added to each
-        process covariance so that ``Q^-1`` exists when the vehicle stands still."""
+        process covariance so that ``Q^-1`` exists when the vehicle stands still.
+
+        Raises ``LinAlgError`` unless every covariance (arrival, process, fix) is positive definite.
+        """
         if data.nodes != self.nodes:
             raise ValueError(f"data: {data.nodes} nodes, the problem has {self.nodes}")
         if constraints.kinds != self.kinds:
             raise ValueError("constraints: imposed constraints differ from the problem's")
-        b = data.arrival_mean.shape[0]
-        if self.slots and (data.ranges is None or any(r.slots != self.slots for r in data.ranges)):
-            raise ValueError(f"data.ranges: need {self.nodes} range sets of {self.slots} slots")
-        if self.fixes and (data.fixes is None or len(data.fixes) != self.nodes):
-            raise ValueError(f"data.fixes: need {self.nodes} fix sets")
-        blocks = {
-            "arrival_mean": data.arrival_mean,
-            "arrival_sqrt_info": sqrt_information(data.arrival_cov),
-            "displacement": np.stack([m.displacement for m in data.motions], 1)
-            if data.motions
-            else np.zeros((b, 0, 2)),
-            "process_sqrt_info": (
-                sqrt_information(np.stack([m.covariance for m in data.motions], 1) + process_floor * np.eye(2))
-                if data.motions
-                else np.zeros((b, 0, 2, 2))
-            ),
-        }
-        if self.slots:
-            blocks["ranges"] = np.stack([_range_block(r) for r in data.ranges], 1)
-        if self.fixes:
-            blocks["fix_position"] = np.stack([f.position for f in data.fixes], 1)
-            blocks["fix_sqrt_info"] = sqrt_information(np.stack([f.covariance for f in data.fixes], 1))
-            blocks["fix_mask"] = np.stack([f.mask for f in data.fixes], 1).astype(float)
-        if constraints.area is not None:
-            blocks["area"] = np.broadcast_to(np.asarray(constraints.area), (b, 4))
-        if constraints.noise_bound is not None:
-            blocks["noise_bound"] = np.full((b, 1), float(constraints.noise_bound))
-        if constraints.max_range is not None:
-            blocks["max_range"] = np.full((b, 1), float(constraints.max_range))
-        return np.concatenate([blocks[name].reshape(b, -1) for name, _ in self.segments], axis=1)
+        if isinstance(data, WindowData):
+            data = data.arrays(self.slots, self.fixes)
+        if data.ranges.shape[2] != self.slots or (data.fix_mask.shape[0] > 0) != self.fixes:
+            raise ValueError("data: range slots or fixes differ from the problem's")
+        out = np.empty((data.arrival_mean.shape[0], self.n_p))
+        ok = _pack_rows(
+            out,
+            data.arrival_mean,
+            data.arrival_cov,
+            data.displacement,
+            data.process_cov,
+            float(process_floor),
+            data.ranges,
+            (data.fix_position, data.fix_cov, data.fix_mask),
+            constraint_values(constraints),
+            data.first,
+            data.nodes,
+        )
+        if not ok:
+            raise np.linalg.LinAlgError("pack: a covariance is not positive definite")
+        return out
 
 
-def _range_block(r: Ranges) -> np.ndarray:
-    """``(B, J, len(RANGE_FIELDS))`` numeric slot fields in ``RANGE_FIELDS`` order."""
-    return np.stack(
-        [
-            r.range,
-            r.sigma,
-            r.anchor[..., 0],
-            r.anchor[..., 1],
-            r.depth_difference,
-            r.offset[..., 0],
-            r.offset[..., 1],
-            r.mask.astype(float),
-        ],
-        axis=-1,
-    )
+@lru_cache(maxsize=64)
+def constraint_values(constraints: Constraints) -> np.ndarray:
+    """The numeric ``area``, ``noise_bound``, ``max_range`` segments of the imposed constraints
+    (read-only: shared by every call)."""
+    values = [constraints.area, constraints.noise_bound, constraints.max_range]
+    out = np.array([x for v in values if v is not None for x in np.ravel(v)], dtype=float)
+    out.flags.writeable = False
+    return out

@@ -1,6 +1,8 @@
 """MHE against its oracles: the Kalman filter (linear), full information (N >= history), and
 Monte Carlo accuracy; the EKF fallback when a solve fails."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from conftest import FailingBackend, subset
@@ -9,6 +11,7 @@ from test_ekf import kalman_filter, linear_problem
 from estimators import (
     Constraints,
     FastBackend,
+    Fixes,
     FullInformationEstimator,
     Motion,
     MovingHorizonEstimator,
@@ -16,6 +19,8 @@ from estimators import (
     SolveStatus,
 )
 from estimators import ekf as ekf_core
+from estimators.measurements import Ranges
+from estimators.problem import WindowData, WindowProblem
 from estimators.synthetic import position_errors, simulate
 
 FLOOR = 1e-6
@@ -109,3 +114,80 @@ def test_failed_solve_never_raises_and_only_that_vehicle_falls_back():
         assert np.isfinite(mhe.trajectory).all()
         expected, _ = _arrival_filter_update(*previous, motion, ranges)
         np.testing.assert_allclose(mhe.mean[1], expected[1])
+
+
+def _random_window(rng, batch, nodes, slots):
+    def spd(*shape):
+        a = rng.normal(0, 1, (*shape, 2, 2))
+        return a @ np.swapaxes(a, -1, -2) + 0.1 * np.eye(2)
+
+    motions = [Motion(rng.normal(0, 5, (batch, 2)), spd(batch)) for _ in range(nodes - 1)]
+    ranges = [
+        Ranges(
+            rng.uniform(50, 500, (batch, slots)),
+            rng.uniform(1, 5, (batch, slots)),
+            rng.normal(0, 300, (batch, slots, 2)),
+            rng.normal(0, 30, (batch, slots)),
+            rng.normal(0, 5, (batch, slots, 2)),
+            rng.random((batch, slots)) < 0.5,
+        )
+        for _ in range(nodes)
+    ]
+    fixes = [Fixes(rng.normal(0, 50, (batch, 2)), spd(batch), rng.random(batch) < 0.5) for _ in range(nodes)]
+    return WindowData(rng.normal(0, 10, (batch, 2)), spd(batch), motions, ranges, fixes)
+
+
+def _is_sqrt_information(blocks, covs):
+    """Each ``L`` is upper triangular with ``L^T L = cov^-1``."""
+    np.testing.assert_array_equal(blocks[..., 1, 0], 0.0)
+    np.testing.assert_allclose(
+        np.swapaxes(blocks, -1, -2) @ blocks @ covs, np.broadcast_to(np.eye(2), covs.shape), atol=1e-12
+    )
+
+
+def test_packed_parameters_follow_the_segments_and_a_ring_packs_like_the_list(rng):
+    batch, nodes, slots = 3, 4, 2
+    constraints = Constraints(area=(-1e3, 1e3, -2e3, 2e3), noise_bound=4.0, max_range=900.0)
+    data = _random_window(rng, batch, nodes, slots)
+    problem = WindowProblem(nodes, slots, True, "range", constraints.kinds)
+    packed = problem.pack(data, constraints, FLOOR)
+    blocks, offset = {}, 0
+    for name, shape in problem.segments:
+        size = int(np.prod(shape))
+        blocks[name], offset = packed[:, offset : offset + size].reshape(batch, *shape), offset + size
+    assert offset == problem.n_p
+    np.testing.assert_array_equal(blocks["arrival_mean"], data.arrival_mean)
+    _is_sqrt_information(blocks["arrival_sqrt_info"], data.arrival_cov)
+    np.testing.assert_array_equal(blocks["displacement"], np.stack([m.displacement for m in data.motions], 1))
+    _is_sqrt_information(
+        blocks["process_sqrt_info"], np.stack([m.covariance for m in data.motions], 1) + FLOOR * np.eye(2)
+    )
+    for i, r in enumerate(data.ranges):
+        fields = [
+            r.range,
+            r.sigma,
+            *np.moveaxis(r.anchor, -1, 0),
+            r.depth_difference,
+            *np.moveaxis(r.offset, -1, 0),
+            r.mask,
+        ]
+        np.testing.assert_array_equal(blocks["ranges"][:, i], np.stack(fields, -1))
+    np.testing.assert_array_equal(blocks["fix_position"], np.stack([f.position for f in data.fixes], 1))
+    _is_sqrt_information(blocks["fix_sqrt_info"], np.stack([f.covariance for f in data.fixes], 1))
+    np.testing.assert_array_equal(blocks["fix_mask"], np.stack([f.mask for f in data.fixes], 1))
+    np.testing.assert_array_equal(blocks["area"], np.broadcast_to(constraints.area, (batch, 4)))
+    np.testing.assert_array_equal(blocks["noise_bound"][:, 0], 4.0)
+    np.testing.assert_array_equal(blocks["max_range"][:, 0], 900.0)
+
+    arrays = data.arrays(slots, True)
+
+    def in_ring(rows):  # the window's nodes at rows 3, 4, 5, 0 of a ring of 6 rows, the others unused
+        return np.roll(np.concatenate([rows, np.full((2, *rows.shape[1:]), np.nan)]), 3, axis=0)
+
+    ring_fields = ("displacement", "process_cov", "ranges", "fix_position", "fix_cov", "fix_mask")
+    ring = replace(arrays, first=3, **{name: in_ring(getattr(arrays, name)) for name in ring_fields})
+    np.testing.assert_array_equal(problem.pack(ring, constraints, FLOOR), packed)
+
+    singular = replace(data, arrival_cov=np.zeros((batch, 2, 2)))
+    with pytest.raises(np.linalg.LinAlgError):
+        problem.pack(singular, constraints, FLOOR)
