@@ -101,7 +101,9 @@ def solve_window(
         return np.full(guess.shape, np.nan), np.full(len(guess), SolveStatus.FAILED)
     z = result.z.reshape(len(guess), data.nodes, 2)
     failed = ~np.isfinite(z).all(axis=(1, 2))
-    status = np.where(failed, SolveStatus.FAILED, np.where(result.converged, SolveStatus.OK, SolveStatus.NOT_CONVERGED))
+    # plain ints: numpy converts them much faster than IntEnum members
+    status = np.where(result.converged, int(SolveStatus.OK), int(SolveStatus.NOT_CONVERGED))
+    status[failed] = SolveStatus.FAILED
     return z, status
 
 
@@ -244,7 +246,7 @@ class MovingHorizonEstimator:
         # warm start: the previous window's estimates of the nodes still in it, then the prediction
         guess = np.concatenate([self.trajectory[:, self.trajectory.shape[1] - (nodes - 1) :], prior_mean[:, None]], 1)
         z, self.status = solve_window(self.spec, self.backend, data, guess)
-        ok = self.status == SolveStatus.OK
+        ok = self.status == int(SolveStatus.OK)
         self.trajectory = np.where(ok[:, None, None], z, guess)
         self.trajectory[:, -1] = np.where(ok[:, None], z[:, -1], post_mean)
         self.mean, self.cov = self.trajectory[:, -1].copy(), post_cov

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -33,19 +34,19 @@ RANGE_FIELDS = ("range", "sigma", "anchor_x", "anchor_y", "depth_difference", "o
 
 
 @njit(cache=True)
-def _put_sqrt_information(out, k, a, b, d) -> bool:
-    """Write the upper-triangular ``L`` with ``L^T L = cov^-1`` of ``cov = [[a, b], [b, d]]``
-    row-major at ``out[k : k + 4]``; ``False`` (and nothing usable written) unless ``cov`` is
+def _put_sqrt_information(out, b, k, a, c, d) -> bool:
+    """Write the upper-triangular ``L`` with ``L^T L = cov^-1`` of ``cov = [[a, c], [c, d]]``
+    row-major at ``out[b, k : k + 4]``; ``False`` (and nothing usable written) unless ``cov`` is
     positive definite.
 
-    With determinant ``D``: ``L = [[sqrt(d / D), -b / sqrt(d D)], [0, 1 / sqrt(d)]]``.
+    With determinant ``D``: ``L = [[sqrt(d / D), -c / sqrt(d D)], [0, 1 / sqrt(d)]]``.
     """
-    det = a * d - b * b
+    det = a * d - c * c
     if not (d > 0 and det > 0):
         return False
     root_d = np.sqrt(d)
-    out[k], out[k + 1] = np.sqrt(d / det), -b / (root_d * np.sqrt(det))
-    out[k + 2], out[k + 3] = 0.0, 1.0 / root_d
+    out[b, k], out[b, k + 1] = np.sqrt(d / det), -c / (root_d * np.sqrt(det))
+    out[b, k + 2], out[b, k + 3] = 0.0, 1.0 / root_d
     return True
 
 
@@ -53,39 +54,44 @@ def _put_sqrt_information(out, k, a, b, d) -> bool:
 def _pack_rows(out, arrival_mean, arrival_cov, displacement, process_cov, floor, ranges, fixes, tail, first, nodes):
     """Fill each row of ``out`` in :attr:`WindowProblem.segments` order from node-major ring
     buffers (see :class:`WindowArrays`); ``fixes`` is ``(position, covariance, mask)``.
-    Returns whether every covariance was positive definite."""
+    Returns whether every covariance was positive definite. (Scalar indexing only: array views
+    in the loops would cost more than the copying.)"""
     fix_position, fix_cov, fix_mask = fixes
-    rows, ok = ranges.shape[0], True
+    rows, slots, fields = ranges.shape[0], ranges.shape[2], ranges.shape[3]
+    ok = True
     for b in range(out.shape[0]):
-        row = out[b]
-        row[0], row[1] = arrival_mean[b, 0], arrival_mean[b, 1]
-        ok &= _put_sqrt_information(row, 2, arrival_cov[b, 0, 0], arrival_cov[b, 0, 1], arrival_cov[b, 1, 1])
+        out[b, 0], out[b, 1] = arrival_mean[b, 0], arrival_mean[b, 1]
+        ok &= _put_sqrt_information(out, b, 2, arrival_cov[b, 0, 0], arrival_cov[b, 0, 1], arrival_cov[b, 1, 1])
         k = 6
         for i in range(1, nodes):  # the motion that reached node i
             n = (first + i) % rows
-            row[k], row[k + 1] = displacement[n, b, 0], displacement[n, b, 1]
+            out[b, k], out[b, k + 1] = displacement[n, b, 0], displacement[n, b, 1]
             k += 2
         for i in range(1, nodes):
-            c = process_cov[(first + i) % rows, b]
-            ok &= _put_sqrt_information(row, k, c[0, 0] + floor, c[0, 1], c[1, 1] + floor)
+            n = (first + i) % rows
+            a, c, d = process_cov[n, b, 0, 0] + floor, process_cov[n, b, 0, 1], process_cov[n, b, 1, 1] + floor
+            ok &= _put_sqrt_information(out, b, k, a, c, d)
             k += 4
         for i in range(nodes):
-            for value in ranges[(first + i) % rows, b].ravel():
-                row[k] = value
-                k += 1
+            n = (first + i) % rows
+            for j in range(slots):
+                for f in range(fields):
+                    out[b, k] = ranges[n, b, j, f]
+                    k += 1
         if fix_mask.shape[0]:
             for i in range(nodes):
                 n = (first + i) % rows
-                row[k], row[k + 1] = fix_position[n, b, 0], fix_position[n, b, 1]
+                out[b, k], out[b, k + 1] = fix_position[n, b, 0], fix_position[n, b, 1]
                 k += 2
             for i in range(nodes):
-                c = fix_cov[(first + i) % rows, b]
-                ok &= _put_sqrt_information(row, k, c[0, 0], c[0, 1], c[1, 1])
+                n = (first + i) % rows
+                ok &= _put_sqrt_information(out, b, k, fix_cov[n, b, 0, 0], fix_cov[n, b, 0, 1], fix_cov[n, b, 1, 1])
                 k += 4
             for i in range(nodes):
-                row[k] = fix_mask[(first + i) % rows, b]
+                out[b, k] = fix_mask[(first + i) % rows, b]
                 k += 1
-        row[k:] = tail
+        for t in range(tail.shape[0]):
+            out[b, k + t] = tail[t]
     return ok
 
 
@@ -97,8 +103,7 @@ def range_block(r: Ranges, mask: np.ndarray | None = None) -> np.ndarray:
     return np.concatenate(fields + [mask[..., None]], axis=-1, dtype=float)
 
 
-@dataclass(frozen=True)
-class WindowArrays:
+class WindowArrays(NamedTuple):
     """A window's numeric data in node-major, ring-buffer form, so the MHE packs its buffers in place.
 
     Row ``(first + i) % C`` of each ``(C, B, ...)`` array holds node ``i`` of the window and the
@@ -223,7 +228,7 @@ class WindowProblem:
         ]
         return seg
 
-    @property
+    @cached_property
     def n_p(self) -> int:
         return sum(int(np.prod(shape)) for _, shape in self.segments)
 

@@ -185,7 +185,7 @@ def test_packed_parameters_follow_the_segments_and_a_ring_packs_like_the_list(rn
         return np.roll(np.concatenate([rows, np.full((2, *rows.shape[1:]), np.nan)]), 3, axis=0)
 
     ring_fields = ("displacement", "process_cov", "ranges", "fix_position", "fix_cov", "fix_mask")
-    ring = replace(arrays, first=3, **{name: in_ring(getattr(arrays, name)) for name in ring_fields})
+    ring = arrays._replace(first=3, **{name: in_ring(getattr(arrays, name)) for name in ring_fields})
     np.testing.assert_array_equal(problem.pack(ring, constraints, FLOOR), packed)
 
     singular = replace(data, arrival_cov=np.zeros((batch, 2, 2)))
