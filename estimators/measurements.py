@@ -123,6 +123,15 @@ class Ranges:
             mask=np.zeros((batch, slots), dtype=bool),
         )
 
+    @classmethod
+    def _of_checked(cls, **fields: np.ndarray) -> Ranges:
+        """Ranges of fields assembled from already checked Ranges (concatenated slots, offsets
+        moved by a checked motion): valid by construction, so not checked again."""
+        ranges = object.__new__(cls)
+        for name, value in fields.items():
+            object.__setattr__(ranges, name, value)
+        return ranges
+
     def with_mask(self, mask: np.ndarray) -> Ranges:
         """The same slots with another mask (e.g. after innovation gating); only the mask is
         checked again, the other fields were at construction."""
@@ -187,7 +196,7 @@ def paired_ranges(current: Ranges, previous: Ranges, motion: Motion) -> Ranges:
     (``DX_{k,k+1}, DY_{k,k+1}``) to their offsets. Returns ``2 J`` slots.
     """
     shifted = previous.offset + motion.displacement[:, None, :]
-    return Ranges(
+    return Ranges._of_checked(
         range=np.concatenate([current.range, previous.range], 1),
         sigma=np.concatenate([current.sigma, previous.sigma], 1),
         anchor=np.concatenate([current.anchor, previous.anchor], 1),
