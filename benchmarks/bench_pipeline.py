@@ -3,11 +3,12 @@
     python benchmarks/bench_pipeline.py [--steps 60] [--repeats 3] [--envs 1 16 256]
 
 The motions and ranges of ``--steps`` env steps of the default configuration (the vectorized env,
-seeded, greedy-free random master actions) are recorded first; then a
-:class:`coop_auv_env.pipeline.SlavePipeline`, reset to the same prior, replays them, and ``SlavePipeline.step`` is timed
-per call (the best of ``--repeats`` replays, mean over the steps). The simulator's own cost is
-not included. ``digest`` hashes every estimate of the replay, so two versions of the estimators
-can be checked for bit-identical results. The last line is one JSON object.
+seeded, random master actions) are recorded first; then a :class:`coop_auv_env.pipeline.SlavePipeline`,
+reset to the same prior, replays them, and ``SlavePipeline.step`` is timed per call (each step's
+fastest of ``--repeats`` replays, which filters out the noise of a shared machine, averaged over
+the steps). The simulator's own cost is not included. ``digest`` hashes every estimate of the
+replay, so two versions of the estimators can be checked for bit-identical results. The last line
+is one JSON object.
 """
 
 from __future__ import annotations
@@ -43,12 +44,15 @@ def record(config: EnvConfig, n_envs: int, steps: int):
     return prior, inputs
 
 
-def replay(pipeline: SlavePipeline, prior, inputs) -> tuple[float, list[Estimates]]:
+def replay(pipeline: SlavePipeline, prior, inputs) -> tuple[np.ndarray, list[Estimates]]:
+    """Seconds per step call, and the estimates."""
     pipeline.reset(*prior)
-    out, start = [], time.perf_counter()
+    out, seconds = [], []
     for motion, ranges in inputs:
+        start = time.perf_counter()
         out.append(pipeline.step(motion, ranges))
-    return (time.perf_counter() - start) / len(inputs), out
+        seconds.append(time.perf_counter() - start)
+    return np.array(seconds), out
 
 
 def digest(estimates: list[Estimates]) -> str:
@@ -76,7 +80,7 @@ def main() -> None:
         pipeline = SlavePipeline(config)  # one per core, as in the env: its kernels outlive episodes
         replay(pipeline, prior, inputs)  # warm up: kernels built and loaded, compiled code cached
         runs = [replay(pipeline, prior, inputs) for _ in range(args.repeats)]
-        per_call = min(t for t, _ in runs)
+        per_call = np.min([t for t, _ in runs], axis=0).mean()  # each step's fastest replay: noise filtered
         rows = n_envs * config.n_slaves
         results[str(n_envs)] = {"us_per_call": 1e6 * per_call, "digest": digest(runs[0][1])}
         print(f"{n_envs:>5}{rows:>7}{1e6 * per_call:>11.1f}{1e6 * per_call / rows:>9.2f}  {digest(runs[0][1])}")
