@@ -38,14 +38,14 @@ def predict(mean: np.ndarray, cov: np.ndarray, motion: Motion) -> tuple[np.ndarr
 
 @njit(cache=True)
 def _slot_gains(mean, cov, j, z, sigma, anchor, depth_difference, offset, mask, squared, gate):
-    """Gain of every row's slot ``j`` (a normalized scalar measurement, unit variance), eq. (13)-(17).
+    """Kalman gain of slot ``j`` of every row (a normalized scalar measurement, unit variance), eq. (13)-(17).
 
     A heard slot is used unless its normalized innovation squared ``r^2 / S`` exceeds ``gate``.
-    Returns the updated mean, ``I - K H`` and ``K`` (identity and zero where unused) and ``used``.
+    Returns the updated mean, ``I - K H`` and ``K K^T`` (identity and zero where unused) and ``used``.
     """
     batch = mean.shape[0]
-    mean, gain, used = mean.copy(), np.zeros((batch, 2)), np.zeros(batch, dtype=np.bool_)
-    i_kh = np.zeros((batch, 2, 2))
+    mean, used = mean.copy(), np.zeros(batch, dtype=np.bool_)
+    i_kh, gain_outer = np.zeros((batch, 2, 2)), np.zeros((batch, 2, 2))
     for b in range(batch):
         i_kh[b, 0, 0] = i_kh[b, 1, 1] = 1.0
         if not mask[b, j]:
@@ -72,8 +72,10 @@ def _slot_gains(mean, cov, j, z, sigma, anchor, depth_difference, offset, mask, 
         mean[b, 1] -= g1 * r
         i_kh[b, 0, 0], i_kh[b, 0, 1] = 1.0 - g0 * a0, -(g0 * a1)
         i_kh[b, 1, 0], i_kh[b, 1, 1] = -(g1 * a0), 1.0 - g1 * a1
-        gain[b, 0], gain[b, 1], used[b] = g0, g1, True
-    return mean, i_kh, gain, used
+        gain_outer[b, 0, 0], gain_outer[b, 0, 1] = g0 * g0, g0 * g1
+        gain_outer[b, 1, 0], gain_outer[b, 1, 1] = g1 * g0, g1 * g1
+        used[b] = True
+    return mean, i_kh, gain_outer, used
 
 
 def update_ranges(
@@ -93,11 +95,11 @@ def update_ranges(
     r, squared, gate = ranges, model == "squared", np.inf if gate is None else float(gate)
     used = np.zeros_like(r.mask)
     for j in range(r.slots):
-        mean, i_kh, gain, used[:, j] = _slot_gains(
+        mean, i_kh, gain_outer, used[:, j] = _slot_gains(
             mean, cov, j, r.range, r.sigma, r.anchor, r.depth_difference, r.offset, r.mask, squared, gate
         )
         # numpy's matmul (BLAS may fuse multiply-adds): plain arithmetic would round differently
-        cov = i_kh @ cov @ np.swapaxes(i_kh, 1, 2) + gain[:, :, None] * gain[:, None, :]
+        cov = i_kh @ cov @ np.swapaxes(i_kh, 1, 2) + gain_outer
     return mean, cov, used
 
 
