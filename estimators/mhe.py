@@ -126,7 +126,13 @@ class WindowRing:
         self.count = 0  #: nodes pushed so far
 
     def push(
-        self, prior_mean, prior_cov, motion: Motion | None, ranges: Ranges | None, used, fixes: Fixes | None
+        self,
+        prior_mean: np.ndarray,
+        prior_cov: np.ndarray,
+        motion: Motion | None,
+        ranges: Ranges | None,
+        used: np.ndarray,
+        fixes: Fixes | None,
     ) -> WindowArrays:
         """Add a node: the filter's prediction there (the arrival cost once it is the oldest), the
         motion that reached it, its ranges with the gated mask ``used``, its fixes."""
