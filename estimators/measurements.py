@@ -10,6 +10,7 @@ import copy
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 
 def finite_array(name: str, value, shape: tuple[int | None, ...]) -> np.ndarray:
@@ -18,22 +19,50 @@ def finite_array(name: str, value, shape: tuple[int | None, ...]) -> np.ndarray:
     if array.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, array.shape)):
         want = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ")"
         raise ValueError(f"{name}: expected shape {want}, got {array.shape}")
-    if not np.all(np.isfinite(array)):
+    if not _all_finite(array.ravel()):
         raise ValueError(f"{name}: must be finite (use the mask for missing data), found NaN/inf")
     return array
 
 
+@njit(cache=True)
+def _all_finite(values) -> bool:
+    """Whether every entry of the 1-D ``values`` is finite (one pass, no temporary array)."""
+    for v in values:
+        if not np.isfinite(v):
+            return False
+    return True
+
+
 def check_covariance(name: str, cov: np.ndarray, *, definite: bool) -> None:
-    """Raise unless every ``(2, 2)`` matrix in ``cov`` is symmetric positive (semi)definite."""
-    scale = np.maximum(np.abs(cov).max(axis=(-1, -2), initial=0.0), 1.0)
-    if np.any(np.abs(cov - np.swapaxes(cov, -1, -2)).max(axis=(-1, -2)) > 1e-9 * scale):
-        raise ValueError(f"{name}: must be symmetric")
-    a, b, d = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
-    smallest = 0.5 * (a + d) - np.hypot(0.5 * (a - d), b)  # the smaller eigenvalue of a 2x2 symmetric matrix
-    if definite and np.any(smallest <= 0):
-        raise ValueError(f"{name}: must be positive definite (smallest eigenvalue > 0)")
-    if np.any(smallest < -1e-9 * scale):
-        raise ValueError(f"{name}: must be positive semidefinite")
+    """Raise unless every ``(2, 2)`` matrix in ``cov`` is symmetric positive (semi)definite
+    (to a relative tolerance of 1e-9 of its largest entry, or of 1)."""
+    fault = _covariance_fault(np.ascontiguousarray(cov, dtype=float).reshape(-1, 2, 2), definite)
+    if fault:
+        raise ValueError(f"{name}: {COVARIANCE_FAULTS[fault]}")
+
+
+COVARIANCE_FAULTS = {
+    1: "must be symmetric",
+    2: "must be positive definite (smallest eigenvalue > 0)",
+    3: "must be positive semidefinite",
+}
+
+
+@njit(cache=True)
+def _covariance_fault(cov, definite):
+    """0, or the :data:`COVARIANCE_FAULTS` key of the first fault found in ``cov (B, 2, 2)``."""
+    worst = 0
+    for b in range(len(cov)):
+        a, ab, ba, d = cov[b, 0, 0], cov[b, 0, 1], cov[b, 1, 0], cov[b, 1, 1]
+        scale = max(abs(a), abs(ab), abs(ba), abs(d), 1.0)
+        if abs(ab - ba) > 1e-9 * scale:
+            return 1
+        smallest = 0.5 * (a + d) - np.hypot(0.5 * (a - d), ab)  # the smaller eigenvalue of a symmetric 2x2
+        if definite and smallest <= 0:
+            worst = max(worst, 2)
+        elif smallest < -1e-9 * scale:
+            worst = max(worst, 3)
+    return worst
 
 
 @dataclass(frozen=True)
