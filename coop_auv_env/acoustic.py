@@ -48,7 +48,7 @@ def _positions_at(t, times, positions):
     out = np.empty((n_envs, n_vehicles, 2))
     for e in range(n_envs):
         for v in range(n_vehicles):
-            out[e, v] = _position_at(t[v], times, positions[e, :, v])
+            out[e, v] = _position_at(t[v], times, positions, e, v)
     return out
 
 
@@ -263,51 +263,52 @@ def _deliver(old, new, receivers, dr_displacement, noise, assumed_sound_speed, c
                 burst[e, i, 0] = t0 + burst_uniform[e, 1, i] * (t1 - t0)
                 burst[e, i, 1] = burst[e, i, 0] + const.burst_duration
             for m in range(n_masters):
-                path = times, track[e, :, i], receiver_depth[e, i], const.sound_speed
-                t_new, d_new = _arrival(sent[m], send_time[m], source[e, m], source_depth[e, m], path)
+                at = times, track, e, i, receiver_depth[e, i], const.sound_speed  # the receiver
+                t_new, d_new = _arrival(sent[m], send_time[m], source, source_depth, m, at)
                 new_arrives = t_new <= t1
                 t_old, d_old = np.inf, 0.0
                 if not new_arrives:  # the older ping still counts until the newer one arrives
-                    t_old, d_old = _arrival(
-                        old_pending[e, i, m], old_send[e, m], old_source[e, m], old_depth[e, m], path
-                    )
+                    t_old, d_old = _arrival(old_pending[e, i, m], old_send[e, m], old_source, old_depth, m, at)
                 old_arrives = t_old <= t1
                 pending[e, i, m] = (not new_arrives) if sent[m] else (old_pending[e, i, m] and not old_arrives)
                 if new_arrives:
                     c, t_send, t_rx, distance = n_masters + m, send_time[m], t_new, d_new
-                    where, where_depth = anchor[e, m], anchor_depth[e, m]
+                    where_x, where_y, where_depth = anchor[e, m, 0], anchor[e, m, 1], anchor_depth[e, m]
                 elif old_arrives:
                     c, t_send, t_rx, distance = m, old_send[e, m], t_old, d_old
-                    where, where_depth = old_anchor[e, m], old_anchor_depth[e, m]
+                    where_x, where_y, where_depth = old_anchor[e, m, 0], old_anchor[e, m, 1], old_anchor_depth[e, m]
                 else:
                     continue
                 log_send[e, i, m], log_reception[e, i, m], log_range[e, i, m] = t_send, t_rx, distance
                 # eq. (4): range = travel time x the assumed sound speed, with noise and outliers
-                u = uniform[e, :, i, c]
                 travel = assumed_sound_speed[e] * (t_rx - t_send)
-                multipath = u[1] < const.multipath_rate
+                multipath = uniform[e, 1, i, c] < const.multipath_rate
                 jammed = burst[e, i, 0] <= t_rx and t_rx < burst[e, i, 1]
-                r = travel + const.range_sigma * normal[e, i, c] + multipath * const.multipath_bias * (0.5 + u[2])
+                r = travel + const.range_sigma * normal[e, i, c]
+                r += multipath * const.multipath_bias * (0.5 + uniform[e, 2, i, c])
                 if jammed:  # a false early detection during an interference burst
-                    r = travel * u[3]
+                    r = travel * uniform[e, 3, i, c]
                 if const.resolution > 0:
                     r = np.round(r / const.resolution) * const.resolution
                 loss = packet_loss(distance, const.max_range, const.loss_near, const.loss_far)
-                if distance <= const.max_range and u[0] >= loss and r > 0:
+                if distance <= const.max_range and uniform[e, 0, i, c] >= loss and r > 0:
                     heard[e, i, m], outlier[e, i, m] = True, multipath or jammed
                     measured[e, i, m], depth_difference[e, i, m] = r, measured_depth[e, i] - where_depth
-                    heard_anchor[e, i, m] = where
-                    offset[e, i, m] = _dead_reckoned_offset(t_rx, times, dr_displacement[e, :, i])
+                    heard_anchor[e, i, m, 0], heard_anchor[e, i, m, 1] = where_x, where_y
+                    offset[e, i, m, 0], offset[e, i, m, 1] = _dead_reckoned_offset(t_rx, times, dr_displacement, e, i)
 
 
 @njit(cache=True)
-def _arrival(waiting, t_send, source, source_depth, path):
-    """Reception time (s; ``inf`` if the ping is not ``waiting``) and slant distance (m) of a
-    ping sent at ``t_send`` from ``source``; ``path = (times, track, receiver depth, sound speed)``."""
+def _arrival(waiting, t_send, source, source_depth, m, at):
+    """Reception time (s; ``inf`` if the ping is not ``waiting``) and slant distance (m) of master
+    ``m``'s ping sent at ``t_send`` from ``source[e, m]`` to receiver
+    ``at = (times, track, e, i, depth, sound speed)``."""
     if not waiting:
         return np.inf, 0.0
-    times, track, depth, sound_speed = path
-    return _light_time(t_send, source, depth - source_depth, times, track, sound_speed)
+    times, track, e, i, depth, sound_speed = at
+    return _light_time(
+        t_send, source[e, m, 0], source[e, m, 1], depth - source_depth[e, m], times, track, e, i, sound_speed
+    )
 
 
 @njit(cache=True)
@@ -318,37 +319,39 @@ def _substep(t, times):
 
 
 @njit(cache=True)
-def _position_at(t, times, track):
-    """``(x, y)`` m on the piecewise-linear ``track (K + 1, 2)`` at ``t`` (extrapolated outside)."""
+def _position_at(t, times, track, e, v):
+    """``(x, y)`` m at ``t`` on vehicle ``v``'s piecewise-linear track ``track[e, :, v] (K + 1, 2)``
+    (extrapolated outside the step; arrays and indices rather than views, which cost reference counting)."""
     k = _substep(t, times)
     w = (t - times[k]) / (times[1] - times[0])
-    return track[k, 0] + w * (track[k + 1, 0] - track[k, 0]), track[k, 1] + w * (track[k + 1, 1] - track[k, 1])
+    x0, y0 = track[e, k, v, 0], track[e, k, v, 1]
+    return x0 + w * (track[e, k + 1, v, 0] - x0), y0 + w * (track[e, k + 1, v, 1] - y0)
 
 
 @njit(cache=True)
-def _light_time(t_send, source, depth_difference, times, track, sound_speed):
-    """Reception time (s) and slant distance (m) of a ping sent at ``t_send`` from ``source``
-    to a receiver on the piecewise-linear ``track (K + 1, 2)`` at ``times``.
+def _light_time(t_send, source_x, source_y, depth_difference, times, track, e, i, sound_speed):
+    """Reception time (s) and slant distance (m) of a ping sent at ``t_send`` from
+    ``(source_x, source_y)`` to receiver ``i`` on the piecewise-linear ``track[e, :, i]`` at ``times``.
 
     Solves ``t - t_send = |p(t) - source| / c`` (the slave moves while the ping flies) by
     fixed-point iteration, a contraction with factor ``v / c``; ``p`` is extrapolated outside the step.
     """
     t, distance = t_send, 0.0
     for _ in range(LIGHT_TIME_ITERATIONS):
-        x, y = _position_at(t, times, track)
-        dx, dy = x - source[0], y - source[1]
+        x, y = _position_at(t, times, track, e, i)
+        dx, dy = x - source_x, y - source_y
         distance = np.sqrt(dx**2 + dy**2 + depth_difference**2)
         t = t_send + distance / sound_speed
     return t, distance
 
 
 @njit(cache=True)
-def _dead_reckoned_offset(t, times, displacement):
-    """``(x, y)`` m, the dead-reckoning displacement from ``t`` to the step's end, from the
-    sub-steps' displacements ``(K, 2)`` (constant velocity within each)."""
+def _dead_reckoned_offset(t, times, displacement, e, i):
+    """``(x, y)`` m, slave ``i``'s dead-reckoning displacement from ``t`` to the step's end, from
+    the sub-steps' displacements ``displacement[e, :, i] (K, 2)`` (constant velocity within each)."""
     k = _substep(t, times)
     fraction = (times[k + 1] - t) / (times[1] - times[0])
-    x, y = fraction * displacement[k, 0], fraction * displacement[k, 1]
-    for j in range(k + 1, len(displacement)):
-        x, y = x + displacement[j, 0], y + displacement[j, 1]
+    x, y = fraction * displacement[e, k, i, 0], fraction * displacement[e, k, i, 1]
+    for j in range(k + 1, displacement.shape[1]):
+        x, y = x + displacement[e, j, i, 0], y + displacement[e, j, i, 1]
     return x, y

@@ -155,7 +155,7 @@ def _fly(
                     turn = master_turn[e, i]
                 else:
                     s = i - n_masters
-                    seg, lap, _, cross = _track(path_start[s], path_tangent[s], path_length[s], path_count[s],
+                    seg, lap, _, cross = _track(path_start, path_tangent, path_length, path_count[s], s,
                                                 segment[e, s], laps[e, s], x, y)  # fmt: skip
                     segment[e, s], laps[e, s] = seg, lap
                     desired = path_angle[s, seg] + np.arctan2(offset[e, s] - cross, lookahead)
@@ -168,29 +168,33 @@ def _fly(
             end_heading[e, i], end_speed[e, i] = phi, u
             if i >= n_masters:
                 s = i - n_masters
-                seg, lap, a, _ = _track(path_start[s], path_tangent[s], path_length[s], path_count[s],
+                seg, lap, a, _ = _track(path_start, path_tangent, path_length, path_count[s], s,
                                         segment[e, s], laps[e, s], x, y)  # fmt: skip
                 segment[e, s], laps[e, s], along[e, s] = seg, lap, a
 
 
 @njit(cache=True)
-def _locate(start, tangent, x, y):
-    """Along-track and cross-track (left positive) coordinates, m, of ``(x, y)`` on a segment."""
-    rx, ry = x - start[0], y - start[1]
-    return rx * tangent[0] + ry * tangent[1], tangent[0] * ry - tangent[1] * rx
+def _locate(start, tangent, s, segment, x, y):
+    """Along-track and cross-track (left positive) coordinates, m, of ``(x, y)`` on slave ``s``'s segment."""
+    rx, ry = x - start[s, segment, 0], y - start[s, segment, 1]
+    tx, ty = tangent[s, segment, 0], tangent[s, segment, 1]
+    return rx * tx + ry * ty, tx * ry - ty * rx
 
 
 @njit(cache=True)
-def _track(start, tangent, length, count, segment, laps, x, y):
-    """Advance one slave past the segments whose end it crossed; ``(segment, laps, along, cross)``."""
-    along, cross = _locate(start[segment], tangent[segment], x, y)
+def _track(start, tangent, length, count, s, segment, laps, x, y):
+    """Advance slave ``s`` past the segments whose end it crossed; ``(segment, laps, along, cross)``.
+
+    (Whole arrays and indices, not per-slave views: views cost reference counting in the loop.)
+    """
+    along, cross = _locate(start, tangent, s, segment, x, y)
     for _ in range(count):
-        if along < length[segment]:
+        if along < length[s, segment]:
             break
         segment += 1
         if segment >= count:
             segment, laps = 0, laps + 1
-        along, cross = _locate(start[segment], tangent[segment], x, y)
+        along, cross = _locate(start, tangent, s, segment, x, y)
     return segment, laps, along, cross
 
 
