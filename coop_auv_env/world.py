@@ -8,6 +8,7 @@ would spend hundreds of small calls on.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -44,9 +45,9 @@ class VehicleState:
         )
 
 
-@dataclass(frozen=True)
-class KinematicLimits:
-    """Per-vehicle limits ``(V,)`` and the first-order speed gain for one sub-step ``dt``."""
+class KinematicLimits(NamedTuple):
+    """Per-vehicle limits ``(V,)`` and the first-order speed gain for one sub-step ``dt`` (a
+    NamedTuple, so that the compiled sub-step loop takes it as it is)."""
 
     min_speed: np.ndarray
     max_speed: np.ndarray
@@ -114,40 +115,40 @@ def fly(
     ``[min_speed, max_speed]``) with first-order gain ``speed_gain``. Within a sub-step a vehicle
     therefore moves in a straight line at constant velocity.
     """
-    speed_command, master_turn, offset = commands
     e, v = start.heading.shape
     positions = np.empty((e, substeps + 1, v, 2))
     headings, speeds = np.empty((e, substeps, v)), np.empty((e, substeps, v))
     end_heading, end_speed = np.empty((e, v)), np.empty((e, v))
     segment, laps, along = segment.copy(), laps.copy(), np.empty(segment.shape)
     _fly(
-        start.position, start.heading, start.speed, segment, laps,
-        speed_command, master_turn, offset,
-        limits.min_speed, limits.max_speed, limits.max_turn_rate, limits.speed_gain,
-        paths.start, paths.tangent, paths.length, paths.angle, paths.count,
-        mission.lookahead, max(mission.heading_time_constant, dt), current, dt,
-        positions, headings, speeds, end_heading, end_speed, along,
-    )  # fmt: skip
+        (start.position, start.heading, start.speed, segment, laps),
+        commands,
+        limits,
+        (paths.start, paths.tangent, paths.length, paths.angle, paths.count),
+        (mission.lookahead, max(mission.heading_time_constant, dt)),
+        current,
+        dt,
+        (positions, headings, speeds, end_heading, end_speed, along),
+    )
     end = VehicleState(positions[:, -1].copy(), end_heading, end_speed, start.depth)
     return Flight(positions, headings, speeds, end, segment, laps, along)
 
 
 @njit(cache=True)
-def _fly(
-    position, heading, speed, segment, laps,
-    speed_command, master_turn, offset,
-    min_speed, max_speed, max_turn_rate, speed_gain,
-    path_start, path_tangent, path_length, path_angle, path_count,
-    lookahead, heading_time_constant, current, dt,
-    positions, headings, speeds, end_heading, end_speed, along,
-):  # fmt: skip
-    """The kernel of :func:`fly`: fills the output arrays and ``segment``, ``laps`` in place."""
+def _fly(state, commands, limits, paths, guidance, current, dt, out):
+    """The kernel of :func:`fly`: fills ``out`` and the ``segment``, ``laps`` of ``state`` in place.
+    ``paths``: the :class:`MissionPaths` arrays; ``guidance``: lookahead (m) and heading time constant (s)."""
+    position, heading, speed, segment, laps = state
+    speed_command, master_turn, offset = commands
+    path_angle = paths[3]  # (start, tangent, length, angle, count)
+    lookahead, heading_time_constant = guidance
+    positions, headings, speeds, end_heading, end_speed, along = out
     n_envs, n_steps, n_vehicles = headings.shape
     n_masters = master_turn.shape[1]
     for e in range(n_envs):
         for i in range(n_vehicles):
             x, y, phi, u = position[e, i, 0], position[e, i, 1], heading[e, i], speed[e, i]
-            command = min(max(speed_command[e, i], min_speed[i]), max_speed[i])
+            command = min(max(speed_command[e, i], limits.min_speed[i]), limits.max_speed[i])
             positions[e, 0, i, 0], positions[e, 0, i, 1] = x, y
             for k in range(n_steps):
                 headings[e, k, i], speeds[e, k, i] = phi, u
@@ -155,46 +156,46 @@ def _fly(
                     turn = master_turn[e, i]
                 else:
                     s = i - n_masters
-                    seg, lap, _, cross = _track(path_start, path_tangent, path_length, path_count[s], s,
-                                                segment[e, s], laps[e, s], x, y)  # fmt: skip
+                    seg, lap, _, cross = _track(paths, s, segment[e, s], laps[e, s], x, y)
                     segment[e, s], laps[e, s] = seg, lap
                     desired = path_angle[s, seg] + np.arctan2(offset[e, s] - cross, lookahead)
                     turn = wrap_angle(desired - phi) / heading_time_constant
                 x += dt * (u * np.cos(phi) + current[0])
                 y += dt * (u * np.sin(phi) + current[1])
-                phi = wrap_angle(phi + dt * min(max(turn, -max_turn_rate[i]), max_turn_rate[i]))
-                u += speed_gain[i] * (command - u)
+                bound = limits.max_turn_rate[i]
+                phi = wrap_angle(phi + dt * min(max(turn, -bound), bound))
+                u += limits.speed_gain[i] * (command - u)
                 positions[e, k + 1, i, 0], positions[e, k + 1, i, 1] = x, y
             end_heading[e, i], end_speed[e, i] = phi, u
             if i >= n_masters:
                 s = i - n_masters
-                seg, lap, a, _ = _track(path_start, path_tangent, path_length, path_count[s], s,
-                                        segment[e, s], laps[e, s], x, y)  # fmt: skip
-                segment[e, s], laps[e, s], along[e, s] = seg, lap, a
+                segment[e, s], laps[e, s], along[e, s], _ = _track(paths, s, segment[e, s], laps[e, s], x, y)
 
 
 @njit(cache=True)
-def _locate(start, tangent, s, segment, x, y):
+def _locate(paths, s, segment, x, y):
     """Along-track and cross-track (left positive) coordinates, m, of ``(x, y)`` on slave ``s``'s segment."""
+    start, tangent = paths[0], paths[1]
     rx, ry = x - start[s, segment, 0], y - start[s, segment, 1]
     tx, ty = tangent[s, segment, 0], tangent[s, segment, 1]
     return rx * tx + ry * ty, tx * ry - ty * rx
 
 
 @njit(cache=True)
-def _track(start, tangent, length, count, s, segment, laps, x, y):
+def _track(paths, s, segment, laps, x, y):
     """Advance slave ``s`` past the segments whose end it crossed; ``(segment, laps, along, cross)``.
 
     (Whole arrays and indices, not per-slave views: views cost reference counting in the loop.)
     """
-    along, cross = _locate(start, tangent, s, segment, x, y)
+    length, count = paths[2], paths[4][s]
+    along, cross = _locate(paths, s, segment, x, y)
     for _ in range(count):
         if along < length[s, segment]:
             break
         segment += 1
         if segment >= count:
             segment, laps = 0, laps + 1
-        along, cross = _locate(start, tangent, s, segment, x, y)
+        along, cross = _locate(paths, s, segment, x, y)
     return segment, laps, along, cross
 
 
