@@ -9,9 +9,10 @@ master actions. Measured side by side in one run:
 - the single PettingZoo ``parallel_env`` and ``MasterVecEnv`` at B = 16, 64, 256, with the
   estimators on and off (off: dead reckoning only, so the difference is the cost of the EKF and
   MHE); PettingZoo MPE2 ``simple_spread`` with 4 agents;
-- SB3 PPO training frames/s with the same hyper-parameters and number of envs on the native
-  ``MasterVecEnv``, on SB3's ``DummyVecEnv`` over single ``MasterEnv``s, and on a zero-cost
-  VecEnv of the same spaces (PPO's own ceiling on this machine);
+- SB3 PPO training frames/s with the same hyper-parameters and number of envs (16, the training
+  default, and 64; rollouts of 2048 frames) on the native ``MasterVecEnv``, on SB3's
+  ``DummyVecEnv`` over single ``MasterEnv``s, and on a zero-cost VecEnv of the same spaces
+  (PPO's own ceiling on this machine);
 - the resident memory before and after 10^5 env-steps of the vectorized env.
 
 Torch runs one intra-op thread, as ``coop-auv train`` does by default. Every rate is the best of
@@ -36,8 +37,9 @@ from coop_auv_env import coop_auv_v0, make_config
 from coop_auv_env.pipeline import SlavePipeline
 
 BATCHES = (16, 64, 256)
-PPO_ENVS = 16
-PPO_OPTIONS = {"n_steps": 128, "batch_size": 256, "n_epochs": 10, "gamma": 0.99, "gae_lambda": 0.95}
+PPO_ENVS = (16, 64)  #: 16: ``coop-auv train``'s default
+ROLLOUT = 2048  #: frames per PPO rollout (n_steps = ROLLOUT / envs), as the training default
+PPO_OPTIONS = {"batch_size": 256, "n_epochs": 10, "gamma": 0.99, "gae_lambda": 0.95}
 
 
 class DeadReckoningOnly(SlavePipeline):
@@ -149,11 +151,23 @@ class ZeroVecEnv(VecEnv):
 
 def ppo_fps(env: VecEnv, timesteps: int) -> float:
     """Frames/s of ``PPO.learn(timesteps)`` on ``env`` (after one rollout of warm-up)."""
-    model = PPO("MlpPolicy", env, seed=0, verbose=0, **PPO_OPTIONS)
-    model.learn(PPO_ENVS * PPO_OPTIONS["n_steps"])
+    model = PPO("MlpPolicy", env, seed=0, verbose=0, n_steps=ROLLOUT // env.num_envs, **PPO_OPTIONS)
+    model.learn(ROLLOUT)
     start = time.perf_counter()
     model.learn(timesteps, reset_num_timesteps=False)
     return timesteps / (time.perf_counter() - start)
+
+
+def ppo_rates(n_envs: int, timesteps: int) -> dict[str, float]:
+    """PPO's frames/s with ``n_envs`` envs: native vectorized, ``DummyVecEnv``, zero-cost ceiling."""
+    config = make_config()
+    native = MasterVecEnv(config, n_envs)
+    dummy = DummyVecEnv([lambda: MasterEnv(config=config) for _ in range(n_envs)])
+    return {
+        "vec": ppo_fps(native, timesteps),
+        "dummy": ppo_fps(dummy, timesteps),
+        "ceiling": ppo_fps(ZeroVecEnv(native, config.max_cycles), timesteps),
+    }
 
 
 def resident_mib() -> float:
@@ -198,18 +212,14 @@ def main() -> None:
         print(f"{f'MasterVecEnv B = {b}':<28}{vec[True][b]:>15,.0f}{vec[False][b]:>12,.0f}{vec[True][b] / mpe2:>12.2f}")
     print(f"{'MPE2 simple_spread':<28}{mpe2:>15,.0f}")
 
-    config = make_config()
-    native = MasterVecEnv(config, PPO_ENVS)
-    dummy = DummyVecEnv([lambda: MasterEnv(config=config) for _ in range(PPO_ENVS)])
-    fps = {
-        "vec": ppo_fps(native, args.ppo_steps),
-        "dummy": ppo_fps(dummy, args.ppo_steps),
-        "ceiling": ppo_fps(ZeroVecEnv(native, config.max_cycles), args.ppo_steps),
-    }
-    print(f"\nPPO frames/s, {PPO_ENVS} envs, {PPO_OPTIONS}")
-    for name, label in (("vec", "MasterVecEnv"), ("dummy", "DummyVecEnv(MasterEnv)"), ("ceiling", "zero-cost env")):
-        print(f"{label:<28}{fps[name]:>10,.0f}{fps[name] / fps['ceiling']:>10.0%} of ceiling")
-    print(f"MasterVecEnv / DummyVecEnv: {fps['vec'] / fps['dummy']:.1f}x")
+    ppo = {n: ppo_rates(n, args.ppo_steps) for n in PPO_ENVS}
+    print(f"\nPPO frames/s, rollouts of {ROLLOUT} frames, {PPO_OPTIONS}")
+    print(f"{'envs':<6}{'MasterVecEnv':>14}{'DummyVecEnv':>13}{'zero-cost':>11}{'vec/ceiling':>13}{'vec/dummy':>11}")
+    for n, fps in ppo.items():
+        print(
+            f"{n:<6}{fps['vec']:>14,.0f}{fps['dummy']:>13,.0f}{fps['ceiling']:>11,.0f}"
+            f"{fps['vec'] / fps['ceiling']:>13.0%}{fps['vec'] / fps['dummy']:>10.1f}x"
+        )
 
     early, late = memory_over(args.memory_steps)
     print(f"\nresident memory over {args.memory_steps:,} env-steps (B = 64): {early:.0f} -> {late:.0f} MiB")
@@ -221,11 +231,13 @@ def main() -> None:
         "vec_env_steps_per_s_no_estimators": {str(b): vec[False][b] for b in BATCHES},
         "mpe2_steps_per_s": mpe2,
         "vec_256_over_mpe2": vec[True][256] / mpe2,
-        "ppo_fps_vec": fps["vec"],
-        "ppo_fps_dummy": fps["dummy"],
-        "ppo_fps_ceiling": fps["ceiling"],
-        "ppo_vec_over_ceiling": fps["vec"] / fps["ceiling"],
-        "ppo_vec_over_dummy": fps["vec"] / fps["dummy"],
+        # at the training default (16 envs); every env count under "ppo_by_envs"
+        "ppo_fps_vec": ppo[16]["vec"],
+        "ppo_fps_dummy": ppo[16]["dummy"],
+        "ppo_fps_ceiling": ppo[16]["ceiling"],
+        "ppo_vec_over_ceiling": ppo[16]["vec"] / ppo[16]["ceiling"],
+        "ppo_vec_over_dummy": ppo[16]["vec"] / ppo[16]["dummy"],
+        "ppo_by_envs": {str(n): fps | {"vec_over_ceiling": fps["vec"] / fps["ceiling"]} for n, fps in ppo.items()},
         "memory_mib": {"early": early, "end": late},
     }
     print(json.dumps(result))
