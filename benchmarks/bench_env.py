@@ -1,7 +1,7 @@
 """Env-steps/s of coop_auv_v0 single and vectorized, MPE2 as the common reference, and PPO's fps.
 
     pip install -e ".[bench]"    # MPE2, the reference
-    python benchmarks/bench_env.py [--seconds 3] [--ppo-steps 16384]
+    python benchmarks/bench_env.py [--seconds 3] [--ppo-steps 8192]
 
 Realistic preset, 3 slaves, an MHE solve per slave every step (fast backend), zero-mean random
 master actions. Measured side by side in one run:
@@ -16,7 +16,7 @@ master actions. Measured side by side in one run:
 - the resident memory before and after 10^5 env-steps of the vectorized env.
 
 Torch runs one intra-op thread, as ``coop-auv train`` does by default. Every rate is the best of
-three timed rounds. The last line is one JSON object.
+three timed rounds (PPO's three envs interleaved round by round). The last line is one JSON object.
 """
 
 from __future__ import annotations
@@ -149,25 +149,33 @@ class ZeroVecEnv(VecEnv):
         return [False for _ in self._get_indices(indices)]
 
 
-def ppo_fps(env: VecEnv, timesteps: int) -> float:
-    """Frames/s of ``PPO.learn(timesteps)`` on ``env`` (after one rollout of warm-up)."""
+def ppo_model(env: VecEnv) -> PPO:
+    """PPO on ``env`` with the benchmark's hyper-parameters, after one rollout of warm-up."""
     model = PPO("MlpPolicy", env, seed=0, verbose=0, n_steps=ROLLOUT // env.num_envs, **PPO_OPTIONS)
     model.learn(ROLLOUT)
-    start = time.perf_counter()
-    model.learn(timesteps, reset_num_timesteps=False)
-    return timesteps / (time.perf_counter() - start)
+    return model
 
 
-def ppo_rates(n_envs: int, timesteps: int) -> dict[str, float]:
-    """PPO's frames/s with ``n_envs`` envs: native vectorized, ``DummyVecEnv``, zero-cost ceiling."""
+def ppo_rates(n_envs: int, timesteps: int, rounds: int = 3) -> dict[str, float]:
+    """PPO's frames/s with ``n_envs`` envs: native vectorized, ``DummyVecEnv``, zero-cost ceiling.
+
+    Each is the best of ``rounds`` timed ``learn(timesteps)``, the three interleaved round by
+    round, so that a slow spell of a shared machine does not fall on one of them only.
+    """
     config = make_config()
     native = MasterVecEnv(config, n_envs)
-    dummy = DummyVecEnv([lambda: MasterEnv(config=config) for _ in range(n_envs)])
-    return {
-        "vec": ppo_fps(native, timesteps),
-        "dummy": ppo_fps(dummy, timesteps),
-        "ceiling": ppo_fps(ZeroVecEnv(native, config.max_cycles), timesteps),
+    models = {
+        "vec": ppo_model(native),
+        "dummy": ppo_model(DummyVecEnv([lambda: MasterEnv(config=config) for _ in range(n_envs)])),
+        "ceiling": ppo_model(ZeroVecEnv(native, config.max_cycles)),
     }
+    best = dict.fromkeys(models, 0.0)
+    for _ in range(rounds):
+        for name, model in models.items():
+            start = time.perf_counter()
+            model.learn(timesteps, reset_num_timesteps=False)
+            best[name] = max(best[name], timesteps / (time.perf_counter() - start))
+    return best
 
 
 def resident_mib() -> float:
@@ -193,7 +201,7 @@ def memory_over(env_steps: int, batch: int = 64) -> tuple[float, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=3.0, help="per timed round")
-    parser.add_argument("--ppo-steps", type=int, default=16_384, help="PPO frames per timed run")
+    parser.add_argument("--ppo-steps", type=int, default=8_192, help="PPO frames per timed round")
     parser.add_argument("--memory-steps", type=int, default=100_000, help="env-steps of the memory run")
     args = parser.parse_args()
     torch.set_num_threads(1)
