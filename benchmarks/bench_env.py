@@ -10,7 +10,7 @@ master actions. Measured side by side in one run:
   estimators on and off (off: dead reckoning only, so the difference is the cost of the EKF and
   MHE); PettingZoo MPE2 ``simple_spread`` with 4 agents;
 - SB3 PPO training frames/s with the same hyper-parameters and number of envs (16, the training
-  default, and 64; rollouts of 2048 frames) on the native ``MasterVecEnv``, on SB3's
+  default, 64 and 256; rollouts of 2048 frames) on the native ``MasterVecEnv``, on SB3's
   ``DummyVecEnv`` over single ``MasterEnv``s, and on a zero-cost VecEnv of the same spaces
   (PPO's own ceiling on this machine);
 - the resident memory before and after 10^5 env-steps of the vectorized env.
@@ -37,7 +37,7 @@ from coop_auv_env import coop_auv_v0, make_config
 from coop_auv_env.pipeline import SlavePipeline
 
 BATCHES = (16, 64, 256)
-PPO_ENVS = (16, 64)  #: 16: ``coop-auv train``'s default
+PPO_ENVS = (16, 64, 256)  #: 16: ``coop-auv train``'s default
 ROLLOUT = 2048  #: frames per PPO rollout (n_steps = ROLLOUT / envs), as the training default
 PPO_OPTIONS = {"batch_size": 256, "n_epochs": 10, "gamma": 0.99, "gae_lambda": 0.95}
 
