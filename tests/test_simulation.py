@@ -133,6 +133,35 @@ def test_packet_loss_grows_with_range():
     assert 1 - heard[far].mean() > 1 - heard[near].mean() + 0.1
 
 
+@pytest.mark.parametrize(
+    "outliers, low, high",
+    [
+        ({}, 0.0, 0.0),  # a clean channel: the range is the true slant distance
+        ({"multipath_rate": 1.0}, 15.0, 45.0),  # multipath: 30 m x [0.5, 1.5] too long
+        ({"burst_rate": 1.0, "burst_duration": 1e5}, None, 0.0),  # a burst: early false detections
+    ],
+)
+def test_heard_ranges_follow_the_outlier_model(outliers, low, high):
+    """Noise-free otherwise, a heard range minus the true slant distance is 0 on a clean
+    channel, ``multipath_bias * [0.5, 1.5]`` with multipath, and negative (a fraction of the
+    travel) during an interference burst; the log flags exactly the outliers."""
+    config = make_config("realistic", **(NOISE_OFF | {"max_range": 1e4} | outliers))
+    _, results = run(config, seed=4, steps=60)
+    excess, truth, outlier = [], [], []
+    for r in results[1:]:  # from the second step on, a burst started in the first is on
+        heard = r.ping_log.heard[0]
+        truth.append(r.ping_log.true_range[0][heard])
+        excess.append(r.ranges.range.reshape(heard.shape)[heard] - truth[-1])
+        outlier.append(r.ping_log.outlier[0][heard])
+    excess, truth, outlier = np.concatenate(excess), np.concatenate(truth), np.concatenate(outlier)
+    assert len(excess) > 50
+    if low is None:  # the travel times a uniform fraction: shorter than the truth, and positive
+        assert np.all((excess < 0) & (excess > -truth))
+    else:
+        assert np.all((excess >= low - 1e-9) & (excess <= high + 1e-9))
+    np.testing.assert_array_equal(outlier, bool(outliers))
+
+
 def test_tdma_pings_of_two_masters_do_not_overlap():
     config = make_config("realistic", n_masters=2, **NOISE_OFF)
     slot = config.acoustic.slot_duration
