@@ -27,6 +27,8 @@ def slot_residual(x, y, z, sigma, anchor_x, anchor_y, depth_difference, offset_x
         scale = 2.0 / (2.0 * z * sigma)
         return (q - z * z) / (2.0 * z * sigma), ex * scale, ey * scale
     h = np.sqrt(q)
+    if h == 0.0:  # at the anchor the gradient is undefined: a NaN residual, so the slot is skipped
+        return np.nan, 0.0, 0.0
     scale = 1.0 / (h * sigma)
     return (h - z) / sigma, ex * scale, ey * scale
 
@@ -92,12 +94,19 @@ def update_ranges(
 
     Returns the updated mean and covariance and the ``(B, J)`` mask of slots actually used.
     """
-    r, squared, gate = ranges, model == "squared", np.inf if gate is None else float(gate)
-    used = np.zeros_like(r.mask)
-    for j in range(r.slots):
-        mean, i_kh, gain_outer, used[:, j] = _slot_gains(
-            mean, cov, j, r.range, r.sigma, r.anchor, r.depth_difference, r.offset, r.mask, squared, gate
+    mean, cov = np.asarray(mean, dtype=float), np.asarray(cov, dtype=float)
+    if mean.shape != (ranges.batch, 2) or cov.shape != (ranges.batch, 2, 2):
+        raise ValueError(
+            f"mean, cov: expected shapes {(ranges.batch, 2)} and {(ranges.batch, 2, 2)} (the ranges' batch), "
+            f"got {mean.shape} and {cov.shape}"
         )
+    squared, gate = model == "squared", np.inf if gate is None else float(gate)
+    used = np.zeros_like(ranges.mask)
+    for j in range(ranges.slots):
+        mean, i_kh, gain_outer, used[:, j] = _slot_gains(
+            mean, cov, j, ranges.range, ranges.sigma, ranges.anchor, ranges.depth_difference, ranges.offset,
+            ranges.mask, squared, gate,
+        )  # fmt: skip
         # numpy's matmul (BLAS may fuse multiply-adds): plain arithmetic would round differently
         cov = i_kh @ cov @ np.swapaxes(i_kh, 1, 2) + gain_outer
     return mean, cov, used

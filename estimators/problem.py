@@ -319,6 +319,7 @@ class WindowProblem:
             data = data.arrays(self.slots, self.fixes)
         if data.ranges.shape[2] != self.slots or (data.fix_mask.shape[0] > 0) != self.fixes:
             raise ValueError("data: range slots or fixes differ from the problem's")
+        check_window_shapes(data)
         out = np.empty((data.arrival_mean.shape[0], self.n_p))
         ok = _pack_rows(
             out,
@@ -336,6 +337,26 @@ class WindowProblem:
         if not ok:
             raise np.linalg.LinAlgError("pack: a covariance is not positive definite")
         return out
+
+
+def check_window_shapes(data: WindowArrays) -> None:
+    """Raise unless every array of ``data`` has the arrival's batch ``B`` and the ring buffers
+    hold the window (the compiled packing does not check bounds)."""
+    batch, rows = len(data.arrival_mean), data.displacement.shape[0]
+    expected = {
+        "arrival_mean": (batch, 2),
+        "arrival_cov": (batch, 2, 2),
+        "displacement": (rows, batch, 2),
+        "process_cov": (rows, batch, 2, 2),
+        "ranges": (rows, batch, data.ranges.shape[2], len(RANGE_FIELDS)),
+    }
+    if data.fix_mask.shape[0] > 0:
+        expected |= {"fix_position": (rows, batch, 2), "fix_cov": (rows, batch, 2, 2), "fix_mask": (rows, batch)}
+    for name, shape in expected.items():
+        if getattr(data, name).shape != shape:
+            raise ValueError(f"data.{name}: expected shape {shape}, got {getattr(data, name).shape}")
+    if not (rows >= data.nodes and 0 <= data.first < max(rows, 1)):
+        raise ValueError(f"data: a ring of {rows} rows cannot hold {data.nodes} nodes from row {data.first}")
 
 
 @lru_cache(maxsize=64)

@@ -1,8 +1,10 @@
 """The EKF against a textbook Kalman filter on a linear problem, and its outlier gate."""
 
 import numpy as np
+import pytest
 
 from estimators import ExtendedKalmanFilter, Fixes, Motion, Ranges
+from estimators.ekf import update_ranges
 
 
 def kalman_filter(mean, cov, motions, fixes):
@@ -53,3 +55,34 @@ def test_gate_rejects_an_outlier_and_keeps_good_ranges():
     f.step(Motion(np.zeros((2, 2)), np.zeros((2, 2, 2))), ranges)
     np.testing.assert_array_equal(f.used, [[True], [False]])
     np.testing.assert_array_equal(f.mean[1], [0.0, 0.0])
+
+
+def one_range(anchor: list[float], depth_difference: float = 0.0, rows: int = 1) -> Ranges:
+    """A heard 100 m range to ``anchor`` in every one of ``rows`` rows."""
+    return Ranges(
+        range=np.full((rows, 1), 100.0),
+        sigma=np.ones((rows, 1)),
+        anchor=np.broadcast_to(anchor, (rows, 1, 2)),
+        depth_difference=np.full((rows, 1), depth_difference),
+        offset=np.zeros((rows, 1, 2)),
+        mask=np.ones((rows, 1), bool),
+    )
+
+
+def test_range_update_is_float_for_integer_input_and_skips_a_slot_at_its_anchor():
+    """An integer prior is updated in floating point (not truncated); an estimate exactly at the
+    anchor, where the range's gradient is undefined, leaves the slot unused instead of failing."""
+    mean, cov = np.zeros((1, 2), int), np.eye(2, dtype=int)[None] * 100
+    updated, _, used = update_ranges(mean, cov, one_range([30.5, 0.0]))
+    expected, _, _ = update_ranges(mean.astype(float), cov.astype(float), one_range([30.5, 0.0]))
+    np.testing.assert_array_equal(updated, expected)
+    assert used.all() and updated[0, 0] != round(updated[0, 0])
+    at_anchor, cov_after, used = update_ranges(np.zeros((1, 2)), 100.0 * np.eye(2)[None], one_range([0.0, 0.0]))
+    assert not used.any()
+    np.testing.assert_array_equal(at_anchor, 0.0)
+    np.testing.assert_array_equal(cov_after, 100.0 * np.eye(2)[None])
+
+
+def test_range_update_with_another_batch_raises_a_clear_error():
+    with pytest.raises(ValueError, match="the ranges' batch"):
+        update_ranges(np.zeros((4, 2)), np.broadcast_to(np.eye(2), (4, 2, 2)), one_range([30.0, 0.0], rows=1))

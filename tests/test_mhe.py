@@ -191,3 +191,8 @@ def test_packed_parameters_follow_the_segments_and_a_ring_packs_like_the_list(rn
     singular = replace(data, arrival_cov=np.zeros((batch, 2, 2)))
     with pytest.raises(np.linalg.LinAlgError):
         problem.pack(singular, constraints, FLOOR)
+    # the compiled packing does not check bounds: a batch that disagrees must raise, not read past the end
+    with pytest.raises(ValueError, match="data.ranges: expected shape"):
+        problem.pack(ring._replace(ranges=ring.ranges[:, :2]), constraints, FLOOR)
+    with pytest.raises(ValueError, match="cannot hold"):
+        problem.pack(arrays._replace(first=9), constraints, FLOOR)
