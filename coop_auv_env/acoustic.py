@@ -280,22 +280,31 @@ def _deliver(old, new, receivers, dr_displacement, noise, assumed_sound_speed, c
                 else:
                     continue
                 log_send[e, i, m], log_reception[e, i, m], log_range[e, i, m] = t_send, t_rx, distance
-                # eq. (4): range = travel time x the assumed sound speed, with noise and outliers
                 travel = assumed_sound_speed[e] * (t_rx - t_send)
-                multipath = uniform[e, 1, i, c] < const.multipath_rate
                 jammed = burst[e, i, 0] <= t_rx and t_rx < burst[e, i, 1]
-                r = travel + const.range_sigma * normal[e, i, c]
-                r += multipath * const.multipath_bias * (0.5 + uniform[e, 2, i, c])
-                if jammed:  # a false early detection during an interference burst
-                    r = travel * uniform[e, 3, i, c]
-                if const.resolution > 0:
-                    r = np.round(r / const.resolution) * const.resolution
+                r, multipath = _measured_range(travel, jammed, normal[e, i, c], uniform[e, 1:, i, c], const)
                 loss = packet_loss(distance, const.max_range, const.loss_near, const.loss_far)
                 if distance <= const.max_range and uniform[e, 0, i, c] >= loss and r > 0:
                     heard[e, i, m], outlier[e, i, m] = True, multipath or jammed
                     measured[e, i, m], depth_difference[e, i, m] = r, measured_depth[e, i] - where_depth
                     heard_anchor[e, i, m, 0], heard_anchor[e, i, m, 1] = where_x, where_y
                     offset[e, i, m, 0], offset[e, i, m, 1] = _dead_reckoned_offset(t_rx, times, dr_displacement, e, i)
+
+
+@njit(cache=True)
+def _measured_range(travel, jammed, normal, u, const):
+    """Eq. (4) with the channel's errors: the ``travel`` time times the assumed sound speed (m)
+    plus Gaussian noise and, with probability ``multipath_rate``, a positive multipath bias; during
+    an interference burst (``jammed``) a false early detection, a uniform fraction of it; then
+    quantized. ``u``: three uniforms (multipath, its size, the fraction). Returns the range and
+    whether it was multipath."""
+    multipath = u[0] < const.multipath_rate
+    r = travel + const.range_sigma * normal + multipath * const.multipath_bias * (0.5 + u[1])
+    if jammed:
+        r = travel * u[2]
+    if const.resolution > 0:
+        r = np.round(r / const.resolution) * const.resolution
+    return r, multipath
 
 
 @njit(cache=True)

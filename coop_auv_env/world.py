@@ -11,14 +11,14 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, vectorize
 
 from coop_auv_env.config import EnvConfig, MissionConfig, VehicleLimits
 
 
-@njit(cache=True)
-def wrap_angle(angle: np.ndarray) -> np.ndarray:
-    """Angle in ``[-pi, pi)``, rad."""
+@vectorize(["float64(float64)"], cache=True)
+def wrap_angle(angle: float) -> float:
+    """Angle in ``[-pi, pi)``, rad (a ufunc: scalars, lists and arrays; also inside kernels)."""
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 

@@ -36,7 +36,10 @@ def _all_finite(values) -> bool:
 def check_covariance(name: str, cov: np.ndarray, *, definite: bool) -> None:
     """Raise unless every ``(2, 2)`` matrix in ``cov`` is symmetric positive (semi)definite
     (to a relative tolerance of 1e-9 of its largest entry, or of 1)."""
-    fault = _covariance_fault(np.ascontiguousarray(cov, dtype=float).reshape(-1, 2, 2), definite)
+    cov = np.asarray(cov, dtype=float)
+    if cov.shape[-2:] != (2, 2):
+        raise ValueError(f"{name}: expected (..., 2, 2) matrices, got shape {cov.shape}")
+    fault = _covariance_fault(np.ascontiguousarray(cov).reshape(-1, 2, 2), definite)
     if fault:
         raise ValueError(f"{name}: {COVARIANCE_FAULTS[fault]}")
 
@@ -50,8 +53,9 @@ COVARIANCE_FAULTS = {
 
 @njit(cache=True)
 def _covariance_fault(cov, definite):
-    """0, or the :data:`COVARIANCE_FAULTS` key of the first fault found in ``cov (B, 2, 2)``."""
-    worst = 0
+    """0 if every matrix of ``cov (B, 2, 2)`` is fine, else a :data:`COVARIANCE_FAULTS` key: 1 if
+    any is not symmetric, otherwise 2 (``definite``) or 3 if any has a negative eigenvalue."""
+    fault = 0
     for b in range(len(cov)):
         a, ab, ba, d = cov[b, 0, 0], cov[b, 0, 1], cov[b, 1, 0], cov[b, 1, 1]
         scale = max(abs(a), abs(ab), abs(ba), abs(d), 1.0)
@@ -59,10 +63,10 @@ def _covariance_fault(cov, definite):
             return 1
         smallest = 0.5 * (a + d) - np.hypot(0.5 * (a - d), ab)  # the smaller eigenvalue of a symmetric 2x2
         if definite and smallest <= 0:
-            worst = max(worst, 2)
-        elif smallest < -1e-9 * scale:
-            worst = max(worst, 3)
-    return worst
+            fault = 2
+        elif not definite and smallest < -1e-9 * scale:
+            fault = 3
+    return fault
 
 
 @dataclass(frozen=True)

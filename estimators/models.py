@@ -38,8 +38,21 @@ def dvl_motion(
         sigma_speed: standard deviation of the speed, m/s (scalar or ``(B,)``).
         sigma_heading: standard deviation of the heading, rad (scalar or ``(B,)``).
     """
-    columns = (speed, heading, dt, sigma_speed, sigma_heading)
-    rows = [v.copy() for v in np.broadcast_arrays(*(np.asarray(c, dtype=float) for c in columns))]  # writeable
+    speed = np.asarray(speed, dtype=float)
+    if speed.ndim != 1:
+        raise ValueError(f"speed: expected shape (B,), got {speed.shape}")
+    rows = [speed]
+    for name, value in (
+        ("heading", heading),
+        ("dt", dt),
+        ("sigma_speed", sigma_speed),
+        ("sigma_heading", sigma_heading),
+    ):
+        value = np.asarray(value, dtype=float)
+        if value.shape not in ((), speed.shape) or (name == "heading" and value.shape != speed.shape):
+            allowed = f"shape {speed.shape}" if name == "heading" else f"a scalar or shape {speed.shape}"
+            raise ValueError(f"{name}: expected {allowed}, got {value.shape}")
+        rows.append(np.broadcast_to(value, speed.shape).copy())  # contiguous and writeable, as numba wants
     displacement, covariance = np.empty((len(rows[0]), 2)), np.empty((len(rows[0]), 2, 2))
     _dvl_rows(*rows, displacement, covariance)
     return Motion(displacement, covariance)
@@ -73,6 +86,60 @@ def _dvl_rows(speed, heading, dt, sigma_speed, sigma_heading, displacement, cova
         dx, dy, xx, xy, yy = dvl_step(speed[b], heading[b], dt[b], sigma_speed[b], sigma_heading[b])
         displacement[b, 0], displacement[b, 1] = dx, dy
         covariance[b, 0, 0], covariance[b, 0, 1], covariance[b, 1, 0], covariance[b, 1, 1] = xx, xy, xy, yy
+
+
+def dvl_substeps(
+    speed: np.ndarray,
+    heading: np.ndarray,
+    dt: float,
+    sigma_speed: np.ndarray,
+    sigma_heading: float,
+    bias_scale: float,
+    bias_heading: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``K`` consecutive dead-reckoning sub-steps of ``dt`` per row, composed into one motion.
+
+    ``speed``, ``heading`` and ``sigma_speed`` are ``(E, K, S)``. Each sub-step is :func:`dvl_step`;
+    the displacements and covariances add, as :func:`compose_motions` does. Added to the covariance:
+    that of a DVL scale-factor error of standard deviation ``bias_scale`` (relative) and a compass
+    bias ``bias_heading`` (rad) held over the whole step, eq. (10) at the mean speed and the
+    circular-mean heading. Returns the step's displacements ``(E, S, 2)``, covariances
+    ``(E, S, 2, 2)`` and the sub-steps' displacements ``(E, K, S, 2)``.
+    """
+    e, k, n = speed.shape
+    displacement, covariance, substeps = np.empty((e, n, 2)), np.empty((e, n, 2, 2)), np.empty((e, k, n, 2))
+    rows = (np.asarray(v, dtype=float) for v in (speed, heading, sigma_speed))
+    _compose_dvl(
+        *rows,
+        float(dt),
+        (float(sigma_heading), float(bias_scale), float(bias_heading)),
+        (displacement, covariance, substeps),
+    )
+    return displacement, covariance, substeps
+
+
+@njit(cache=True)
+def _compose_dvl(speed, heading, sigma_speed, dt, sigmas, out):
+    """The kernel of :func:`dvl_substeps`: fills ``out = (displacement, covariance, substeps)``."""
+    sigma_heading, bias_scale, bias_heading = sigmas
+    displacement, covariance, substeps = out
+    n_envs, n_substeps, n_slaves = speed.shape
+    for e in range(n_envs):
+        for i in range(n_slaves):
+            x = y = xx = xy = yy = speed_sum = cos_sum = sin_sum = 0.0
+            for k in range(n_substeps):
+                v, phi = speed[e, k, i], heading[e, k, i]
+                dx, dy, cxx, cxy, cyy = dvl_step(v, phi, dt, sigma_speed[e, k, i], sigma_heading)
+                substeps[e, k, i, 0], substeps[e, k, i, 1] = dx, dy
+                x, y, xx, xy, yy = x + dx, y + dy, xx + cxx, xy + cxy, yy + cyy
+                speed_sum, cos_sum, sin_sum = speed_sum + v, cos_sum + np.cos(phi), sin_sum + np.sin(phi)
+            mean_speed = speed_sum / n_substeps
+            _, _, bxx, bxy, byy = dvl_step(
+                mean_speed, np.arctan2(sin_sum, cos_sum), n_substeps * dt, bias_scale * abs(mean_speed), bias_heading
+            )
+            displacement[e, i, 0], displacement[e, i, 1] = x, y
+            covariance[e, i, 0, 0], covariance[e, i, 1, 1] = xx + bxx, yy + byy
+            covariance[e, i, 0, 1] = covariance[e, i, 1, 0] = xy + bxy
 
 
 def compose_motions(motions: list[Motion]) -> Motion:
