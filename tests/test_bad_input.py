@@ -12,6 +12,7 @@ from estimators import (
     MovingHorizonEstimator,
     Ranges,
     SolverSettings,
+    dvl_motion,
     make_backend,
 )
 from estimators.synthetic import simulate
@@ -23,6 +24,9 @@ EYE = np.broadcast_to(np.eye(2), (2, 2, 2)).copy()
     ("build", "message"),
     [
         (lambda: Motion(np.zeros((2, 3)), EYE), "displacement: expected shape"),
+        (lambda: dvl_motion(1.0, 0.0, 1.0, 0.1, 0.01), "speed: expected shape"),
+        (lambda: dvl_motion(np.ones(2), np.zeros(3), 1.0, 0.1, 0.01), "heading: expected shape"),
+        (lambda: dvl_motion(np.ones(2), np.zeros(2), np.ones(3), 0.1, 0.01), "dt: expected a scalar or shape"),
         (lambda: Motion(np.zeros((2, 2)), np.eye(2)), "covariance: expected shape"),
         (lambda: Motion(np.array([[np.nan, 0], [0, 0]]), EYE), "displacement: must be finite"),
         (lambda: Motion(np.zeros((2, 2)), -EYE), "covariance: must be positive semidefinite"),

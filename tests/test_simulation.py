@@ -229,7 +229,7 @@ def test_step_motion_composes_the_sub_steps_dvl_motions_plus_the_bias_covariance
     config = make_config("realistic").sensors
     rng = np.random.default_rng(0)
     e, k, n, dt = 2, 5, 3, 2.0
-    speed, heading = rng.uniform(0.5, 2.0, (e, k, n)), rng.uniform(-np.pi, np.pi, (e, k, n))
+    speed, heading = rng.uniform(-1.0, 2.0, (e, k, n)), rng.uniform(-np.pi, np.pi, (e, k, n))  # also astern
     motion, displacement = sensors.dead_reckoning(speed, heading, dt, config)
     for env, i in np.ndindex(e, n):
         v, phi = speed[env, :, i], heading[env, :, i]
@@ -238,7 +238,7 @@ def test_step_motion_composes_the_sub_steps_dvl_motions_plus_the_bias_covariance
             for j in range(k)
         ]
         mean_phi = np.arctan2(np.sin(phi).sum(), np.cos(phi).sum())
-        bias_sigma = config.dvl_scale_bias_sigma * v.mean()
+        bias_sigma = config.dvl_scale_bias_sigma * abs(v.mean())
         bias = dvl_motion(v.mean(keepdims=True), [mean_phi], k * dt, bias_sigma, config.heading_bias_sigma)
         expected = compose_motions(parts + [Motion(np.zeros((1, 2)), bias.covariance)])
         row = env * n + i
