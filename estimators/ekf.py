@@ -17,7 +17,18 @@ def check_range_model(model: str) -> str:
 
 
 @njit(cache=True)
-def slot_residual(x, y, z, sigma, anchor_x, anchor_y, depth_difference, offset_x, offset_y, squared):
+def slot_residual(
+    x: float,
+    y: float,
+    z: float,
+    sigma: float,
+    anchor_x: float,
+    anchor_y: float,
+    depth_difference: float,
+    offset_x: float,
+    offset_y: float,
+    squared: bool,
+) -> tuple[float, float, float]:
     """Normalized residual ``r = (h(x) - z) / sigma`` of one range slot at ``(x, y)`` and its
     gradient ``a = H / sigma`` (eq. 5, 7), as :func:`estimators.models.range_residual` computes
     them for the MHE; returns ``(r, a_x, a_y)``."""

@@ -59,7 +59,9 @@ def dvl_motion(
 
 
 @njit(cache=True)
-def dvl_step(speed, heading, dt, sigma_speed, sigma_heading):
+def dvl_step(
+    speed: float, heading: float, dt: float, sigma_speed: float, sigma_heading: float
+) -> tuple[float, float, float, float, float]:
     """One dead-reckoning step from DVL speed and compass heading: ``(dx, dy, xx, xy, yy)``.
 
     Displacement ``dt * v * (cos phi, sin phi)`` (eq. 1-2, 9) and the entries of its covariance
