@@ -293,8 +293,8 @@ def _deliver(old, new, receivers, dr_displacement, noise, assumed_sound_speed, c
 
 @njit(cache=True)
 def _measured_range(travel, jammed, normal, u, const):
-    """Eq. (4) with the channel's errors: the ``travel`` time times the assumed sound speed (m)
-    plus Gaussian noise and, with probability ``multipath_rate``, a positive multipath bias; during
+    """Eq. (4) with the channel's errors: ``travel`` (m, the travel time times the assumed sound
+    speed) plus Gaussian noise and, with probability ``multipath_rate``, a positive multipath bias; during
     an interference burst (``jammed``) a false early detection, a uniform fraction of it; then
     quantized. ``u``: three uniforms (multipath, its size, the fraction). Returns the range and
     whether it was multipath."""
