@@ -124,7 +124,7 @@ def fly(
         (start.position, start.heading, start.speed, segment, laps),
         commands,
         limits,
-        (paths.start, paths.tangent, paths.length, paths.angle, paths.count),
+        paths.arrays,
         (mission.lookahead, max(mission.heading_time_constant, dt)),
         current,
         dt,
@@ -137,10 +137,9 @@ def fly(
 @njit(cache=True)
 def _fly(state, commands, limits, paths, guidance, current, dt, out):
     """The kernel of :func:`fly`: fills ``out`` and the ``segment``, ``laps`` of ``state`` in place.
-    ``paths``: the :class:`MissionPaths` arrays; ``guidance``: lookahead (m) and heading time constant (s)."""
+    ``paths``: :class:`PathArrays`; ``guidance``: lookahead (m) and heading time constant (s)."""
     position, heading, speed, segment, laps = state
     speed_command, master_turn, offset = commands
-    path_angle = paths[3]  # (start, tangent, length, angle, count)
     lookahead, heading_time_constant = guidance
     positions, headings, speeds, end_heading, end_speed, along = out
     n_envs, n_steps, n_vehicles = headings.shape
@@ -158,7 +157,7 @@ def _fly(state, commands, limits, paths, guidance, current, dt, out):
                     s = i - n_masters
                     seg, lap, _, cross = _track(paths, s, segment[e, s], laps[e, s], x, y)
                     segment[e, s], laps[e, s] = seg, lap
-                    desired = path_angle[s, seg] + np.arctan2(offset[e, s] - cross, lookahead)
+                    desired = paths.angle[s, seg] + np.arctan2(offset[e, s] - cross, lookahead)
                     turn = wrap_angle(desired - phi) / heading_time_constant
                 x += dt * (u * np.cos(phi) + current[0])
                 y += dt * (u * np.sin(phi) + current[1])
@@ -175,9 +174,8 @@ def _fly(state, commands, limits, paths, guidance, current, dt, out):
 @njit(cache=True)
 def _locate(paths, s, segment, x, y):
     """Along-track and cross-track (left positive) coordinates, m, of ``(x, y)`` on slave ``s``'s segment."""
-    start, tangent = paths[0], paths[1]
-    rx, ry = x - start[s, segment, 0], y - start[s, segment, 1]
-    tx, ty = tangent[s, segment, 0], tangent[s, segment, 1]
+    rx, ry = x - paths.start[s, segment, 0], y - paths.start[s, segment, 1]
+    tx, ty = paths.tangent[s, segment, 0], paths.tangent[s, segment, 1]
     return rx * tx + ry * ty, tx * ry - ty * rx
 
 
@@ -187,7 +185,7 @@ def _track(paths, s, segment, laps, x, y):
 
     (Whole arrays and indices, not per-slave views: views cost reference counting in the loop.)
     """
-    length, count = paths[2], paths[4][s]
+    length, count = paths.length, paths.count[s]
     along, cross = _locate(paths, s, segment, x, y)
     for _ in range(count):
         if along < length[s, segment]:
@@ -228,6 +226,16 @@ def curved_paths(mission: MissionConfig, n_slaves: int, vertices: int = 72) -> l
     return paths
 
 
+class PathArrays(NamedTuple):
+    """The ``(S, P, ...)`` segment arrays of :class:`MissionPaths`, as the compiled loops take them."""
+
+    start: np.ndarray
+    tangent: np.ndarray
+    length: np.ndarray
+    angle: np.ndarray
+    count: np.ndarray
+
+
 class MissionPaths:
     """Closed polylines the slaves follow, padded into ``(S, P)`` segment arrays.
 
@@ -252,6 +260,7 @@ class MissionPaths:
         self.lap_length = np.where(valid, self.length, 0.0).sum(1)
         self.cumulative = np.cumsum(np.where(valid, self.length, 0.0), 1) - np.where(valid, self.length, 0.0)
         self.rows = np.arange(len(polylines))
+        self.arrays = PathArrays(self.start, self.tangent, self.length, self.angle, self.count)
 
     @classmethod
     def from_config(cls, config: EnvConfig) -> MissionPaths:

@@ -31,7 +31,9 @@ def slot_residual(
 ) -> tuple[float, float, float]:
     """Normalized residual ``r = (h(x) - z) / sigma`` of one range slot at ``(x, y)`` and its
     gradient ``a = H / sigma`` (eq. 5, 7), as :func:`estimators.models.range_residual` computes
-    them for the MHE; returns ``(r, a_x, a_y)``."""
+    them for the MHE; returns ``(r, a_x, a_y)``. A compiled copy of that model: the model function
+    also builds CasADi expressions, and numba's cache does not follow calls into other files
+    (``tests/test_models.py`` checks that the two agree)."""
     ex, ey = x - offset_x - anchor_x, y - offset_y - anchor_y  # models.reception_offset
     q = ex * ex + ey * ey + depth_difference * depth_difference
     if squared:
