@@ -6,6 +6,7 @@ bound they are measured against. No environment imports: they run on recorded ar
 """
 
 from estimators.backends import BACKENDS, FastBackend, IpoptBackend, SolveResult, make_backend
+from estimators.biases import NO_BIASES, PARAMETERS, BiasModel
 from estimators.constraints import Constraints
 from estimators.dead_reckoning import DeadReckoning
 from estimators.ekf import ExtendedKalmanFilter
@@ -18,6 +19,9 @@ from estimators.pcrlb import PosteriorCRLB, pcrlb_covariances
 
 __all__ = [
     "BACKENDS",
+    "BiasModel",
+    "NO_BIASES",
+    "PARAMETERS",
     "Constraints",
     "DeadReckoning",
     "ExtendedKalmanFilter",

@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from estimators.biases import NO_BIASES, BiasModel
 from estimators.measurements import Fixes, Motion, Ranges, check_covariance, finite_array
+from estimators.models import Corrections, corrected, slot_residuals
 
 RANGE_MODELS = ("range", "squared")
 
@@ -16,81 +18,91 @@ def check_range_model(model: str) -> str:
     return model
 
 
-@njit(cache=True)
-def slot_residual(
-    x: float,
-    y: float,
-    z: float,
-    sigma: float,
-    anchor_x: float,
-    anchor_y: float,
-    depth_difference: float,
-    offset_x: float,
-    offset_y: float,
-    squared: bool,
-) -> tuple[float, float, float]:
-    """Normalized residual ``r = (h(x) - z) / sigma`` of one range slot at ``(x, y)`` and its
-    gradient ``a = H / sigma`` (eq. 5, 7), as :func:`estimators.models.range_residual` computes
-    them for the MHE; returns ``(r, a_x, a_y)``. A compiled copy of that model: the model function
-    also builds CasADi expressions, and numba's cache does not follow calls into other files
-    (``tests/test_models.py`` checks that the two agree)."""
-    ex, ey = x - offset_x - anchor_x, y - offset_y - anchor_y  # models.reception_offset
-    q = ex * ex + ey * ey + depth_difference * depth_difference
-    if squared:
-        scale = 2.0 / (2.0 * z * sigma)
-        return (q - z * z) / (2.0 * z * sigma), ex * scale, ey * scale
-    h = np.sqrt(q)
-    if h == 0.0:  # at the anchor the gradient is undefined: a NaN residual, so the slot is skipped
-        return np.nan, 0.0, 0.0
-    scale = 1.0 / (h * sigma)
-    return (h - z) / sigma, ex * scale, ey * scale
+def predict(
+    mean: np.ndarray, cov: np.ndarray, motion: Motion, biases: BiasModel = NO_BIASES
+) -> tuple[np.ndarray, np.ndarray]:
+    """Prediction eq. (9)-(10) of positions and parameters ``(B, 2 + P)``.
 
-
-def predict(mean: np.ndarray, cov: np.ndarray, motion: Motion) -> tuple[np.ndarray, np.ndarray]:
-    """Prediction eq. (9)-(10): ``F_x = I`` for the position state, ``F_u Q F_u^T`` in ``motion``."""
-    return mean + motion.displacement, cov + motion.covariance
-
-
-@njit(cache=True)
-def _slot_gains(mean, cov, j, z, sigma, anchor, depth_difference, offset, mask, squared, gate):
-    """Kalman gain of slot ``j`` of every row (a normalized scalar measurement, unit variance), eq. (13)-(17).
-
-    A heard slot is used unless its normalized innovation squared ``r^2 / S`` exceeds ``gate``.
-    Returns the updated mean, ``I - K H`` and ``K K^T`` (identity and zero where unused) and ``used``.
+    ``F_x = I`` for the position state and ``F_u Q F_u^T`` is in ``motion``; with parameters the
+    displacement is corrected, ``(1 + kappa) R(beta) Gamma`` (:func:`estimators.models.corrected`),
+    ``F`` gains its columns ``d/d(beta, kappa)``, and ``theta`` may random-walk
+    (:meth:`BiasModel.walk_cov` per step).
     """
-    batch = mean.shape[0]
-    mean, used = mean.copy(), np.zeros(batch, dtype=np.bool_)
-    i_kh, gain_outer = np.zeros((batch, 2, 2)), np.zeros((batch, 2, 2))
+    if not biases.size:
+        return mean + motion.displacement, cov + motion.covariance
+    jac = motion_jacobian(mean, motion.displacement, biases)
+    new_mean = mean.copy()
+    new_mean[:, :2] += jac[:, :2, 0]  # column 0 carries the corrected displacement itself
+    f = np.broadcast_to(np.eye(mean.shape[1]), cov.shape).copy()
+    f[:, :2, 2:] = jac[:, :, 1:]
+    new_cov = f @ cov @ np.swapaxes(f, 1, 2)
+    new_cov[:, :2, :2] += motion.covariance
+    new_cov[:, 2:, 2:] += biases.walk_cov()
+    return new_mean, new_cov
+
+
+def motion_jacobian(mean: np.ndarray, displacement: np.ndarray, biases: BiasModel) -> np.ndarray:
+    """``(B, 2, 1 + P)``: the corrected displacement ``g = (1 + kappa) R(beta) Gamma`` and its
+    derivatives in ``theta`` (zero for ``rho``), at the parameters in ``mean[:, 2:]``."""
+    i_heading, i_dvl, _ = biases.index
+    theta = mean[:, 2:]
+    beta = theta[:, i_heading] if i_heading >= 0 else np.zeros(len(mean))
+    dvl = 1.0 + theta[:, i_dvl] if i_dvl >= 0 else np.ones(len(mean))
+    c = Corrections(np.cos(beta), np.sin(beta), dvl, 1.0)
+    gx, gy = corrected(displacement[:, 0], displacement[:, 1], c)
+    out = np.zeros((len(mean), 2, 1 + biases.size))
+    out[:, 0, 0], out[:, 1, 0] = gx, gy
+    if i_heading >= 0:
+        out[:, 0, 1 + i_heading], out[:, 1, 1 + i_heading] = -gy, gx  # d R(beta) / d beta = R(beta + pi / 2)
+    if i_dvl >= 0:
+        out[:, 0, 1 + i_dvl], out[:, 1, 1 + i_dvl] = gx / dvl, gy / dvl
+    return out
+
+
+@njit(cache=True)
+def _update_rows(mean, cov, r, a, mask, gate, nis):
+    """Scalar Kalman update of every row with a normalized residual ``r (B,)`` and gradient
+    ``a (B, n)`` (unit variance), eq. (13)-(17) in Joseph form, in place.
+
+    A heard slot (``mask``) is used unless its normalized innovation squared ``r^2 / S`` exceeds
+    ``gate`` or is undefined (NaN). Writes ``nis (B,)`` (NaN where not heard) and returns ``used``.
+    """
+    batch, n = mean.shape
+    used = np.zeros(batch, dtype=np.bool_)
+    pa, gain, ikh, tmp = np.empty(n), np.empty(n), np.empty((n, n)), np.empty((n, n))
     for b in range(batch):
-        i_kh[b, 0, 0] = i_kh[b, 1, 1] = 1.0
-        if not mask[b, j]:
+        nis[b] = np.nan
+        if not mask[b]:
             continue
-        r, a0, a1 = slot_residual(
-            mean[b, 0],
-            mean[b, 1],
-            z[b, j],
-            sigma[b, j],
-            anchor[b, j, 0],
-            anchor[b, j, 1],
-            depth_difference[b, j],
-            offset[b, j, 0],
-            offset[b, j, 1],
-            squared,
-        )
-        pa0 = cov[b, 0, 0] * a0 + cov[b, 0, 1] * a1
-        pa1 = cov[b, 1, 0] * a0 + cov[b, 1, 1] * a1
-        s = a0 * pa0 + a1 * pa1 + 1.0  # eq. (15), R = 1 after normalization
-        if not r * r <= gate * s:
+        for i in range(n):
+            pa[i] = 0.0
+            for k in range(n):
+                pa[i] += cov[b, i, k] * a[b, k]
+        s = 1.0  # eq. (15), R = 1 after normalization
+        for i in range(n):
+            s += a[b, i] * pa[i]
+        nis[b] = r[b] * r[b] / s
+        if not nis[b] <= gate:
             continue
-        g0, g1 = pa0 / s, pa1 / s  # eq. (16)
-        mean[b, 0] -= g0 * r  # eq. (17): K (z - h) with z - h = -r sigma
-        mean[b, 1] -= g1 * r
-        i_kh[b, 0, 0], i_kh[b, 0, 1] = 1.0 - g0 * a0, -(g0 * a1)
-        i_kh[b, 1, 0], i_kh[b, 1, 1] = -(g1 * a0), 1.0 - g1 * a1
-        gain_outer[b, 0, 0], gain_outer[b, 0, 1] = g0 * g0, g0 * g1
-        gain_outer[b, 1, 0], gain_outer[b, 1, 1] = g1 * g0, g1 * g1
+        for i in range(n):
+            gain[i] = pa[i] / s  # eq. (16)
+            mean[b, i] -= gain[i] * r[b]  # eq. (17): K (z - h) with z - h = -r sigma
+        for i in range(n):
+            for k in range(n):
+                ikh[i, k] = (1.0 if i == k else 0.0) - gain[i] * a[b, k]
+        for i in range(n):  # eq. (13), Joseph form: (I - K H) P (I - K H)^T + K K^T
+            for k in range(n):
+                tmp[i, k] = 0.0
+                for m in range(n):
+                    tmp[i, k] += ikh[i, m] * cov[b, m, k]
+        for i in range(n):
+            for k in range(i + 1):
+                v = gain[i] * gain[k]
+                for m in range(n):
+                    v += tmp[i, m] * ikh[k, m]
+                cov[b, i, k] = cov[b, k, i] = v
         used[b] = True
-    return mean, i_kh, gain_outer, used
+    return used
 
 
 def update_ranges(
@@ -99,40 +111,44 @@ def update_ranges(
     ranges: Ranges,
     model: str = "range",
     gate: float | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    biases: BiasModel = NO_BIASES,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Sequential EKF update with each heard range slot, eq. (13)-(17), in Joseph form.
 
-    A slot whose normalized innovation squared exceeds ``gate`` (a chi-square quantile with one
-    degree of freedom, e.g. 9 for 3 sigma) is rejected as an outlier.
+    ``mean`` ``(B, 2 + P)`` and ``cov`` hold positions and the parameters of ``biases``. A slot
+    whose normalized innovation squared exceeds ``gate`` (a chi-square quantile with one degree
+    of freedom, e.g. 9 for 3 sigma) is rejected as an outlier.
 
-    Returns the updated mean and covariance and the ``(B, J)`` mask of slots actually used.
+    Returns the updated mean and covariance, the ``(B, J)`` mask of slots actually used and the
+    ``(B, J)`` normalized innovations squared (NIS, NaN where nothing was heard).
     """
-    mean, cov = np.asarray(mean, dtype=float), np.asarray(cov, dtype=float)
-    if mean.shape != (ranges.batch, 2) or cov.shape != (ranges.batch, 2, 2):
+    mean, cov = np.array(mean, dtype=float), np.array(cov, dtype=float)
+    n = 2 + biases.size
+    if mean.shape != (ranges.batch, n) or cov.shape != (ranges.batch, n, n):
         raise ValueError(
-            f"mean, cov: expected shapes {(ranges.batch, 2)} and {(ranges.batch, 2, 2)} (the ranges' batch), "
+            f"mean, cov: expected shapes {(ranges.batch, n)} and {(ranges.batch, n, n)} (the ranges' batch), "
             f"got {mean.shape} and {cov.shape}"
         )
     squared, gate = model == "squared", np.inf if gate is None else float(gate)
-    used = np.zeros_like(ranges.mask)
+    used, nis = np.zeros_like(ranges.mask), np.empty(ranges.mask.shape)
+    fields = (ranges.range, ranges.sigma, ranges.anchor, ranges.depth_difference, ranges.offset)
+    column = np.empty(ranges.batch)
     for j in range(ranges.slots):
-        mean, i_kh, gain_outer, used[:, j] = _slot_gains(
-            mean, cov, j, ranges.range, ranges.sigma, ranges.anchor, ranges.depth_difference, ranges.offset,
-            ranges.mask, squared, gate,
-        )  # fmt: skip
-        # numpy's matmul (BLAS may fuse multiply-adds): plain arithmetic would round differently
-        cov = i_kh @ cov @ np.swapaxes(i_kh, 1, 2) + gain_outer
-    return mean, cov, used
+        r, a = slot_residuals(mean, biases.index, fields, j, squared)
+        used[:, j] = _update_rows(mean, cov, r, a, ranges.mask[:, j], gate, column)
+        nis[:, j] = column
+    return mean, cov, used, nis
 
 
 def update_fixes(mean: np.ndarray, cov: np.ndarray, fixes: Fixes) -> tuple[np.ndarray, np.ndarray]:
-    """Kalman update with direct position fixes (``H = I``), eq. (13)-(17)."""
-    s = cov + fixes.covariance
-    gain = cov @ np.linalg.inv(s)
+    """Kalman update with direct position fixes (``H = [I, 0]``), eq. (13)-(17); ``mean`` ``(B, n)``."""
+    pht = cov[:, :, :2]
+    gain = pht @ np.linalg.inv(cov[:, :2, :2] + fixes.covariance)
     gain = np.where(fixes.mask[:, None, None], gain, 0.0)
-    new_mean = mean + np.einsum("bij,bj->bi", gain, fixes.position - mean)
-    i_k = np.eye(2) - gain
-    new_cov = i_k @ cov @ np.swapaxes(i_k, 1, 2) + gain @ fixes.covariance @ np.swapaxes(gain, 1, 2)
+    new_mean = mean + np.einsum("bij,bj->bi", gain, fixes.position - mean[:, :2])
+    i_kh = np.broadcast_to(np.eye(mean.shape[1]), cov.shape).copy()
+    i_kh[:, :, :2] -= gain
+    new_cov = i_kh @ cov @ np.swapaxes(i_kh, 1, 2) + gain @ fixes.covariance @ np.swapaxes(gain, 1, 2)
     return new_mean, new_cov
 
 
@@ -144,49 +160,104 @@ def check_prior(mean, cov) -> tuple[np.ndarray, np.ndarray]:
     return mean.copy(), cov.copy()
 
 
+def augmented_prior(mean, cov, biases: BiasModel) -> tuple[np.ndarray, np.ndarray]:
+    """The validated position prior joined with the parameters' ``N(0, biases.prior_cov())``
+    (independent of the positions): ``(B, 2 + P)`` and ``(B, 2 + P, 2 + P)``."""
+    mean, cov = check_prior(mean, cov)
+    if not biases.size:
+        return mean, cov
+    n, b = 2 + biases.size, len(mean)
+    state_cov = np.zeros((b, n, n))
+    state_cov[:, :2, :2], state_cov[:, 2:, 2:] = cov, biases.prior_cov()
+    return np.concatenate([mean, np.zeros((b, biases.size))], 1), state_cov
+
+
 def check_batch(name: str, batch: int, expected: int) -> None:
     if batch != expected:
         raise ValueError(f"{name}: batch size {batch} does not match the estimator's {expected}")
 
 
-class ExtendedKalmanFilter:
+def check_gate(gate: float | None) -> float | None:
+    if gate is not None and not gate > 0:
+        raise ValueError(f"gate: must be > 0 or None, got {gate}")
+    return gate
+
+
+class AugmentedState:
+    """Positions and bias parameters of a batch of vehicles, with their joint covariance.
+
+    Attributes:
+        state: ``(B, 2 + P)`` positions ``(x, y)`` m then ``theta`` (:mod:`estimators.biases`).
+        state_cov: ``(B, 2 + P, 2 + P)`` their covariance, cross terms included.
+    """
+
+    state: np.ndarray
+    state_cov: np.ndarray
+
+    @property
+    def batch(self) -> int:
+        return self.state.shape[0]
+
+    @property
+    def mean(self) -> np.ndarray:
+        """``(B, 2)`` m, the position estimates."""
+        return self.state[:, :2]
+
+    @property
+    def cov(self) -> np.ndarray:
+        """``(B, 2, 2)`` m^2, the position covariances (the parameters marginalized)."""
+        return self.state_cov[:, :2, :2]
+
+    @property
+    def parameters(self) -> np.ndarray:
+        """``(B, P)`` the parameter estimates, in ``biases.names`` order."""
+        return self.state[:, 2:]
+
+    @property
+    def parameter_cov(self) -> np.ndarray:
+        """``(B, P, P)`` their covariance."""
+        return self.state_cov[:, 2:, 2:]
+
+
+class ExtendedKalmanFilter(AugmentedState):
     """Batched EKF for slave positions from dead reckoning and acoustic ranges, eq. (9)-(17).
+
+    With ``biases`` the state is augmented with the constant sensor errors (compass bias, DVL
+    scale, range scale) of :class:`estimators.biases.BiasModel`, estimated jointly.
 
     Parameters:
         mean: ``(B, 2)`` m, initial position estimates.
         cov: ``(B, 2, 2)`` m^2, initial covariances, positive definite.
         range_model: ``"range"`` (slant range) or ``"squared"`` (eq. 5).
         gate: optional chi-square gate on the normalized innovation (1 dof).
+        biases: the parameters to estimate and their priors (default: none).
 
     Attributes:
-        mean: ``(B, 2)`` current estimate ``X_k`` (eq. 17).
-        cov: ``(B, 2, 2)`` current covariance ``P_k`` (eq. 13).
+        state, state_cov, mean, cov, parameters, parameter_cov: see :class:`AugmentedState`.
         used: ``(B, J)`` mask of the range slots the last update accepted.
+        nis: ``(B, J)`` their normalized innovations squared (NaN where nothing was heard).
     """
 
-    def __init__(self, mean, cov, *, range_model: str = "range", gate: float | None = None) -> None:
+    def __init__(
+        self, mean, cov, *, range_model: str = "range", gate: float | None = None, biases: BiasModel = NO_BIASES
+    ) -> None:
         self.range_model = check_range_model(range_model)
-        if gate is not None and not gate > 0:
-            raise ValueError(f"gate: must be > 0 or None, got {gate}")
-        self.gate = gate
-        self.mean, self.cov = check_prior(mean, cov)
+        self.gate, self.biases = check_gate(gate), biases
+        self.state, self.state_cov = augmented_prior(mean, cov, biases)
         self.used: np.ndarray | None = None
-
-    @property
-    def batch(self) -> int:
-        return self.mean.shape[0]
+        self.nis: np.ndarray | None = None
 
     def step(self, motion: Motion, ranges: Ranges | None = None, fixes: Fixes | None = None) -> np.ndarray:
-        """Predict with ``motion``, update with ``ranges`` and ``fixes``; return the new mean."""
+        """Predict with ``motion``, update with ``ranges`` and ``fixes``; return the new ``(B, 2)`` positions."""
         check_batch("motion", motion.batch, self.batch)
         for name, data in (("ranges", ranges), ("fixes", fixes)):
             if data is not None:
                 check_batch(name, data.batch, self.batch)
-        mean, cov = predict(self.mean, self.cov, motion)
-        used = self.used
+        mean, cov = predict(self.state, self.state_cov, motion, self.biases)
+        used, nis = self.used, self.nis
         if ranges is not None:
-            mean, cov, used = update_ranges(mean, cov, ranges, self.range_model, self.gate)
+            mean, cov, used, nis = update_ranges(mean, cov, ranges, self.range_model, self.gate, self.biases)
         if fixes is not None:
             mean, cov = update_fixes(mean, cov, fixes)
-        self.mean, self.cov, self.used = mean, cov, used
-        return mean
+        self.state, self.state_cov, self.used, self.nis = mean, cov, used, nis
+        return self.mean

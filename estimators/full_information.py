@@ -6,6 +6,7 @@ import numpy as np
 
 from estimators import ekf
 from estimators.backends import FastBackend, IpoptBackend
+from estimators.biases import NO_BIASES, BiasModel
 from estimators.constraints import Constraints
 from estimators.measurements import Fixes, Motion, Ranges
 from estimators.mhe import EstimationProblemSpec, resolve_backend, solve_window
@@ -21,9 +22,12 @@ class FullInformationEstimator:
 
     Parameters:
         mean, cov: ``(B, 2)``, ``(B, 2, 2)`` prior of node 0 (``X_hat_0``, ``P_0``).
-        slots, fixes, range_model, constraints, process_floor: see
+        slots, fixes, range_model, constraints, process_floor, biases, huber: see
             :class:`estimators.mhe.EstimationProblemSpec`.
         backend: ``"casadi"`` (IPOPT, default) or ``"fast"``.
+
+    Attributes:
+        parameters: ``(B, P)`` the bias parameters of the last :meth:`solve` (``biases.names`` order).
     """
 
     def __init__(
@@ -37,10 +41,13 @@ class FullInformationEstimator:
         constraints: Constraints = Constraints(),
         backend: str | FastBackend | IpoptBackend = "casadi",
         process_floor: float = 1e-6,
+        biases: BiasModel = NO_BIASES,
+        huber: float | None = None,
     ) -> None:
-        self.spec = EstimationProblemSpec(slots, fixes, range_model, constraints, process_floor)
+        self.spec = EstimationProblemSpec(slots, fixes, range_model, constraints, process_floor, biases, huber)
         self.backend = resolve_backend(backend)
-        self.mean, self.cov = ekf.check_prior(mean, cov)
+        self.mean, self.cov = ekf.augmented_prior(mean, cov, biases)
+        self.parameters = self.mean[:, 2:].copy()
         ranges, node_fixes = self.spec.node_inputs(self.batch, None, None)
         self._motions: list[Motion] = []
         self._ranges: list[Ranges | None] = [ranges]
@@ -63,13 +70,15 @@ class FullInformationEstimator:
         self._fixes.append(fixes)
 
     def solve(self, guess: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Solve eq. (18); returns ``(trajectory (B, n, 2), status (B,))``.
+        """Solve eq. (18); returns ``(trajectory (B, n, 2), status (B,))`` and keeps the parameters.
 
-        ``guess`` defaults to dead reckoning from the prior mean.
+        ``guess``: ``(B, n, 2)`` positions, default dead reckoning from the prior mean; the
+        parameters start at their prior mean.
         """
         if guess is None:
-            steps = [np.zeros_like(self.mean)] + [m.displacement for m in self._motions]
-            guess = self.mean[:, None] + np.cumsum(np.stack(steps, 1), axis=1)
+            steps = [np.zeros((self.batch, 2))] + [m.displacement for m in self._motions]
+            guess = self.mean[:, None, :2] + np.cumsum(np.stack(steps, 1), axis=1)
+        guess = np.concatenate([np.asarray(guess, dtype=float).reshape(self.batch, -1), self.mean[:, 2:]], 1)
         data = WindowData(
             self.mean,
             self.cov,
@@ -77,4 +86,6 @@ class FullInformationEstimator:
             self._ranges if self.spec.slots else None,
             self._fixes if self.spec.fixes else None,
         )
-        return solve_window(self.spec, self.backend, data, np.asarray(guess, dtype=float))
+        z, status = solve_window(self.spec, self.backend, data, guess)
+        self.parameters = z[:, 2 * self.nodes :]
+        return z[:, : 2 * self.nodes].reshape(self.batch, self.nodes, 2), status

@@ -7,8 +7,9 @@ primal-dual interior-point step (slacks ``s``, multipliers ``lam``, barrier ``mu
 damped Hessian plus the constraints' curvature; a step is taken
 only if it lowers the l1 merit function ``f - mu sum(log s) + nu ||g + s||_1``, otherwise the
 damping grows (the globalization that plain Gauss-Newton lacks with a 30 m prior). Every Hessian
-here is block tridiagonal in the nodes (2 x 2 blocks), and the linear system is solved with a
-block Thomas sweep, so the cost is linear in the window length.
+here is block tridiagonal in the nodes (2 x 2 blocks) with a dense border for the bias parameters
+every node shares, and the linear system is solved with a block Thomas sweep and the border's
+Schur complement, so the cost is linear in the window length.
 
 The iteration state is one vector ``v = (z, s, lam, mu, nu, delta, sum(log s))``; a problem is
 done when its Newton step is shorter than ``step_tol`` and, with constraints, the slacks are
@@ -78,25 +79,56 @@ def _inv2(m: ca.SX) -> ca.SX:
     return ca.vertcat(ca.horzcat(m[1, 1], -m[0, 1]), ca.horzcat(-m[1, 0], m[0, 0])) / det
 
 
-def solve_block_tridiagonal(h: ca.SX, b: ca.SX, nodes: int) -> tuple[ca.SX, ca.SX]:
-    """Solve ``h x = b`` for symmetric block-tridiagonal ``h`` with ``2 x 2`` blocks (Thomas).
+def solve_block_tridiagonal(h: ca.SX, b: ca.SX, nodes: int, border: int = 0) -> tuple[ca.SX, ca.SX]:
+    """Solve ``h x = b`` for symmetric ``h`` whose first ``2 nodes`` rows are block tridiagonal
+    (``2 x 2`` blocks: the nodes) and whose last ``border`` rows and columns are dense (the
+    parameters every node shares): a block Thomas sweep with ``border + 1`` right-hand sides, then
+    the ``border x border`` Schur complement.
 
-    Returns ``x`` and whether ``h`` is positive definite (every pivot block is).
+    Returns ``x`` and whether ``h`` is positive definite (every pivot block and the Schur complement are).
     """
+    m = 2 * nodes
     blk = [slice(2 * i, 2 * i + 2) for i in range(nodes)]
-    pivots, inverses, rhs = [h[blk[0], blk[0]]], [], [b[blk[0]]]
+    rhs_all = ca.horzcat(b[:m], h[:m, m:]) if border else b[:m]  # the sweep solves A [x_b, Y] = [b, B]
+    pivots, inverses, rhs = [h[blk[0], blk[0]]], [], [rhs_all[blk[0], :]]
     for i in range(1, nodes):
         inverses.append(_inv2(pivots[-1]))
         e = h[blk[i - 1], blk[i]]
         pivots.append(h[blk[i], blk[i]] - e.T @ inverses[-1] @ e)
-        rhs.append(b[blk[i]] - e.T @ inverses[-1] @ rhs[-1])
+        rhs.append(rhs_all[blk[i], :] - e.T @ inverses[-1] @ rhs[-1])
     inverses.append(_inv2(pivots[-1]))
     x = [None] * nodes
     x[-1] = inverses[-1] @ rhs[-1]
     for i in range(nodes - 2, -1, -1):
         x[i] = inverses[i] @ (rhs[i] - h[blk[i], blk[i + 1]] @ x[i + 1])
-    minors = ca.vertcat(*[ca.vertcat(q[0, 0], q[0, 0] * q[1, 1] - q[0, 1] * q[1, 0]) for q in pivots])
-    return ca.vertcat(*x), ca.mmin(minors) > 0
+    minors = [q[0, 0] for q in pivots] + [q[0, 0] * q[1, 1] - q[0, 1] * q[1, 0] for q in pivots]
+    solved = ca.vertcat(*x)
+    if not border:
+        return solved, ca.mmin(ca.vertcat(*minors)) > 0
+    x_b, y = solved[:, 0], solved[:, 1:]
+    coupling = h[:m, m:]
+    schur = h[m:, m:] - coupling.T @ y
+    d_theta, pivots_s = _cholesky_solve(schur, b[m:] - coupling.T @ x_b)
+    return ca.vertcat(x_b - y @ d_theta, d_theta), ca.mmin(ca.vertcat(*minors, pivots_s)) > 0
+
+
+def _cholesky_solve(a: ca.SX, b: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """Solve the small symmetric ``a x = b`` by an ``L D L^T`` factorization; also returns the
+    pivots ``D`` (all ``> 0`` exactly when ``a`` is positive definite)."""
+    n = a.shape[0]
+    low = [[None] * n for _ in range(n)]
+    d = [None] * n
+    for j in range(n):
+        d[j] = a[j, j] - sum((low[j][k] ** 2 * d[k] for k in range(j)), ca.SX(0))
+        for i in range(j + 1, n):
+            low[i][j] = (a[i, j] - sum((low[i][k] * low[j][k] * d[k] for k in range(j)), ca.SX(0))) / d[j]
+    y = [None] * n
+    for i in range(n):
+        y[i] = b[i] - sum((low[i][k] * y[k] for k in range(i)), ca.SX(0))
+    x = [None] * n
+    for i in range(n - 1, -1, -1):
+        x[i] = y[i] / d[i] - sum((low[k][i] * x[k] for k in range(i + 1, n)), ca.SX(0))
+    return ca.vertcat(*x), ca.vertcat(*d)
 
 
 def _step_to_boundary(value: ca.SX, delta: ca.SX, tau: ca.SX) -> ca.SX:
@@ -160,7 +192,9 @@ def build_iteration(problem: WindowProblem, constrained: bool, settings: SolverS
         rhs = -(grad + jg.T @ ((mu + lam * (g + s)) / s))
     else:
         rhs = -grad
-    dz, definite = solve_block_tridiagonal(hess + delta * ca.diag(ca.diag(jr.T @ jr)), rhs, problem.nodes)
+    dz, definite = solve_block_tridiagonal(
+        hess + delta * ca.diag(ca.diag(jr.T @ jr)), rhs, problem.nodes, problem.n_theta
+    )
     small_step = ca.logic_and(ca.logic_and(ca.norm_inf(dz) <= settings.step_tol, delta <= 1e-2), definite)
     done = ca.logic_and(small_step, converged_duals)
     if m:

@@ -12,7 +12,7 @@ numpy arrays (the EKF) and on CasADi symbols (the MHE problem).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
@@ -91,57 +91,51 @@ def _dvl_rows(speed, heading, dt, sigma_speed, sigma_heading, displacement, cova
 
 
 def dvl_substeps(
-    speed: np.ndarray,
-    heading: np.ndarray,
-    dt: float,
-    sigma_speed: np.ndarray,
-    sigma_heading: float,
-    bias_scale: float,
-    bias_heading: float,
+    speed: np.ndarray, heading: np.ndarray, dt: float, sigma_speed: np.ndarray, sigma_heading: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``K`` consecutive dead-reckoning sub-steps of ``dt`` per row, composed into one motion.
 
     ``speed``, ``heading`` and ``sigma_speed`` are ``(E, K, S)``. Each sub-step is :func:`dvl_step`;
-    the displacements and covariances add, as :func:`compose_motions` does. Added to the covariance:
-    that of a DVL scale-factor error of standard deviation ``bias_scale`` (relative) and a compass
-    bias ``bias_heading`` (rad) held over the whole step, eq. (10) at the mean speed and the
-    circular-mean heading. Returns the step's displacements ``(E, S, 2)``, covariances
-    ``(E, S, 2, 2)`` and the sub-steps' displacements ``(E, K, S, 2)``.
+    the displacements and covariances add, as :func:`compose_motions` does (white noise only: the
+    constant biases are the estimators' business, see :func:`bias_covariance`). Returns the step's
+    displacements ``(E, S, 2)``, covariances ``(E, S, 2, 2)`` and the sub-steps' displacements
+    ``(E, K, S, 2)``.
     """
     e, k, n = speed.shape
     displacement, covariance, substeps = np.empty((e, n, 2)), np.empty((e, n, 2, 2)), np.empty((e, k, n, 2))
     rows = (np.asarray(v, dtype=float) for v in (speed, heading, sigma_speed))
-    _compose_dvl(
-        *rows,
-        float(dt),
-        (float(sigma_heading), float(bias_scale), float(bias_heading)),
-        (displacement, covariance, substeps),
-    )
+    _compose_dvl(*rows, float(dt), float(sigma_heading), (displacement, covariance, substeps))
     return displacement, covariance, substeps
 
 
 @njit(cache=True)
-def _compose_dvl(speed, heading, sigma_speed, dt, sigmas, out):
+def _compose_dvl(speed, heading, sigma_speed, dt, sigma_heading, out):
     """The kernel of :func:`dvl_substeps`: fills ``out = (displacement, covariance, substeps)``."""
-    sigma_heading, bias_scale, bias_heading = sigmas
     displacement, covariance, substeps = out
     n_envs, n_substeps, n_slaves = speed.shape
     for e in range(n_envs):
         for i in range(n_slaves):
-            x = y = xx = xy = yy = speed_sum = cos_sum = sin_sum = 0.0
+            x = y = xx = xy = yy = 0.0
             for k in range(n_substeps):
-                v, phi = speed[e, k, i], heading[e, k, i]
-                dx, dy, cxx, cxy, cyy = dvl_step(v, phi, dt, sigma_speed[e, k, i], sigma_heading)
+                dx, dy, cxx, cxy, cyy = dvl_step(
+                    speed[e, k, i], heading[e, k, i], dt, sigma_speed[e, k, i], sigma_heading
+                )
                 substeps[e, k, i, 0], substeps[e, k, i, 1] = dx, dy
                 x, y, xx, xy, yy = x + dx, y + dy, xx + cxx, xy + cxy, yy + cyy
-                speed_sum, cos_sum, sin_sum = speed_sum + v, cos_sum + np.cos(phi), sin_sum + np.sin(phi)
-            mean_speed = speed_sum / n_substeps
-            _, _, bxx, bxy, byy = dvl_step(
-                mean_speed, np.arctan2(sin_sum, cos_sum), n_substeps * dt, bias_scale * abs(mean_speed), bias_heading
-            )
             displacement[e, i, 0], displacement[e, i, 1] = x, y
-            covariance[e, i, 0, 0], covariance[e, i, 1, 1] = xx + bxx, yy + byy
-            covariance[e, i, 0, 1] = covariance[e, i, 1, 0] = xy + bxy
+            covariance[e, i, 0, 0], covariance[e, i, 1, 1] = xx, yy
+            covariance[e, i, 0, 1] = covariance[e, i, 1, 0] = xy
+
+
+def bias_covariance(displacement: np.ndarray, sigma_scale: float, sigma_heading: float) -> np.ndarray:
+    """``(B, 2, 2)`` m^2, the covariance a DVL scale error (std ``sigma_scale``) and a compass
+    bias (std ``sigma_heading``, rad) add to a measured displacement ``Gamma`` ``(B, 2)``: to first
+    order the errors are ``s Gamma`` and ``b Gamma_perp``, so ``sigma_s^2 Gamma Gamma^T +
+    sigma_b^2 Gamma_perp Gamma_perp^T``. An estimator that does not model the biases adds it to
+    each step's process covariance, as if the biases were drawn anew each step."""
+    g = np.asarray(displacement, dtype=float)
+    perp = np.stack([-g[:, 1], g[:, 0]], -1)
+    return sigma_scale**2 * g[:, :, None] * g[:, None, :] + sigma_heading**2 * perp[:, :, None] * perp[:, None, :]
 
 
 def compose_motions(motions: list[Motion]) -> Motion:
@@ -152,6 +146,22 @@ def compose_motions(motions: list[Motion]) -> Motion:
         sum(m.displacement for m in motions),
         sum(m.covariance for m in motions),
     )
+
+
+class Corrections(NamedTuple):
+    """The bias parameters as the models use them (:mod:`estimators.biases`): ``cos(beta)``,
+    ``sin(beta)``, ``1 + kappa`` and ``1 + rho`` (numbers, arrays or CasADi symbols)."""
+
+    cos_heading: Scalar
+    sin_heading: Scalar
+    dvl: Scalar
+    range: Scalar
+
+
+def corrected(dx: Scalar, dy: Scalar, c: Corrections) -> tuple[Scalar, Scalar]:
+    """A measured dead-reckoned displacement corrected by the parameters, ``(1 + kappa) R(beta) (dx, dy)``
+    (eq. 2's ``Gamma(u)`` with the compass bias and DVL scale undone)."""
+    return c.dvl * (c.cos_heading * dx - c.sin_heading * dy), c.dvl * (c.sin_heading * dx + c.cos_heading * dy)
 
 
 def reception_offset(dx: Scalar, dy: Scalar, anchor_x: Scalar, anchor_y: Scalar, offset_x: Scalar, offset_y: Scalar):
@@ -177,15 +187,72 @@ def squared_slant_range(
     return ex * ex + ey * ey + depth_difference * depth_difference
 
 
-def range_residual(x: Scalar, y: Scalar, m: dict, model: str) -> Scalar:
-    """Normalized residual ``(h(x) - z) / sigma`` of one range slot.
+def slot_offset(m: dict, c: Corrections | None) -> tuple[Scalar, Scalar]:
+    """A slot's offset, corrected by the parameters ``c`` if they are estimated."""
+    return (m["offset_x"], m["offset_y"]) if c is None else corrected(m["offset_x"], m["offset_y"], c)
+
+
+def range_residual(x: Scalar, y: Scalar, m: dict, model: str, c: Corrections | None = None) -> Scalar:
+    """Normalized residual ``(h(x) - z) / sigma`` of one range slot: the one definition of the
+    range model, which the MHE problem differentiates symbolically (:func:`slot_residuals` is its
+    compiled value and gradient).
 
     ``m`` maps the slot's fields (see :class:`estimators.measurements.Ranges`) to arrays or
-    symbols. ``model`` is ``"range"`` (one-way-travel-time slant range, known depths) or
-    ``"squared"`` (the paper's squared range, eq. 5, with ``sigma_{r^2} = 2 r sigma_r``).
+    symbols. ``model`` is ``"range"`` (one-way-travel-time slant range, known depths: ``h = (1 +
+    rho) sqrt(q)``) or ``"squared"`` (the paper's squared range, eq. 5, ``h = (1 + rho)^2 q``
+    against ``z^2`` with ``sigma_{r^2} = 2 z sigma_r``). ``c``: the bias parameters, if estimated.
     """
-    q = squared_slant_range(x, y, m["anchor_x"], m["anchor_y"], m["depth_difference"], m["offset_x"], m["offset_y"])
+    q = squared_slant_range(x, y, m["anchor_x"], m["anchor_y"], m["depth_difference"], *slot_offset(m, c))
     z, sigma = m["range"], m["sigma"]
+    scale = 1.0 if c is None else c.range
     if model == "range":
-        return (q**0.5 - z) / sigma
-    return (q - z * z) / (2.0 * z * sigma)
+        return (scale * q**0.5 - z) / sigma
+    return (scale * scale * q - z * z) / (2.0 * z * sigma)
+
+
+_corrected, _reception_offset = njit(corrected), njit(reception_offset)  # the same definitions, compiled
+
+
+@njit(cache=True)
+def slot_residuals(state, index, ranges, j, squared):
+    """Value and gradient of :func:`range_residual` for slot ``j`` of every row, compiled.
+
+    ``state``: ``(B, 2 + P)`` positions and parameters; ``index``: the positions of ``heading``,
+    ``dvl_scale``, ``range_scale`` in ``theta`` (``-1``: not estimated); ``ranges``: the slot
+    fields as ``(range, sigma, anchor, depth_difference, offset)``. Returns ``r (B,)`` and the
+    gradient ``a = dr/dstate (B, 2 + P)`` (eq. 7 over ``sigma``, and the parameters' columns). A
+    slot at its anchor (undefined gradient) gets a NaN residual, so that it is skipped.
+    """
+    z, sigma, anchor, depth_difference, offset = ranges
+    batch, n = state.shape
+    r, grad = np.empty(batch), np.zeros((batch, n))
+    i_heading, i_dvl, i_range = index
+    for b in range(batch):
+        beta = state[b, 2 + i_heading] if i_heading >= 0 else 0.0
+        dvl = 1.0 + state[b, 2 + i_dvl] if i_dvl >= 0 else 1.0
+        scale = 1.0 + state[b, 2 + i_range] if i_range >= 0 else 1.0
+        cos, sin = np.cos(beta), np.sin(beta)
+        ox, oy = offset[b, j, 0], offset[b, j, 1]
+        cx, cy = _corrected(ox, oy, Corrections(cos, sin, dvl, scale))
+        ex, ey = _reception_offset(state[b, 0], state[b, 1], anchor[b, j, 0], anchor[b, j, 1], cx, cy)
+        q = ex * ex + ey * ey + depth_difference[b, j] ** 2
+        zb, sb = z[b, j], sigma[b, j]
+        if squared:
+            r[b] = (scale * scale * q - zb * zb) / (2.0 * zb * sb)
+            w, d_scale = scale * scale / (zb * sb), scale * q / (zb * sb)
+        else:
+            h = np.sqrt(q)
+            if h == 0.0:
+                r[b] = np.nan
+                continue
+            r[b] = (scale * h - zb) / sb
+            w, d_scale = scale / (h * sb), h / sb
+        grad[b, 0], grad[b, 1] = w * ex, w * ey
+        # d(ex, ey) / d(beta) = -dvl R'(beta) o and d / d(kappa) = -R(beta) o
+        if i_heading >= 0:
+            grad[b, 2 + i_heading] = w * dvl * (ex * (sin * ox + cos * oy) - ey * (cos * ox - sin * oy))
+        if i_dvl >= 0:
+            grad[b, 2 + i_dvl] = -w * (ex * (cos * ox - sin * oy) + ey * (sin * ox + cos * oy))
+        if i_range >= 0:
+            grad[b, 2 + i_range] = d_scale
+    return r, grad

@@ -2,14 +2,16 @@
 
 Both solver backends (IPOPT and the fast batched solver) are built from this one description, so
 they solve the same problem with the same constraints. Decision variables are the node positions
-``z = (X_0, ..., X_{n-1})``; the process noise ``w_i = X_{i+1} - X_i - Gamma(u_i)`` is implied.
+``z = (X_0, ..., X_{n-1}, theta)``, with the bias parameters ``theta`` (:mod:`estimators.biases`,
+none by default) shared by every node; the process noise ``w_i = X_{i+1} - X_i - g(theta,
+Gamma(u_i))`` is implied, ``g = (1 + kappa) R(beta) Gamma``.
 
 Cost (``1/2`` the squared norm of the residual vector)::
 
-    ||X_0 - X_bar||^2_{P^-1}                       arrival cost, eq. (21) (the prior for FIE)
-    + sum_i ||X_{i+1} - X_i - Gamma(u_i)||^2_{Q^-1}  process, eq. (2)
-    + sum_{i,j} ((h(X_i) - z_ij) / sigma_ij)^2      ranges, eq. (5)
-    + sum_i ||X_i - fix_i||^2_{R^-1}               position fixes
+    ||(X_0, theta) - (X_bar, theta_bar)||^2_{P^-1}       arrival cost, eq. (21) (the prior for FIE)
+    + sum_i ||X_{i+1} - X_i - g(theta, Gamma(u_i))||^2_{Q^-1}  process, eq. (2)
+    + sum_{i,j} rho((h(X_i, theta) - z_ij) / sigma_ij)      ranges, eq. (5); rho: square or Huber
+    + sum_i ||X_i - fix_i||^2_{R^-1}                      position fixes
 
 Constraints ``g(z) <= 0`` (eq. 8), each scaled to metres: the operating area, the bound on
 ``||w_i||_{Q^-1}`` and range consistency (heard slant distance at most the modem range).
@@ -25,10 +27,11 @@ import casadi as ca
 import numpy as np
 from numba import njit
 
+from estimators.biases import PARAMETERS
 from estimators.constraints import Constraints
 from estimators.ekf import check_range_model
 from estimators.measurements import Fixes, Motion, Ranges
-from estimators.models import range_residual, squared_slant_range
+from estimators.models import Corrections, corrected, range_residual, slot_offset, squared_slant_range
 
 RANGE_FIELDS = ("range", "sigma", "anchor_x", "anchor_y", "depth_difference", "offset_x", "offset_y", "mask")
 
@@ -51,6 +54,32 @@ def _put_sqrt_information(out, b, k, a, c, d) -> bool:
 
 
 @njit(cache=True)
+def _put_joint_sqrt_information(out, b, k, cov) -> bool:
+    """Write ``L = C^-1`` row-major at ``out[b, k : k + n^2]``, with ``C`` the lower Cholesky factor
+    of the ``(n, n)`` ``cov`` (so ``L^T L = cov^-1``); ``False`` unless ``cov`` is positive definite."""
+    n = cov.shape[0]
+    chol = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            v = cov[i, j]
+            for m in range(j):
+                v -= chol[i, m] * chol[j, m]
+            if i == j:
+                if not v > 0:
+                    return False
+                chol[i, i] = np.sqrt(v)
+            else:
+                chol[i, j] = v / chol[j, j]
+    for col in range(n):  # forward substitution, C L = I, column by column
+        for i in range(n):
+            v = 1.0 if i == col else 0.0
+            for m in range(i):
+                v -= chol[i, m] * out[b, k + m * n + col]
+            out[b, k + i * n + col] = v / chol[i, i]
+    return True
+
+
+@njit(cache=True)
 def _pack_rows(out, arrival_mean, arrival_cov, displacement, process_cov, floor, ranges, fixes, tail, first, nodes):
     """Fill each row of ``out`` in :attr:`WindowProblem.segments` order from node-major ring
     buffers (see :class:`WindowArrays`); ``fixes`` is ``(position, covariance, mask)``.
@@ -58,11 +87,15 @@ def _pack_rows(out, arrival_mean, arrival_cov, displacement, process_cov, floor,
     in the loops would cost more than the copying.)"""
     fix_position, fix_cov, fix_mask = fixes
     rows, slots, fields = ranges.shape[0], ranges.shape[2], ranges.shape[3]
-    ok = True
+    ok, n_a = True, arrival_mean.shape[1]
     for b in range(out.shape[0]):
-        out[b, 0], out[b, 1] = arrival_mean[b, 0], arrival_mean[b, 1]
-        ok &= _put_sqrt_information(out, b, 2, arrival_cov[b, 0, 0], arrival_cov[b, 0, 1], arrival_cov[b, 1, 1])
-        k = 6
+        for i in range(n_a):
+            out[b, i] = arrival_mean[b, i]
+        if n_a == 2:
+            ok &= _put_sqrt_information(out, b, 2, arrival_cov[b, 0, 0], arrival_cov[b, 0, 1], arrival_cov[b, 1, 1])
+        else:
+            ok &= _put_joint_sqrt_information(out, b, n_a, arrival_cov[b])
+        k = n_a + n_a * n_a
         for i in range(1, nodes):  # the motion that reached node i
             n = (first + i) % rows
             out[b, k], out[b, k + 1] = displacement[n, b, 0], displacement[n, b, 1]
@@ -95,6 +128,12 @@ def _pack_rows(out, arrival_mean, arrival_cov, displacement, process_cov, floor,
     return ok
 
 
+def huber(r: ca.SX, c: ca.SX) -> ca.SX:
+    """The residual whose square is twice Huber's loss: ``r`` for ``|r| <= c``, else
+    ``sign(r) sqrt(2 c |r| - c^2)`` (the loss grows linearly, so an outlier pulls with at most ``c``)."""
+    return ca.if_else(ca.fabs(r) <= c, r, ca.sign(r) * ca.sqrt(ca.fmax(2 * c * ca.fabs(r) - c * c, c * c)))
+
+
 def range_block(r: Ranges, mask: np.ndarray | None = None) -> np.ndarray:
     """``(B, J, len(RANGE_FIELDS))`` numeric slot fields in ``RANGE_FIELDS`` order (the mask
     ``mask``, default ``r.mask``, as 0/1)."""
@@ -110,7 +149,7 @@ class WindowArrays(NamedTuple):
     motion that reached it (unused for node 0).
 
     Attributes:
-        arrival_mean, arrival_cov: ``(B, 2)``, ``(B, 2, 2)``, as in :class:`WindowData`.
+        arrival_mean, arrival_cov: ``(B, n_a)``, ``(B, n_a, n_a)``, as in :class:`WindowData`.
         displacement, process_cov: ``(C, B, 2)``, ``(C, B, 2, 2)``, the motions.
         ranges: ``(C, B, J, len(RANGE_FIELDS))``, each node's :func:`range_block`.
         fix_position, fix_cov, fix_mask: ``(C, B, 2)``, ``(C, B, 2, 2)``, ``(C, B)`` (0/1);
@@ -135,8 +174,9 @@ class WindowData:
     """Numeric data of a window of ``n`` nodes for ``B`` independent problems.
 
     Attributes:
-        arrival_mean: ``(B, 2)`` m, prior mean of the first node (eq. 21; FIE: ``X_hat_0``).
-        arrival_cov: ``(B, 2, 2)`` m^2, its covariance ``P_{T_N}``.
+        arrival_mean: ``(B, n_a)``, prior mean of the first node and of the parameters, if any
+            (``n_a = 2 + P``; eq. 21; FIE: ``X_hat_0``), m and the parameters' units.
+        arrival_cov: ``(B, n_a, n_a)``, its covariance ``P_{T_N}`` (cross terms included).
         motions: ``n - 1`` motions between consecutive nodes.
         ranges: ``n`` range sets (one per node), or ``None`` without ranges.
         fixes: ``n`` fix sets, or ``None`` without fixes.
@@ -189,6 +229,9 @@ class WindowProblem:
         fixes: whether nodes may carry position fixes.
         range_model: ``"range"`` or ``"squared"``.
         kinds: which constraints are imposed, ``Constraints.kinds``.
+        parameters: the bias parameters shared by every node (:data:`estimators.biases.PARAMETERS`
+            order); they follow the positions in ``z``, and the arrival cost covers them jointly.
+        robust: range residuals pass through the Huber loss (threshold: the ``huber`` segment).
     """
 
     nodes: int
@@ -196,23 +239,32 @@ class WindowProblem:
     fixes: bool
     range_model: str
     kinds: tuple[bool, bool, bool]
+    parameters: tuple[str, ...] = ()
+    robust: bool = False
 
     def __post_init__(self) -> None:
         if self.nodes < 1:
             raise ValueError(f"nodes: must be >= 1, got {self.nodes}")
         check_range_model(self.range_model)
+        if tuple(p for p in PARAMETERS if p in self.parameters) != tuple(self.parameters):
+            raise ValueError(f"parameters: must be distinct names of {PARAMETERS} in that order, got {self.parameters}")
+
+    @property
+    def n_theta(self) -> int:
+        return len(self.parameters)
 
     @property
     def n_z(self) -> int:
-        return 2 * self.nodes
+        """Decision variables: ``2 n`` positions, then the parameters."""
+        return 2 * self.nodes + self.n_theta
 
     @cached_property
     def segments(self) -> list[tuple[str, tuple[int, ...]]]:
         """Named blocks of the parameter vector, in order, with their shapes."""
-        n = self.nodes
+        n, n_a = self.nodes, 2 + self.n_theta
         seg = [
-            ("arrival_mean", (2,)),
-            ("arrival_sqrt_info", (2, 2)),
+            ("arrival_mean", (n_a,)),
+            ("arrival_sqrt_info", (n_a, n_a)),
             ("displacement", (n - 1, 2)),
             ("process_sqrt_info", (n - 1, 2, 2)),
         ]
@@ -220,6 +272,8 @@ class WindowProblem:
             seg.append(("ranges", (n, self.slots, len(RANGE_FIELDS))))
         if self.fixes:
             seg += [("fix_position", (n, 2)), ("fix_sqrt_info", (n, 2, 2)), ("fix_mask", (n,))]
+        if self.robust:
+            seg.append(("huber", (1,)))
         area, noise, max_range = self.kinds
         seg += [
             (name, shape)
@@ -249,11 +303,29 @@ class WindowProblem:
 
     def _positions(self) -> np.ndarray:
         z = self.symbols[0]
-        return np.array([z[k] for k in range(self.n_z)], dtype=object).reshape(self.nodes, 2)
+        return np.array([z[k] for k in range(2 * self.nodes)], dtype=object).reshape(self.nodes, 2)
+
+    def _theta(self) -> list[ca.SX]:
+        z = self.symbols[0]
+        return [z[2 * self.nodes + k] for k in range(self.n_theta)]
+
+    def _corrections(self) -> Corrections | None:
+        """The models' view of ``theta`` (``None`` without parameters, so the expressions are the plain model's)."""
+        if not self.parameters:
+            return None
+        theta = dict(zip(self.parameters, self._theta()))
+        beta = theta.get("heading", 0.0)
+        return Corrections(
+            ca.cos(beta), ca.sin(beta), 1.0 + theta.get("dvl_scale", 0.0), 1.0 + theta.get("range_scale", 0.0)
+        )
 
     def _noise(self, x: np.ndarray, par: dict[str, np.ndarray]) -> list[np.ndarray]:
-        """Whitened process noise ``L_i w_i`` of each transition (eq. 2)."""
-        return [par["process_sqrt_info"][i] @ (x[i + 1] - x[i] - par["displacement"][i]) for i in range(self.nodes - 1)]
+        """Whitened process noise ``L_i w_i`` of each transition (eq. 2, the displacement corrected by ``theta``)."""
+        c, out = self._corrections(), []
+        for i in range(self.nodes - 1):
+            step = par["displacement"][i] if c is None else np.array(corrected(*par["displacement"][i], c))
+            out.append(par["process_sqrt_info"][i] @ (x[i + 1] - x[i] - step))
+        return out
 
     def _slot(self, par, i: int, j: int) -> dict:
         return dict(zip(RANGE_FIELDS, par["ranges"][i, j]))
@@ -261,14 +333,16 @@ class WindowProblem:
     @cached_property
     def residuals(self) -> ca.SX:
         """Residual vector ``r(z, p)``; the cost is ``r^T r / 2``."""
-        x, par = self._positions(), self._parameters()
-        res = list(par["arrival_sqrt_info"] @ (x[0] - par["arrival_mean"]))
+        x, par, c = self._positions(), self._parameters(), self._corrections()
+        first = np.concatenate([x[0], np.array(self._theta(), dtype=object)])
+        res = list(par["arrival_sqrt_info"] @ (first - par["arrival_mean"]))
         for whitened in self._noise(x, par):
             res += list(whitened)
         for i in range(self.nodes):
             for j in range(self.slots):
                 slot = self._slot(par, i, j)
-                res.append(slot["mask"] * range_residual(x[i, 0], x[i, 1], slot, self.range_model))
+                r = range_residual(x[i, 0], x[i, 1], slot, self.range_model, c)
+                res.append(slot["mask"] * (huber(r, par["huber"][0]) if self.robust else r))
             if self.fixes:
                 whitened = par["fix_sqrt_info"][i] @ (x[i] - par["fix_position"][i])
                 res += [par["fix_mask"][i] * w for w in whitened]
@@ -277,7 +351,7 @@ class WindowProblem:
     @cached_property
     def constraints(self) -> ca.SX:
         """Constraint vector ``g(z, p) <= 0`` (eq. 8), in metres (noise bound: unitless)."""
-        x, par = self._positions(), self._parameters()
+        x, par, corrections = self._positions(), self._parameters(), self._corrections()
         area, noise, max_range = self.kinds
         g = []
         if area:
@@ -298,16 +372,22 @@ class WindowProblem:
                         s["anchor_x"],
                         s["anchor_y"],
                         s["depth_difference"],
-                        s["offset_x"],
-                        s["offset_y"],
+                        *slot_offset(s, corrections),
                     )
                     g.append(s["mask"] * (q - r_max * r_max) / (2 * r_max) + (s["mask"] - 1))
         return ca.vertcat(*g) if g else ca.SX(0, 1)
 
     # ------------------------------------------------------------------ numeric side
-    def pack(self, data: WindowData | WindowArrays, constraints: Constraints, process_floor: float) -> np.ndarray:
+    def pack(
+        self,
+        data: WindowData | WindowArrays,
+        constraints: Constraints,
+        process_floor: float,
+        huber: float | None = None,
+    ) -> np.ndarray:
         """The ``(B, n_p)`` parameter matrix of ``data``; ``process_floor`` (m^2) is added to each
-        process covariance so that ``Q^-1`` exists when the vehicle stands still.
+        process covariance so that ``Q^-1`` exists when the vehicle stands still; ``huber``: the
+        Huber threshold of a robust problem (normalized residual).
 
         Raises ``LinAlgError`` unless every covariance (arrival, process, fix) is positive definite.
         """
@@ -319,7 +399,12 @@ class WindowProblem:
             data = data.arrays(self.slots, self.fixes)
         if data.ranges.shape[2] != self.slots or (data.fix_mask.shape[0] > 0) != self.fixes:
             raise ValueError("data: range slots or fixes differ from the problem's")
-        check_window_shapes(data)
+        check_window_shapes(data, 2 + self.n_theta)
+        if self.robust != (huber is not None):
+            raise ValueError(f"huber: a threshold is needed exactly when the problem is robust ({self.robust})")
+        tail = constraint_values(constraints)
+        if huber is not None:
+            tail = np.concatenate([[float(huber)], tail])
         out = np.empty((data.arrival_mean.shape[0], self.n_p))
         ok = _pack_rows(
             out,
@@ -330,7 +415,7 @@ class WindowProblem:
             float(process_floor),
             data.ranges,
             (data.fix_position, data.fix_cov, data.fix_mask),
-            constraint_values(constraints),
+            tail,
             data.first,
             data.nodes,
         )
@@ -339,13 +424,14 @@ class WindowProblem:
         return out
 
 
-def check_window_shapes(data: WindowArrays) -> None:
-    """Raise unless every array of ``data`` has the arrival's batch ``B`` and the ring buffers
-    hold the window (the compiled packing does not check bounds)."""
+def check_window_shapes(data: WindowArrays, n_a: int = 2) -> None:
+    """Raise unless every array of ``data`` has the arrival's batch ``B`` (and ``n_a`` arrival
+    states: positions and parameters) and the ring buffers hold the window (the compiled packing
+    does not check bounds)."""
     batch, rows = len(data.arrival_mean), data.displacement.shape[0]
     expected = {
-        "arrival_mean": (batch, 2),
-        "arrival_cov": (batch, 2, 2),
+        "arrival_mean": (batch, n_a),
+        "arrival_cov": (batch, n_a, n_a),
         "displacement": (rows, batch, 2),
         "process_cov": (rows, batch, 2, 2),
         "ranges": (rows, batch, data.ranges.shape[2], len(RANGE_FIELDS)),

@@ -73,11 +73,11 @@ def test_range_update_is_float_for_integer_input_and_skips_a_slot_at_its_anchor(
     """An integer prior is updated in floating point (not truncated); an estimate exactly at the
     anchor, where the range's gradient is undefined, leaves the slot unused instead of failing."""
     mean, cov = np.zeros((1, 2), int), np.eye(2, dtype=int)[None] * 100
-    updated, _, used = update_ranges(mean, cov, one_range([30.5, 0.0]))
-    expected, _, _ = update_ranges(mean.astype(float), cov.astype(float), one_range([30.5, 0.0]))
+    updated, _, used, _ = update_ranges(mean, cov, one_range([30.5, 0.0]))
+    expected, _, _, _ = update_ranges(mean.astype(float), cov.astype(float), one_range([30.5, 0.0]))
     np.testing.assert_array_equal(updated, expected)
     assert used.all() and updated[0, 0] != round(updated[0, 0])
-    at_anchor, cov_after, used = update_ranges(np.zeros((1, 2)), 100.0 * np.eye(2)[None], one_range([0.0, 0.0]))
+    at_anchor, cov_after, used, _ = update_ranges(np.zeros((1, 2)), 100.0 * np.eye(2)[None], one_range([0.0, 0.0]))
     assert not used.any()
     np.testing.assert_array_equal(at_anchor, 0.0)
     np.testing.assert_array_equal(cov_after, 100.0 * np.eye(2)[None])

@@ -89,7 +89,7 @@ def test_monte_carlo_30m_prior_mhe_is_well_below_ekf():
 
 def _arrival_filter_update(previous_mean, previous_cov, motion, ranges):
     mean, cov = ekf_core.predict(previous_mean, previous_cov, motion)
-    mean, cov, _ = ekf_core.update_ranges(mean, cov + FLOOR * np.eye(2), ranges)
+    mean, cov, _, _ = ekf_core.update_ranges(mean, cov + FLOOR * np.eye(2), ranges)
     return mean, cov
 
 

@@ -1,11 +1,11 @@
 """Process and measurement models against independent derivations."""
 
+import casadi as ca
 import numpy as np
 import pytest
 
 from estimators import Motion, Ranges, compose_motions, dvl_motion, paired_ranges
-from estimators.ekf import slot_residual
-from estimators.models import range_residual
+from estimators.models import Corrections, bias_covariance, range_residual, slot_residuals
 
 
 def test_dvl_motion_is_eq_1_and_its_covariance_matches_monte_carlo(rng):
@@ -42,16 +42,48 @@ def _slot(rng, b):
 
 
 @pytest.mark.parametrize("model", ["range", "squared"])
-def test_ekf_residual_is_the_model_and_its_gradient_matches_finite_differences(rng, model):
-    slot, x = _slot(rng, 6), rng.normal(0, 300, (6, 2))
-    fields = [slot[k] for k in ("range", "sigma", "anchor_x", "anchor_y", "depth_difference", "offset_x", "offset_y")]
-    r, *a = np.array([slot_residual(*x[b], *(f[b] for f in fields), model == "squared") for b in range(6)]).T
-    np.testing.assert_allclose(r, range_residual(*x.T, slot, model), rtol=1e-13)
-    for k in range(2):
-        step = np.zeros(2)
-        step[k] = 1e-5
-        fd = (range_residual(*(x + step).T, slot, model) - range_residual(*(x - step).T, slot, model)) / 2e-5
-        np.testing.assert_allclose(a[k], fd, rtol=1e-6, atol=1e-9)
+@pytest.mark.parametrize("index", [(-1, -1, -1), (0, 1, 2), (0, -1, 1), (-1, 0, -1)])
+def test_compiled_residual_and_gradient_are_the_model_and_its_casadi_derivative(rng, model, index):
+    """slot_residuals (the EKF's) against CasADi's automatic derivative of range_residual (the MHE's)."""
+    b, p = 6, sum(i >= 0 for i in index)
+    slot, x = _slot(rng, b), rng.normal(0, 300, (b, 2))
+    state = np.concatenate([x, rng.normal(0, 0.03, (b, p))], 1)
+    fields = (
+        slot["range"][:, None],
+        slot["sigma"][:, None],
+        np.stack([slot["anchor_x"], slot["anchor_y"]], -1)[:, None],
+        slot["depth_difference"][:, None],
+        np.stack([slot["offset_x"], slot["offset_y"]], -1)[:, None],
+    )
+    r, grad = slot_residuals(state, index, fields, 0, model == "squared")
+    z = ca.SX.sym("z", 2 + p)
+
+    def theta(i):
+        return z[2 + i] if i >= 0 else 0.0
+
+    c = Corrections(ca.cos(theta(index[0])), ca.sin(theta(index[0])), 1 + theta(index[1]), 1 + theta(index[2]))
+    for row in range(b):
+        expr = range_residual(z[0], z[1], {k: v[row] for k, v in slot.items()}, model, c if p else None)
+        value, jac = ca.Function("f", [z], [expr, ca.jacobian(expr, z)])(state[row])
+        np.testing.assert_allclose(r[row], float(value), rtol=1e-12)
+        np.testing.assert_allclose(grad[row], np.asarray(jac).ravel(), rtol=1e-9, atol=1e-12)
+
+
+def test_range_scale_and_corrected_offset_are_the_true_slant_distance(rng):
+    """A range measured at assumed/true sound speed 1 + rho from a slave whose dead-reckoned
+    offset came from a compass off by b and a DVL off by s: the residual at the true parameters is 0."""
+    slot, x = _slot(rng, 4), rng.normal(0, 300, (4, 2))
+    b, s, rho = np.deg2rad(2.0), 0.01, -0.007
+    true_offset = np.stack([slot["offset_x"], slot["offset_y"]], -1)
+    rot = np.array([[np.cos(b), -np.sin(b)], [np.sin(b), np.cos(b)]])
+    measured = (1 + s) * true_offset @ rot.T  # what the compass and DVL report
+    slot["offset_x"], slot["offset_y"] = measured[:, 0], measured[:, 1]
+    anchor = np.stack([slot["anchor_x"], slot["anchor_y"]], -1)
+    slant = np.sqrt(((x - true_offset - anchor) ** 2).sum(-1) + slot["depth_difference"] ** 2)
+    slot["range"] = (1 + rho) * slant
+    c = Corrections(np.cos(-b), np.sin(-b), 1 / (1 + s), 1 + rho)
+    np.testing.assert_allclose(range_residual(x[:, 0], x[:, 1], slot, "range", c), 0.0, atol=1e-9)
+    assert np.all(np.abs(range_residual(x[:, 0], x[:, 1], slot, "range")) > 1e-3)
 
 
 def test_range_model_is_the_slant_distance_at_reception(rng):
@@ -72,3 +104,17 @@ def test_paired_ranges_carry_the_previous_ping_forward_eq_4():
     assert paired.slots == 2
     np.testing.assert_array_equal(paired.offset[0, 1], [3.0, -1.0])
     np.testing.assert_array_equal(paired.mask, [[False, True]])
+
+
+def test_bias_covariance_is_that_of_a_random_scale_factor_and_compass_bias(rng):
+    """Monte Carlo: a displacement measured with a DVL scale error s and a compass bias b is off by
+    ``(1 + s) R(b) Gamma - Gamma``; its covariance is :func:`bias_covariance` to first order."""
+    gamma = np.array([[20.0, -5.0], [-3.0, 12.0]])
+    sigma_s, sigma_b = 0.01, np.deg2rad(1.0)
+    s, b = rng.normal(0, sigma_s, 400_000), rng.normal(0, sigma_b, 400_000)
+    for row in range(2):
+        gx, gy = gamma[row]
+        err = np.stack(
+            [(1 + s) * (np.cos(b) * gx - np.sin(b) * gy) - gx, (1 + s) * (np.sin(b) * gx + np.cos(b) * gy) - gy]
+        )
+        np.testing.assert_allclose(np.cov(err), bias_covariance(gamma, sigma_s, sigma_b)[row], rtol=0.02, atol=1e-4)
