@@ -180,6 +180,11 @@ class EstimatorConfig(Section):
     noise_bound: float | None = knob(None, 0.0, math.inf, open_lo=True, optional=True)  #: sigma
     constrain_max_range: bool = knob(True, boolean=True)  #: eq. (8): heard ranges within max_range
     initial_sigma: float = knob(5.0, 0.0, 1e5, open_lo=True)  #: m, initial position std
+    estimate_heading_bias: bool = knob(True, boolean=True)  #: EKF/MHE estimate the compass bias
+    estimate_dvl_scale: bool = knob(True, boolean=True)  #: ... the DVL scale factor
+    estimate_range_scale: bool = knob(True, boolean=True)  #: ... the sound-speed (range scale) error
+    bias_random_walk: float = knob(0.0, 0.0, 1.0)  #: per step, fraction of each parameter's prior variance
+    huber: float | None = knob(None, 0.0, math.inf, open_lo=True, optional=True)  #: MHE Huber loss (None: gate)
 
 
 @dataclass(frozen=True)
@@ -324,7 +329,8 @@ def make_config(preset: str = "realistic", **overrides: Any) -> EnvConfig:
       ``master_start_heading``.
     - estimator: ``window``, ``backend`` ("fast" | "casadi"), ``range_model`` ("range" |
       "squared"), ``paired``, ``gate``, ``constrain_area``, ``noise_bound``, ``constrain_max_range``,
-      ``initial_sigma`` (m).
+      ``initial_sigma`` (m), ``estimate_heading_bias``, ``estimate_dvl_scale``,
+      ``estimate_range_scale``, ``bias_random_walk``, ``huber``.
     - reward: ``error_scale`` (m), ``error_weight``, ``area_exit_penalty``,
       ``contact_loss_penalty``, ``safety_distance`` (m), ``safety_penalty``, ``effort_weight``,
       ``progress_weight``.

@@ -7,6 +7,14 @@ range heard during the interval is moved to the node by the slave's own dead rec
 reception time (the ``offset`` of :class:`estimators.Ranges`). With ``paired`` (the paper's
 model, eq. 4-5) every node also carries the previous node's ranges moved forward by the step's
 dead reckoning, so each ping is used twice (at its own node and the next), as the paper does.
+
+The realistic world's constant errors (compass bias, DVL scale factor, sound-speed error) are
+estimated by the EKF and the MHE as bias parameters (:class:`estimators.BiasModel`) where the
+configuration says so; for each error an estimator does not model, its covariance is added to
+the estimator's inputs as if it were white (:func:`unmodelled_inputs`), so that the estimator is
+not overconfident. Dead reckoning models none. The master's own navigation error is common to
+all its pings and cannot be estimated by the slaves: it enters the range variance through the
+uncertainty the master broadcasts with each ping, and sets a floor on the slaves' accuracy.
 """
 
 from __future__ import annotations
@@ -15,8 +23,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from coop_auv_env.acoustic import range_scale_sigma
 from coop_auv_env.config import EnvConfig
 from estimators import (
+    NO_BIASES,
+    BiasModel,
     Constraints,
     DeadReckoning,
     ExtendedKalmanFilter,
@@ -26,6 +37,7 @@ from estimators import (
     make_backend,
     paired_ranges,
 )
+from estimators.models import bias_covariance
 
 ESTIMATORS = ("dr", "ekf", "mhe")
 
@@ -40,15 +52,52 @@ def estimator_constraints(config: EnvConfig) -> Constraints:
     )
 
 
+def sensor_biases(config: EnvConfig) -> BiasModel:
+    """Every constant error of the slaves' sensors, with its prior sigma (what the slaves know of them)."""
+    sensors = config.sensors
+    return BiasModel(sensors.heading_bias_sigma, sensors.dvl_scale_bias_sigma, range_scale_sigma(config.acoustic))
+
+
+def estimated_biases(config: EnvConfig) -> BiasModel:
+    """The bias parameters the EKF and MHE estimate: the configured ones with a non-zero prior."""
+    est, every = config.estimator, sensor_biases(config)
+    return BiasModel(
+        every.heading if est.estimate_heading_bias else 0.0,
+        every.dvl_scale if est.estimate_dvl_scale else 0.0,
+        every.range_scale if est.estimate_range_scale else 0.0,
+        random_walk=est.bias_random_walk,
+    )
+
+
+def unmodelled_inputs(motion: Motion, ranges: Ranges, every: BiasModel, modelled: BiasModel) -> tuple[Motion, Ranges]:
+    """``motion`` and ``ranges`` with the covariance of each bias in ``every`` but not in
+    ``modelled`` added as white noise: :func:`estimators.models.bias_covariance` to the motion, and
+    a range scale error's ``(sigma_rho z)^2`` to each range's variance."""
+    sigma_scale = 0.0 if modelled.dvl_scale else every.dvl_scale
+    sigma_heading = 0.0 if modelled.heading else every.heading
+    if sigma_scale or sigma_heading:
+        extra = bias_covariance(motion.displacement, sigma_scale, sigma_heading)
+        motion = Motion(motion.displacement, motion.covariance + extra)
+    if every.range_scale and not modelled.range_scale:
+        sigma = np.sqrt(ranges.sigma**2 + (every.range_scale * ranges.range) ** 2)
+        ranges = Ranges._of_checked(**{**vars(ranges), "sigma": sigma})
+    return motion, ranges
+
+
 @dataclass(frozen=True)
 class Estimates:
     """Position estimates ``(S, 2)`` and covariances ``(S, 2, 2)`` by estimator name, per slave
-    MHE ``status`` ``(S,)`` (:class:`estimators.SolveStatus`) and gated range slots ``used``."""
+    MHE ``status`` ``(S,)`` (:class:`estimators.SolveStatus`), gated range slots ``used``, the
+    bias parameters ``(S, P)`` and their standard deviations by estimator (``ekf``, ``mhe``), and
+    the EKF's normalized innovations squared ``nis`` ``(S, J)`` (NaN where nothing was heard)."""
 
     mean: dict[str, np.ndarray]
     cov: dict[str, np.ndarray]
     status: np.ndarray
     used: np.ndarray
+    parameters: dict[str, np.ndarray]
+    parameter_sigma: dict[str, np.ndarray]
+    nis: np.ndarray
 
 
 class SlavePipeline:
@@ -61,6 +110,7 @@ class SlavePipeline:
     def __init__(self, config: EnvConfig) -> None:
         self.config = config
         self.constraints = estimator_constraints(config)
+        self.every, self.biases = sensor_biases(config), estimated_biases(config)
         self.backend = make_backend(config.estimator.backend)
         self.filters: dict[str, DeadReckoning | ExtendedKalmanFilter | MovingHorizonEstimator] = {}
         self.previous: Ranges | None = None
@@ -70,7 +120,7 @@ class SlavePipeline:
         est = self.config.estimator
         self.filters = {
             "dr": DeadReckoning(mean, cov),
-            "ekf": ExtendedKalmanFilter(mean, cov, range_model=est.range_model, gate=est.gate),
+            "ekf": ExtendedKalmanFilter(mean, cov, range_model=est.range_model, gate=est.gate, biases=self.biases),
             "mhe": MovingHorizonEstimator(
                 mean,
                 cov,
@@ -80,6 +130,8 @@ class SlavePipeline:
                 constraints=self.constraints,
                 backend=self.backend,
                 gate=est.gate,
+                biases=self.biases,
+                huber=est.huber,
             ),
         }
         self.previous = Ranges.empty(len(mean), self.config.n_masters)
@@ -89,16 +141,23 @@ class SlavePipeline:
         """Feed one step's motion and the ranges heard in it to every estimator."""
         if self.config.estimator.paired:
             ranges, self.previous = paired_ranges(ranges, self.previous, motion), ranges
-        self.filters["dr"].step(motion)
+        self.filters["dr"].step(unmodelled_inputs(motion, ranges, self.every, NO_BIASES)[0])
+        motion, ranges = unmodelled_inputs(motion, ranges, self.every, self.biases)
         self.filters["ekf"].step(motion, ranges)
         self.filters["mhe"].step(motion, ranges)
         return self.estimates()
 
     def estimates(self) -> Estimates:
-        mhe = self.filters["mhe"]
+        mhe, ekf = self.filters["mhe"], self.filters["ekf"]
+        augmented = {"ekf": ekf, "mhe": mhe}
         return Estimates(
             mean={name: f.mean.copy() for name, f in self.filters.items()},
             cov={name: f.cov.copy() for name, f in self.filters.items()},
             status=mhe.status.copy(),
             used=mhe.used.copy(),
+            parameters={name: f.parameters.copy() for name, f in augmented.items()},
+            parameter_sigma={
+                name: np.sqrt(np.diagonal(f.parameter_cov, axis1=1, axis2=2)) for name, f in augmented.items()
+            },
+            nis=np.full(mhe.used.shape, np.nan) if ekf.nis is None else ekf.nis.copy(),
         )

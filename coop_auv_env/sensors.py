@@ -70,14 +70,12 @@ def dead_reckoning(
 
     The Motion has one row per slave of every env, ``E * S`` rows (env-major), the estimators'
     batch: :func:`estimators.models.dvl_substeps` of the measured speed and heading ``(E, K, S)``
-    with the nominal white-noise sigmas. The slaves also know the size of their unknown biases
-    (DVL scale factor, compass bias): their covariance over the whole step is added, as if the
-    bias were drawn anew each step, so that the filters are not overconfident.
+    with the nominal white-noise sigmas. The unknown biases are the estimators' to handle
+    (estimated, or their covariance added: ``coop_auv_env.pipeline``).
     """
     displacement, covariance, substeps = dvl_substeps(
-        speed, heading, dt, speed_sigma(speed, config), config.heading_sigma,
-        config.dvl_scale_bias_sigma, config.heading_bias_sigma,
-    )  # fmt: skip
+        speed, heading, dt, speed_sigma(speed, config), config.heading_sigma
+    )
     return Motion(displacement.reshape(-1, 2), covariance.reshape(-1, 2, 2)), substeps
 
 
@@ -89,3 +87,9 @@ def navigation_error(error: np.ndarray, distance: np.ndarray, drift: np.ndarray)
     """
     growth = np.cumsum(distance[..., None] * drift[:, None], axis=1)
     return error[:, None] + np.concatenate([np.zeros_like(growth[:, :1]), growth], axis=1)
+
+
+def navigation_sigma(travelled: np.ndarray, config: SensorConfig) -> np.ndarray:
+    """m, the per-axis std of a master's navigation error after ``travelled`` m, as its INS
+    reports it: the drift of :class:`SensorBiases` is ``master_nav_drift / sqrt(2)`` per axis and metre."""
+    return config.master_nav_drift / np.sqrt(2.0) * travelled

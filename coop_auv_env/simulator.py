@@ -31,6 +31,8 @@ class SimState:
         vehicles: ``(E, M + S)`` vehicles, masters first (see :attr:`masters`, :attr:`slaves`).
         segment: ``(E, S)`` current mission segment. laps: ``(E, S)`` completed mission laps.
         nav_error: ``(E, M, 2)`` m, master navigation estimate minus truth.
+        odometer: ``(E, M)`` m, distance each master has travelled (it knows this: its INS
+            uncertainty grows with it).
         biases: per-episode sensor errors.
         channel: pings in flight, bursts, assumed sound speed.
     """
@@ -41,6 +43,7 @@ class SimState:
     segment: np.ndarray
     laps: np.ndarray
     nav_error: np.ndarray
+    odometer: np.ndarray
     biases: sensors.SensorBiases
     channel: acoustic.ChannelState
 
@@ -159,6 +162,7 @@ class Simulator:
             segment=np.zeros((e, self.n_slaves), dtype=int),
             laps=np.zeros((e, self.n_slaves), dtype=int),
             nav_error=np.zeros((e, self.n_masters, 2)),
+            odometer=np.zeros((e, self.n_masters)),
             biases=sensors.SensorBiases.draw(cfg.sensors, self.n_slaves, self.n_masters, rngs),
             channel=acoustic.ChannelState.initial(cfg.acoustic, self.n_slaves, self.n_masters, rngs),
         )
@@ -215,6 +219,11 @@ class Simulator:
         at_send = np.where(sent, send_time, t0)
         source = acoustic.Track(times, master_positions).at(at_send)
         anchor = source + acoustic.Track(times, nav_error).at(at_send)
+        odometer = state.odometer[:, None] + np.cumsum(
+            np.concatenate([np.zeros_like(step_length[:, :1]), step_length], 1), axis=1
+        )  # (E, K + 1, M) at the sub-step boundaries
+        travelled = acoustic.Track(times, np.stack([odometer, np.zeros_like(odometer)], -1)).at(at_send)[..., 0]
+        anchor_sigma = sensors.navigation_sigma(travelled, sensor_cfg)
         receivers = acoustic.ReceiverData(
             acoustic.Track(times, positions[:, :, m:]), vehicles.depth[:, m:], slave_depth, displacement
         )
@@ -223,13 +232,15 @@ class Simulator:
             cfg.acoustic,
             t0,
             t1,
-            (send_time, sent, source, vehicles.depth[:, :m], anchor, master_depth),
+            (send_time, sent, source, vehicles.depth[:, :m], anchor, master_depth, anchor_sigma),
             receivers,
             noise,
         )
 
         final_nav_error = nav_error[:, -1]
-        self.state = SimState(state.steps + 1, t1, vehicles, segment, laps, final_nav_error, state.biases, channel)
+        self.state = SimState(
+            state.steps + 1, t1, vehicles, segment, laps, final_nav_error, odometer[:, -1], state.biases, channel
+        )
         return StepResult(
             time=t1,
             slave_motion=motion,

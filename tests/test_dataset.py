@@ -8,7 +8,7 @@ import pytest
 
 from agents.cli import main as cli
 from agents.policies import make_policy
-from coop_auv_env import dataset, make_config
+from coop_auv_env import dataset, make_config, pipeline
 from estimators import ExtendedKalmanFilter, Ranges, paired_ranges
 
 CASES = {
@@ -36,17 +36,19 @@ def test_replay_of_a_recorded_file_equals_the_online_pipeline_bit_for_bit(record
 
 
 class MyEKF:
-    """A researcher's estimator: an EKF that pairs the ranges itself when the paper's model is on."""
+    """A researcher's estimator: an EKF that pairs the ranges itself when the paper's model is on,
+    estimates the configured biases and treats the others as white noise."""
 
     def __init__(self, mean, cov, config):
         est = config.estimator
-        self.filter = ExtendedKalmanFilter(mean, cov, range_model=est.range_model, gate=est.gate)
+        self.biases, self.every = pipeline.estimated_biases(config), pipeline.sensor_biases(config)
+        self.filter = ExtendedKalmanFilter(mean, cov, range_model=est.range_model, gate=est.gate, biases=self.biases)
         self.paired, self.previous = est.paired, Ranges.empty(len(mean), config.n_masters)
 
     def step(self, motion, ranges):
         if self.paired:
             ranges, self.previous = paired_ranges(ranges, self.previous, motion), ranges
-        return self.filter.step(motion, ranges)
+        return self.filter.step(*pipeline.unmodelled_inputs(motion, ranges, self.every, self.biases))
 
 
 def test_your_own_estimator_runs_on_the_recorded_ranges(recorded):

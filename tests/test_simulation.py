@@ -11,7 +11,7 @@ from coop_auv_env import sensors
 from coop_auv_env.config import EnvConfig, make_config
 from coop_auv_env.simulator import Simulator, StepResult
 from coop_auv_env.world import wrap_angle
-from estimators import DeadReckoning, ExtendedKalmanFilter, Motion, compose_motions, dvl_motion
+from estimators import DeadReckoning, ExtendedKalmanFilter, compose_motions, dvl_motion
 
 NOISE_OFF = {
     "dvl_sigma_fraction": 0.0,
@@ -223,9 +223,9 @@ def test_a_constant_turn_traces_the_euler_polygon_and_slaves_hold_their_lane():
     np.testing.assert_allclose(on_lane[..., 1], np.broadcast_to(lane_y, on_lane.shape[:2]), atol=1e-9)
 
 
-def test_step_motion_composes_the_sub_steps_dvl_motions_plus_the_bias_covariance():
-    """``sensors.dead_reckoning`` against ``compose_motions`` of per-sub-step ``dvl_motion``s and
-    the bias term at the circular-mean heading (eq. 10, composed as the estimators compose)."""
+def test_step_motion_composes_the_sub_steps_dvl_motions():
+    """``sensors.dead_reckoning`` against ``compose_motions`` of per-sub-step ``dvl_motion``s
+    (eq. 10, composed as the estimators compose; white noise only, the biases are the estimators')."""
     config = make_config("realistic").sensors
     rng = np.random.default_rng(0)
     e, k, n, dt = 2, 5, 3, 2.0
@@ -237,10 +237,7 @@ def test_step_motion_composes_the_sub_steps_dvl_motions_plus_the_bias_covariance
             dvl_motion(v[[j]], phi[[j]], dt, sensors.speed_sigma(v[[j]], config), config.heading_sigma)
             for j in range(k)
         ]
-        mean_phi = np.arctan2(np.sin(phi).sum(), np.cos(phi).sum())
-        bias_sigma = config.dvl_scale_bias_sigma * abs(v.mean())
-        bias = dvl_motion(v.mean(keepdims=True), [mean_phi], k * dt, bias_sigma, config.heading_bias_sigma)
-        expected = compose_motions(parts + [Motion(np.zeros((1, 2)), bias.covariance)])
+        expected = compose_motions(parts)
         row = env * n + i
         np.testing.assert_allclose(motion.displacement[row], expected.displacement[0], rtol=1e-12)
         np.testing.assert_allclose(motion.covariance[row], expected.covariance[0], rtol=1e-12)
