@@ -258,6 +258,14 @@ class WindowProblem:
     def _slot(self, par, i: int, j: int) -> dict:
         return dict(zip(RANGE_FIELDS, par["ranges"][i, j]))
 
+    @staticmethod
+    def _heard_position(x: np.ndarray, slot: dict) -> list:
+        """``x`` where ``slot`` is heard, else a fixed point 1 m from its anchor, so a masked slot
+        (whose residual is multiplied by 0) has finite, zero derivatives: the range model's sqrt
+        has none at the anchor, and ``0 * inf`` is NaN."""
+        near = [slot["anchor_x"] + slot["offset_x"] + 1.0, slot["anchor_y"] + slot["offset_y"]]
+        return [ca.if_else(slot["mask"], x[k], near[k]) for k in range(2)]
+
     @cached_property
     def residuals(self) -> ca.SX:
         """Residual vector ``r(z, p)``; the cost is ``r^T r / 2``."""
@@ -268,7 +276,7 @@ class WindowProblem:
         for i in range(self.nodes):
             for j in range(self.slots):
                 slot = self._slot(par, i, j)
-                res.append(slot["mask"] * range_residual(x[i, 0], x[i, 1], slot, self.range_model))
+                res.append(slot["mask"] * range_residual(*self._heard_position(x[i], slot), slot, self.range_model))
             if self.fixes:
                 whitened = par["fix_sqrt_info"][i] @ (x[i] - par["fix_position"][i])
                 res += [par["fix_mask"][i] * w for w in whitened]

@@ -3,6 +3,7 @@ Monte Carlo accuracy; the EKF fallback when a solve fails."""
 
 from dataclasses import replace
 
+import casadi as ca
 import numpy as np
 import pytest
 from conftest import FailingBackend, subset
@@ -196,3 +197,21 @@ def test_packed_parameters_follow_the_segments_and_a_ring_packs_like_the_list(rn
         problem.pack(ring._replace(ranges=ring.ranges[:, :2]), constraints, FLOOR)
     with pytest.raises(ValueError, match="cannot hold"):
         problem.pack(arrays._replace(first=9), constraints, FLOOR)
+
+
+@pytest.mark.parametrize("range_model", ["range", "squared"])
+def test_a_masked_slot_at_its_anchor_has_zero_value_and_derivatives(range_model):
+    """sqrt has no derivative at 0: a masked slot must not turn the cost's derivatives into 0 * inf."""
+    constraints = Constraints(max_range=100.0)
+    problem = WindowProblem(1, 1, False, range_model, constraints.kinds)
+    z, p = problem.symbols
+    r, g = problem.residuals, problem.constraints
+    cost = 0.5 * ca.dot(r, r)
+    f = ca.Function("f", [z, p], [r, ca.jacobian(r, z), ca.hessian(cost, z)[0], g, ca.jacobian(g, z)])
+    params = problem.pack(WindowData(np.zeros((1, 2)), np.eye(2)[None], [], [Ranges.empty(1, 1)]), constraints, FLOOR)
+    res, jac, hess, con, con_jac = (np.asarray(v) for v in f(np.zeros(2), params[0]))
+    np.testing.assert_array_equal(res[2], 0.0)
+    np.testing.assert_array_equal(jac[2], 0.0)
+    np.testing.assert_array_equal(hess, np.eye(2))  # the prior's alone
+    np.testing.assert_array_equal(con, -1.0)
+    np.testing.assert_array_equal(con_jac, 0.0)
