@@ -90,21 +90,34 @@ def solve_window(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Solve one window for all vehicles; returns ``(positions (B, n, 2), status (B,))``.
 
-    Never raises for a numerical failure: a linear-algebra error while packing (a covariance
-    that lost definiteness) or inside the backend marks every vehicle ``FAILED``.
+    Never raises for a numerical failure, and a failure stays in its row: a vehicle whose
+    covariances are not positive definite is not solved, and one whose solve fails (NaN) is not
+    converged: both are ``FAILED``, as is every vehicle if the backend raises.
     """
     problem = spec.problem(data.nodes)
-    try:
-        params = problem.pack(data, spec.constraints, spec.process_floor)
-        result = backend.solve(problem, guess.reshape(len(guess), -1), params)
-    except (np.linalg.LinAlgError, FloatingPointError, RuntimeError):
-        return np.full(guess.shape, np.nan), np.full(len(guess), SolveStatus.FAILED)
-    z = result.z.reshape(len(guess), data.nodes, 2)
+    params, ok = problem.pack_rows(data, spec.constraints, spec.process_floor)
+    z0 = guess.reshape(len(guess), -1)
+    if ok.all():
+        z, converged = _solve_rows(backend, problem, z0, params)
+    else:
+        z, converged = np.full(z0.shape, np.nan), np.zeros(len(z0), dtype=bool)
+        if ok.any():
+            z[ok], converged[ok] = _solve_rows(backend, problem, z0[ok], params[ok])
+    z = z.reshape(len(guess), data.nodes, 2)
     failed = ~np.isfinite(z).all(axis=(1, 2))
     # plain ints: numpy converts them much faster than IntEnum members
-    status = np.where(result.converged, int(SolveStatus.OK), int(SolveStatus.NOT_CONVERGED))
+    status = np.where(converged, int(SolveStatus.OK), int(SolveStatus.NOT_CONVERGED))
     status[failed] = SolveStatus.FAILED
     return z, status
+
+
+def _solve_rows(backend, problem: WindowProblem, z0: np.ndarray, params: np.ndarray):
+    """``backend.solve``'s ``(z, converged)``; all lost (NaN) if the backend raises."""
+    try:
+        result = backend.solve(problem, z0, params)
+        return result.z, result.converged
+    except (np.linalg.LinAlgError, FloatingPointError, RuntimeError):
+        return np.full(z0.shape, np.nan), np.zeros(len(z0), dtype=bool)
 
 
 class WindowRing:

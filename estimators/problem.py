@@ -36,13 +36,15 @@ RANGE_FIELDS = ("range", "sigma", "anchor_x", "anchor_y", "depth_difference", "o
 @njit(cache=True)
 def _put_sqrt_information(out, b, k, a, c, d) -> bool:
     """Write the upper-triangular ``L`` with ``L^T L = cov^-1`` of ``cov = [[a, c], [c, d]]``
-    row-major at ``out[b, k : k + 4]``; ``False`` (and nothing usable written) unless ``cov`` is
-    positive definite.
+    row-major at ``out[b, k : k + 4]``; ``False`` (and NaN written) unless ``cov`` is positive
+    definite.
 
     With determinant ``D``: ``L = [[sqrt(d / D), -c / sqrt(d D)], [0, 1 / sqrt(d)]]``.
     """
     det = a * d - c * c
     if not (d > 0 and det > 0):
+        for t in range(4):
+            out[b, k + t] = np.nan
         return False
     root_d = np.sqrt(d)
     out[b, k], out[b, k + 1] = np.sqrt(d / det), -c / (root_d * np.sqrt(det))
@@ -54,12 +56,13 @@ def _put_sqrt_information(out, b, k, a, c, d) -> bool:
 def _pack_rows(out, arrival_mean, arrival_cov, displacement, process_cov, floor, ranges, fixes, tail, first, nodes):
     """Fill each row of ``out`` in :attr:`WindowProblem.segments` order from node-major ring
     buffers (see :class:`WindowArrays`); ``fixes`` is ``(position, covariance, mask)``.
-    Returns whether every covariance was positive definite. (Scalar indexing only: array views
-    in the loops would cost more than the copying.)"""
+    Returns the ``(B,)`` rows whose covariances are all positive definite. (Scalar indexing
+    only: array views in the loops would cost more than the copying.)"""
     fix_position, fix_cov, fix_mask = fixes
     rows, slots, fields = ranges.shape[0], ranges.shape[2], ranges.shape[3]
-    ok = True
+    rows_ok = np.empty(out.shape[0], dtype=np.bool_)
     for b in range(out.shape[0]):
+        ok = True
         out[b, 0], out[b, 1] = arrival_mean[b, 0], arrival_mean[b, 1]
         ok &= _put_sqrt_information(out, b, 2, arrival_cov[b, 0, 0], arrival_cov[b, 0, 1], arrival_cov[b, 1, 1])
         k = 6
@@ -92,7 +95,8 @@ def _pack_rows(out, arrival_mean, arrival_cov, displacement, process_cov, floor,
                 k += 1
         for t in range(tail.shape[0]):
             out[b, k + t] = tail[t]
-    return ok
+        rows_ok[b] = ok
+    return rows_ok
 
 
 def range_block(r: Ranges, mask: np.ndarray | None = None) -> np.ndarray:
@@ -313,11 +317,13 @@ class WindowProblem:
         return ca.vertcat(*g) if g else ca.SX(0, 1)
 
     # ------------------------------------------------------------------ numeric side
-    def pack(self, data: WindowData | WindowArrays, constraints: Constraints, process_floor: float) -> np.ndarray:
-        """The ``(B, n_p)`` parameter matrix of ``data``; ``process_floor`` (m^2) is added to each
-        process covariance so that ``Q^-1`` exists when the vehicle stands still.
-
-        Raises ``LinAlgError`` unless every covariance (arrival, process, fix) is positive definite.
+    def pack_rows(
+        self, data: WindowData | WindowArrays, constraints: Constraints, process_floor: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The ``(B, n_p)`` parameter matrix of ``data`` and the ``(B,)`` rows whose covariances
+        (arrival, process, fix) are all positive definite (elsewhere a failing covariance's block is NaN).
+        ``process_floor`` (m^2) is added to each process covariance so that ``Q^-1`` exists when
+        the vehicle stands still.
         """
         if data.nodes != self.nodes:
             raise ValueError(f"data: {data.nodes} nodes, the problem has {self.nodes}")
@@ -342,8 +348,14 @@ class WindowProblem:
             data.first,
             data.nodes,
         )
-        if not ok:
-            raise np.linalg.LinAlgError("pack: a covariance is not positive definite")
+        return out, ok
+
+    def pack(self, data: WindowData | WindowArrays, constraints: Constraints, process_floor: float) -> np.ndarray:
+        """:meth:`pack_rows`'s parameter matrix; raises ``LinAlgError`` unless every row's
+        covariances are positive definite."""
+        out, ok = self.pack_rows(data, constraints, process_floor)
+        if not ok.all():
+            raise np.linalg.LinAlgError(f"pack: a covariance of rows {np.flatnonzero(~ok)} is not positive definite")
         return out
 
 

@@ -21,6 +21,7 @@ from estimators import (
 )
 from estimators import ekf as ekf_core
 from estimators.measurements import Ranges
+from estimators.mhe import EstimationProblemSpec, resolve_backend, solve_window
 from estimators.problem import WindowData, WindowProblem
 from estimators.synthetic import position_errors, simulate
 
@@ -192,6 +193,12 @@ def test_packed_parameters_follow_the_segments_and_a_ring_packs_like_the_list(rn
     singular = replace(data, arrival_cov=np.zeros((batch, 2, 2)))
     with pytest.raises(np.linalg.LinAlgError):
         problem.pack(singular, constraints, FLOOR)
+    one_singular = replace(data, arrival_cov=data.arrival_cov.copy())
+    one_singular.arrival_cov[1] = 0.0
+    rows, ok = problem.pack_rows(one_singular, constraints, FLOOR)
+    np.testing.assert_array_equal(ok, [True, False, True])
+    np.testing.assert_array_equal(rows[ok], packed[ok])
+    np.testing.assert_array_equal(np.flatnonzero(np.isnan(rows[1])), [2, 3, 4, 5])  # the arrival's sqrt information
     # the compiled packing does not check bounds: a batch that disagrees must raise, not read past the end
     with pytest.raises(ValueError, match="data.ranges: expected shape"):
         problem.pack(ring._replace(ranges=ring.ranges[:, :2]), constraints, FLOOR)
@@ -215,3 +222,75 @@ def test_a_masked_slot_at_its_anchor_has_zero_value_and_derivatives(range_model)
     np.testing.assert_array_equal(hess, np.eye(2))  # the prior's alone
     np.testing.assert_array_equal(con, -1.0)
     np.testing.assert_array_equal(con_jac, 0.0)
+
+
+def _window(seed, batch, nodes):
+    """A window as WindowArrays (node 0 unheard, its arrays copies to poison) and a dead-reckoned guess."""
+    sc = simulate(np.random.default_rng(seed), batch, nodes - 1, sigma_range=1.0)
+    empty = sc.ranges[0].with_mask(np.zeros((batch, 1), bool))
+    data = WindowData(sc.prior_mean, sc.prior_cov, sc.motions, [empty] + sc.ranges).arrays(1, False)
+    data = data._replace(arrival_cov=data.arrival_cov.copy(), process_cov=data.process_cov.copy())
+    steps = np.stack([np.zeros((batch, 2))] + [m.displacement for m in sc.motions], 1)
+    return data, sc.prior_mean[:, None] + np.cumsum(steps, 1)
+
+
+def _rows(data, index):
+    """Vehicles ``index`` of WindowArrays."""
+    ring = ("displacement", "process_cov", "ranges", "fix_position", "fix_cov", "fix_mask")
+    return data._replace(
+        arrival_mean=data.arrival_mean[index],
+        arrival_cov=data.arrival_cov[index],
+        **{name: getattr(data, name)[:, index] for name in ring},
+    )
+
+
+def _poison(data, what, row):
+    indefinite = np.array([[1.0, 2.0], [2.0, 1.0]])
+    if what == "arrival":
+        data.arrival_cov[row] = indefinite
+    else:  # the motion that reached node 2; the floor does not make it definite
+        data.process_cov[2, row] = indefinite
+
+
+POISONED = [
+    ("fast", "arrival", 6, 5),
+    ("fast", "process", 6, 5),
+    ("casadi", "arrival", 3, 3),
+    ("casadi", "process", 3, 3),
+]
+
+
+@pytest.mark.parametrize("backend, what, batch, nodes", POISONED)
+def test_a_poisoned_row_fails_alone_and_the_others_solve_as_without_it(backend, what, batch, nodes):
+    spec, row = EstimationProblemSpec(), 1
+    data, guess = _window(4, batch, nodes)
+    _poison(data, what, row)
+    solver = resolve_backend(backend)
+    z, status = solve_window(spec, solver, data, guess)
+    assert status[row] == SolveStatus.FAILED and np.isnan(z[row]).all()
+    others = np.delete(np.arange(batch), row)
+    z_others, status_others = solve_window(spec, solver, _rows(data, others), guess[others])
+    assert (status_others == SolveStatus.OK).all()
+    np.testing.assert_array_equal(status[others], status_others)
+    assert np.array_equal(z[others], z_others)  # bit-identical
+
+
+def test_a_vehicle_whose_covariance_lost_definiteness_falls_back_alone():
+    """Once the indefinite covariance is the window's arrival cost, that vehicle gets the filter's
+    estimate and FAILED; every other vehicle's estimates are bit-identical to a clean run's."""
+    sc = simulate(np.random.default_rng(9), 4, 6, sigma_range=1.0)
+    clean, poisoned = (MovingHorizonEstimator(sc.prior_mean, sc.prior_cov, window=2) for _ in range(2))
+    others = [0, 2, 3]
+    for k, (motion, ranges) in enumerate(zip(sc.motions, sc.ranges)):
+        if k == 2:
+            poisoned.cov[1] = [[1.0, 3.0], [3.0, 1.0]]
+        previous = (poisoned.mean.copy(), poisoned.cov.copy())
+        clean.step(motion, ranges)
+        poisoned.step(motion, ranges)
+        assert (clean.status == SolveStatus.OK).all()
+        for name in ("status", "trajectory", "mean", "cov"):
+            assert np.array_equal(getattr(poisoned, name)[others], getattr(clean, name)[others]), name
+        assert poisoned.status[1] == (SolveStatus.FAILED if k >= 3 else SolveStatus.OK)
+        if k >= 3:
+            expected, _ = _arrival_filter_update(*previous, motion, ranges)
+            np.testing.assert_array_equal(poisoned.mean[1], expected[1])
