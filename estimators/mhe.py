@@ -91,8 +91,8 @@ def solve_window(
     """Solve one window for all vehicles; returns ``(positions (B, n, 2), status (B,))``.
 
     Never raises for a numerical failure, and a failure stays in its row: a vehicle whose
-    covariances are not positive definite is not solved, and one whose solve fails (NaN) is not
-    converged: both are ``FAILED``, as is every vehicle if the backend raises.
+    covariances are not positive definite is not solved, one whose solve fails (NaN, or the
+    backend raising for it alone) is not converged, and both are ``FAILED``.
     """
     problem = spec.problem(data.nodes)
     params, ok = problem.pack_rows(data, spec.constraints, spec.process_floor)
@@ -112,12 +112,17 @@ def solve_window(
 
 
 def _solve_rows(backend, problem: WindowProblem, z0: np.ndarray, params: np.ndarray):
-    """``backend.solve``'s ``(z, converged)``; all lost (NaN) if the backend raises."""
+    """``backend.solve``'s ``(z, converged)``; if the backend raises for the batch, its halves
+    are solved apart, down to single problems, so only a problem that raises alone is lost (NaN)."""
     try:
         result = backend.solve(problem, z0, params)
         return result.z, result.converged
     except (np.linalg.LinAlgError, FloatingPointError, RuntimeError):
-        return np.full(z0.shape, np.nan), np.zeros(len(z0), dtype=bool)
+        if len(z0) <= 1:
+            return np.full(z0.shape, np.nan), np.zeros(len(z0), dtype=bool)
+        half = len(z0) // 2
+        first, second = (_solve_rows(backend, problem, z0[s], params[s]) for s in (np.s_[:half], np.s_[half:]))
+        return np.concatenate([first[0], second[0]]), np.concatenate([first[1], second[1]])
 
 
 class WindowRing:

@@ -252,9 +252,22 @@ def _poison(data, what, row):
         data.process_cov[2, row] = indefinite
 
 
+class RaisingBackend:
+    """A solver that raises for any batch holding a problem whose guess is NaN."""
+
+    def __init__(self):
+        self.inner = FastBackend()
+
+    def solve(self, problem, z0, p):
+        if np.isnan(z0).any():
+            raise RuntimeError("evaluation failed")
+        return self.inner.solve(problem, z0, p)
+
+
 POISONED = [
     ("fast", "arrival", 6, 5),
     ("fast", "process", 6, 5),
+    ("fast", "guess", 6, 5),  # RaisingBackend
     ("casadi", "arrival", 3, 3),
     ("casadi", "process", 3, 3),
 ]
@@ -264,7 +277,10 @@ POISONED = [
 def test_a_poisoned_row_fails_alone_and_the_others_solve_as_without_it(backend, what, batch, nodes):
     spec, row = EstimationProblemSpec(), 1
     data, guess = _window(4, batch, nodes)
-    _poison(data, what, row)
+    if what == "guess":
+        backend, guess[row] = RaisingBackend(), np.nan
+    else:
+        _poison(data, what, row)
     solver = resolve_backend(backend)
     z, status = solve_window(spec, solver, data, guess)
     assert status[row] == SolveStatus.FAILED and np.isnan(z[row]).all()
