@@ -103,21 +103,37 @@ def solve_window(
     """Solve one window for all vehicles; ``guess`` and the returned ``z`` are ``(B, 2 n + P)``
     (the nodes' positions, then the parameters); returns ``(z, status (B,))``.
 
-    Never raises for a numerical failure: a linear-algebra error while packing (a covariance
-    that lost definiteness) or inside the backend marks every vehicle ``FAILED``.
+    Never raises for a numerical failure, and a failure stays in its row: a vehicle whose
+    covariances are not positive definite is not solved, one whose solve fails (NaN, or the
+    backend raising for it alone) is not converged, and both are ``FAILED``.
     """
     problem = spec.problem(data.nodes)
-    try:
-        params = problem.pack(data, spec.constraints, spec.process_floor, spec.huber)
-        result = backend.solve(problem, guess, params)
-    except (np.linalg.LinAlgError, FloatingPointError, RuntimeError):
-        return np.full(guess.shape, np.nan), np.full(len(guess), SolveStatus.FAILED)
-    z = result.z
+    params, ok = problem.pack_rows(data, spec.constraints, spec.process_floor, spec.huber)
+    if ok.all():
+        z, converged = _solve_rows(backend, problem, guess, params)
+    else:
+        z, converged = np.full(guess.shape, np.nan), np.zeros(len(guess), dtype=bool)
+        if ok.any():
+            z[ok], converged[ok] = _solve_rows(backend, problem, guess[ok], params[ok])
     failed = ~np.isfinite(z).all(axis=1)
     # plain ints: numpy converts them much faster than IntEnum members
-    status = np.where(result.converged, int(SolveStatus.OK), int(SolveStatus.NOT_CONVERGED))
+    status = np.where(converged, int(SolveStatus.OK), int(SolveStatus.NOT_CONVERGED))
     status[failed] = SolveStatus.FAILED
     return z, status
+
+
+def _solve_rows(backend, problem: WindowProblem, z0: np.ndarray, params: np.ndarray):
+    """``backend.solve``'s ``(z, converged)``; if the backend raises for the batch, its halves
+    are solved apart, down to single problems, so only a problem that raises alone is lost (NaN)."""
+    try:
+        result = backend.solve(problem, z0, params)
+        return result.z, result.converged
+    except (np.linalg.LinAlgError, FloatingPointError, RuntimeError):
+        if len(z0) <= 1:
+            return np.full(z0.shape, np.nan), np.zeros(len(z0), dtype=bool)
+        half = len(z0) // 2
+        first, second = (_solve_rows(backend, problem, z0[s], params[s]) for s in (np.s_[:half], np.s_[half:]))
+        return np.concatenate([first[0], second[0]]), np.concatenate([first[1], second[1]])
 
 
 class WindowRing:

@@ -39,13 +39,15 @@ RANGE_FIELDS = ("range", "sigma", "anchor_x", "anchor_y", "depth_difference", "o
 @njit(cache=True)
 def _put_sqrt_information(out, b, k, a, c, d) -> bool:
     """Write the upper-triangular ``L`` with ``L^T L = cov^-1`` of ``cov = [[a, c], [c, d]]``
-    row-major at ``out[b, k : k + 4]``; ``False`` (and nothing usable written) unless ``cov`` is
-    positive definite.
+    row-major at ``out[b, k : k + 4]``; ``False`` (and NaN written) unless ``cov`` is positive
+    definite.
 
     With determinant ``D``: ``L = [[sqrt(d / D), -c / sqrt(d D)], [0, 1 / sqrt(d)]]``.
     """
     det = a * d - c * c
     if not (d > 0 and det > 0):
+        for t in range(4):
+            out[b, k + t] = np.nan
         return False
     root_d = np.sqrt(d)
     out[b, k], out[b, k + 1] = np.sqrt(d / det), -c / (root_d * np.sqrt(det))
@@ -83,18 +85,18 @@ def _put_joint_sqrt_information(out, b, k, cov) -> bool:
 def _pack_rows(out, arrival_mean, arrival_cov, displacement, process_cov, floor, ranges, fixes, tail, first, nodes):
     """Fill each row of ``out`` in :attr:`WindowProblem.segments` order from node-major ring
     buffers (see :class:`WindowArrays`); ``fixes`` is ``(position, covariance, mask)``.
-    Returns whether every covariance was positive definite. (Scalar indexing only: array views
-    in the loops would cost more than the copying.)"""
+    Returns the ``(B,)`` rows whose covariances are all positive definite. (Scalar indexing
+    only: array views in the loops would cost more than the copying.)"""
     fix_position, fix_cov, fix_mask = fixes
     rows, slots, fields = ranges.shape[0], ranges.shape[2], ranges.shape[3]
-    ok, n_a = True, arrival_mean.shape[1]
+    rows_ok, n_a = np.empty(out.shape[0], dtype=np.bool_), arrival_mean.shape[1]
     for b in range(out.shape[0]):
         for i in range(n_a):
             out[b, i] = arrival_mean[b, i]
         if n_a == 2:
-            ok &= _put_sqrt_information(out, b, 2, arrival_cov[b, 0, 0], arrival_cov[b, 0, 1], arrival_cov[b, 1, 1])
+            ok = _put_sqrt_information(out, b, 2, arrival_cov[b, 0, 0], arrival_cov[b, 0, 1], arrival_cov[b, 1, 1])
         else:
-            ok &= _put_joint_sqrt_information(out, b, n_a, arrival_cov[b])
+            ok = _put_joint_sqrt_information(out, b, n_a, arrival_cov[b])
         k = n_a + n_a * n_a
         for i in range(1, nodes):  # the motion that reached node i
             n = (first + i) % rows
@@ -125,7 +127,8 @@ def _pack_rows(out, arrival_mean, arrival_cov, displacement, process_cov, floor,
                 k += 1
         for t in range(tail.shape[0]):
             out[b, k + t] = tail[t]
-    return ok
+        rows_ok[b] = ok
+    return rows_ok
 
 
 def huber(r: ca.SX, c: ca.SX) -> ca.SX:
@@ -330,6 +333,14 @@ class WindowProblem:
     def _slot(self, par, i: int, j: int) -> dict:
         return dict(zip(RANGE_FIELDS, par["ranges"][i, j]))
 
+    @staticmethod
+    def _heard_position(x: np.ndarray, slot: dict) -> list:
+        """``x`` where ``slot`` is heard, else a fixed point 1 m from its anchor, so a masked slot
+        (whose residual is multiplied by 0) has finite, zero derivatives: the range model's sqrt
+        has none at the anchor, and ``0 * inf`` is NaN."""
+        near = [slot["anchor_x"] + slot["offset_x"] + 1.0, slot["anchor_y"] + slot["offset_y"]]
+        return [ca.if_else(slot["mask"], x[k], near[k]) for k in range(2)]
+
     @cached_property
     def residuals(self) -> ca.SX:
         """Residual vector ``r(z, p)``; the cost is ``r^T r / 2``."""
@@ -341,7 +352,7 @@ class WindowProblem:
         for i in range(self.nodes):
             for j in range(self.slots):
                 slot = self._slot(par, i, j)
-                r = range_residual(x[i, 0], x[i, 1], slot, self.range_model, c)
+                r = range_residual(*self._heard_position(x[i], slot), slot, self.range_model, c)
                 res.append(slot["mask"] * (huber(r, par["huber"][0]) if self.robust else r))
             if self.fixes:
                 whitened = par["fix_sqrt_info"][i] @ (x[i] - par["fix_position"][i])
@@ -378,18 +389,17 @@ class WindowProblem:
         return ca.vertcat(*g) if g else ca.SX(0, 1)
 
     # ------------------------------------------------------------------ numeric side
-    def pack(
+    def pack_rows(
         self,
         data: WindowData | WindowArrays,
         constraints: Constraints,
         process_floor: float,
         huber: float | None = None,
-    ) -> np.ndarray:
-        """The ``(B, n_p)`` parameter matrix of ``data``; ``process_floor`` (m^2) is added to each
-        process covariance so that ``Q^-1`` exists when the vehicle stands still; ``huber``: the
-        Huber threshold of a robust problem (normalized residual).
-
-        Raises ``LinAlgError`` unless every covariance (arrival, process, fix) is positive definite.
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The ``(B, n_p)`` parameter matrix of ``data`` and the ``(B,)`` rows whose covariances
+        (arrival, process, fix) are all positive definite (elsewhere a failing covariance's block is NaN).
+        ``process_floor`` (m^2) is added to each process covariance so that ``Q^-1`` exists when
+        the vehicle stands still; ``huber``: the Huber threshold of a robust problem (normalized residual).
         """
         if data.nodes != self.nodes:
             raise ValueError(f"data: {data.nodes} nodes, the problem has {self.nodes}")
@@ -419,8 +429,20 @@ class WindowProblem:
             data.first,
             data.nodes,
         )
-        if not ok:
-            raise np.linalg.LinAlgError("pack: a covariance is not positive definite")
+        return out, ok
+
+    def pack(
+        self,
+        data: WindowData | WindowArrays,
+        constraints: Constraints,
+        process_floor: float,
+        huber: float | None = None,
+    ) -> np.ndarray:
+        """:meth:`pack_rows`'s parameter matrix; raises ``LinAlgError`` unless every row's
+        covariances are positive definite."""
+        out, ok = self.pack_rows(data, constraints, process_floor, huber)
+        if not ok.all():
+            raise np.linalg.LinAlgError(f"pack: a covariance of rows {np.flatnonzero(~ok)} is not positive definite")
         return out
 
 
