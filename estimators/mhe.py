@@ -100,8 +100,9 @@ def resolve_backend(backend: str | FastBackend | IpoptBackend) -> FastBackend | 
 def solve_window(
     spec: EstimationProblemSpec, backend, data: WindowData | WindowArrays, guess: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Solve one window for all vehicles; ``guess`` and the returned ``z`` are ``(B, 2 n + P)``
-    (the nodes' positions, then the parameters); returns ``(z, status (B,))``.
+    """Solve one window for all vehicles; ``guess`` (any shape with ``B`` rows) and the returned
+    ``z`` hold ``2 n + P`` values per row (the nodes' positions, then the parameters); returns
+    ``(z (B, 2 n + P), status (B,))``.
 
     Never raises for a numerical failure, and a failure stays in its row: a vehicle whose
     covariances are not positive definite is not solved, one whose solve fails (NaN, or the
@@ -109,6 +110,7 @@ def solve_window(
     """
     problem = spec.problem(data.nodes)
     params, ok = problem.pack_rows(data, spec.constraints, spec.process_floor, spec.huber)
+    guess = guess.reshape(len(guess), -1)
     if ok.all():
         z, converged = _solve_rows(backend, problem, guess, params)
     else:

@@ -306,7 +306,9 @@ def test_a_vehicle_whose_covariance_lost_definiteness_falls_back_alone():
         assert (clean.status == SolveStatus.OK).all()
         for name in ("status", "trajectory", "mean", "cov"):
             assert np.array_equal(getattr(poisoned, name)[others], getattr(clean, name)[others]), name
-        assert poisoned.status[1] == (SolveStatus.FAILED if k >= 3 else SolveStatus.OK)
-        if k >= 3:
+        if k < 3:
+            assert poisoned.status[1] == SolveStatus.OK
+        if k == 3:  # the indefinite covariance is the arrival cost (later ones depend on the filter's update)
+            assert poisoned.status[1] == SolveStatus.FAILED
             expected, _ = _arrival_filter_update(*previous, motion, ranges)
             np.testing.assert_array_equal(poisoned.mean[1], expected[1])
