@@ -14,10 +14,11 @@ from estimators.interior_point import SolverSettings
 from estimators.measurements import Fixes, Motion, Ranges, paired_ranges
 from estimators.mhe import MovingHorizonEstimator, SolveStatus
 from estimators.models import compose_motions, dvl_motion
-from estimators.pcrlb import PosteriorCRLB, pcrlb_covariances
+from estimators.pcrlb import BiasParameters, PosteriorCRLB, pcrlb_covariances
 
 __all__ = [
     "BACKENDS",
+    "BiasParameters",
     "Constraints",
     "DeadReckoning",
     "ExtendedKalmanFilter",

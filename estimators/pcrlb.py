@@ -42,34 +42,161 @@ Modelling choices, stated because they matter:
   ``x_k`` and ``x_{k+1}``, ``D11 = Q^-1 + sum (1 - alpha)^2 a a^T``, ``D12 = -Q^-1 + sum alpha
   (1 - alpha) a a^T``, ``D22 = Q^-1 + sum alpha^2 a a^T``. Without it (``alpha = 1``) the range is
   a measurement of the node, with the offset taken as known.
+
+**Bias parameters.** The per-episode constant biases ``theta`` (:class:`BiasParameters`, any
+subset of ``(beta, kappa, rho)``) join the state ``(x, theta)``:
+
+    x_{k+1} = x_k + g(theta) + w_k,  g = (1 + kappa) R(beta) Gamma_k,  theta_{k+1} = theta_k + eps_k  (A1)
+    z = h(x, theta) + v = (1 + rho) sqrt(|x - (1 + kappa) R(beta) o - a|^2 + dz^2) + v              (A2)
+
+with ``R`` the counter-clockwise rotation, ``o`` the slot's ``offset``, ``a`` its ``anchor``,
+``eps_k ~ N(0, Q_theta)`` (default 0: constant). With ``F = [I, dg/dtheta; 0, I]`` and ``H = [dh/dx,
+dh/dtheta]`` the same inversion lemma gives, with no inverse of the (singular) process noise,
+
+    J_{k+1} = (F J_k^-1 F^T + blockdiag(Q_k, Q_theta))^-1 + E[H^T R^-1 H].                          (A3)
+
+Between nodes (constant ``theta``) the joint information of ``(x_k, x_{k+1}, theta)`` adds
+``[-I, I, -dg/dtheta]^T Q_k^-1 [...]`` and the rows ``[(1 - alpha) a, alpha a, dh/dtheta]`` (eq. A2
+with ``o = 0`` at the interpolated receiver) to ``J_k``, and ``x_k`` is eliminated by its Schur
+complement (eq. A4). A random-walk ``theta`` is not combined with it: ``theta_k`` and ``theta_{k+1}``
+would both enter that joint information, which then needs ``Q_theta^-1``, singular whenever a
+parameter is constant.
+
+``F`` and ``H`` are evaluated at the true ``theta`` and true positions, as the white-noise
+Jacobians are, and at the measured ``Gamma_k`` (``Motion.displacement``): in eq. A1 the measured
+displacement is the known input the transition density is conditioned on (the estimators get the
+same one), and its difference from the noise-free displacement is ``w_k`` itself. The position
+bound is the position block of ``J_k^-1``, the inverse of the Schur complement of the parameters'
+block, so it is never below the bound with ``theta`` known; a parameter whose prior sigma is 0 is
+known: it enters the models at its true value and leaves the state. With every parameter known and
+zero, or none enabled, the bound is the white-noise one.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
 from estimators.measurements import Fixes, Motion, Ranges, finite_array
 
+PARAMETERS = ("heading", "dvl_scale", "range_scale")
+"""The bias parameters ``theta = (beta, kappa, rho)``, in the order the state holds them."""
 
-def range_gradients(receivers: np.ndarray, ranges: Ranges) -> np.ndarray:
-    """``(B, J, 2)`` m^-1, ``a = e / (r sigma)`` of every slot (zero where masked): the range's
-    gradient in the receiver position over its sigma, at the true ``(B, J, 2)`` ``receivers``."""
+
+@dataclass(frozen=True)
+class BiasParameters:
+    """The per-episode biases ``theta`` augmented to the state: a subset of :data:`PARAMETERS`.
+
+    ``beta`` (rad) corrects the heading, ``kappa`` the DVL scale, ``rho`` the range scale (eq. A1,
+    A2 of the module docstring). In the environment ``beta = -b`` (compass bias ``b``), ``kappa =
+    1 / (1 + s) - 1`` (DVL scale error ``s``), ``rho = c_a / c - 1`` (assumed over true sound
+    speed), with prior sigmas ``heading_bias_sigma``, ``dvl_scale_bias_sigma`` and
+    ``sound_speed_error / sqrt(3)``.
+
+    Attributes:
+        enabled: names from :data:`PARAMETERS`, in that order.
+        prior_sigma: ``(p,)`` standard deviations of the zero-mean prior, >= 0; a parameter with 0
+            is known exactly: its true value enters the models, but it is not estimated.
+        truth: ``(B, p)`` true values, where the Jacobians are evaluated.
+        walk_sigma: ``(p,)`` per-step standard deviations of a random walk ``theta_{k+1} = theta_k
+            + eps_k``; ``None``: constant (zero walk).
+    """
+
+    enabled: tuple[str, ...]
+    prior_sigma: tuple[float, ...]
+    truth: np.ndarray
+    walk_sigma: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        enabled = tuple(self.enabled)
+        if enabled != tuple(name for name in PARAMETERS if name in enabled) or len(set(enabled)) != len(enabled):
+            raise ValueError(f"enabled: must be distinct names of {PARAMETERS}, in that order, got {enabled}")
+        p = len(enabled)
+        sigma = finite_array("prior_sigma", self.prior_sigma, (p,))
+        walk = finite_array("walk_sigma", np.zeros(p) if self.walk_sigma is None else self.walk_sigma, (p,))
+        if np.any(sigma < 0) or np.any(walk < 0):
+            raise ValueError("prior_sigma, walk_sigma: must be >= 0")
+        if np.any((sigma == 0) & (walk > 0)):
+            raise ValueError("walk_sigma: a parameter known exactly (prior_sigma 0) cannot walk")
+        object.__setattr__(self, "enabled", enabled)
+        object.__setattr__(self, "prior_sigma", tuple(sigma.tolist()))
+        object.__setattr__(self, "walk_sigma", tuple(walk.tolist()))
+        object.__setattr__(self, "truth", finite_array("truth", self.truth, (None, p)))
+
+    @classmethod
+    def none(cls, batch: int) -> BiasParameters:
+        """No parameter: the white-noise model."""
+        return cls((), (), np.zeros((batch, 0)))
+
+    @property
+    def batch(self) -> int:
+        return self.truth.shape[0]
+
+    @property
+    def free(self) -> list[int]:
+        """Indices into :attr:`enabled` of the estimated parameters (prior sigma > 0)."""
+        return [i for i, sigma in enumerate(self.prior_sigma) if sigma > 0]
+
+    @property
+    def theta(self) -> np.ndarray:
+        """``(B, 3)`` true ``(beta, kappa, rho)``, zero where not enabled."""
+        out = np.zeros((self.batch, len(PARAMETERS)))
+        out[:, [PARAMETERS.index(name) for name in self.enabled]] = self.truth
+        return out
+
+    def columns(self) -> list[int]:
+        """Indices into ``(beta, kappa, rho)`` of the estimated parameters."""
+        return [PARAMETERS.index(self.enabled[i]) for i in self.free]
+
+
+def rotation(angle: np.ndarray) -> np.ndarray:
+    """``(B, 2, 2)`` counter-clockwise rotations ``R(angle)``."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+
+
+def process_jacobian(motion: Motion, theta: np.ndarray) -> np.ndarray:
+    """``(B, 2, 3)`` m, ``dg/d(beta, kappa, rho)`` of ``g = (1 + kappa) R(beta) Gamma`` (eq. A1) at
+    the true ``(B, 3)`` ``theta`` and the measured ``Gamma``: ``(1 + kappa) R(beta) [0 -1; 1 0]
+    Gamma``, ``R(beta) Gamma`` and 0."""
+    turned = np.einsum("bik,bk->bi", rotation(theta[:, 0]), motion.displacement)  # R(beta) Gamma
+    normal = np.stack([-turned[:, 1], turned[:, 0]], -1)  # R(beta) [0 -1; 1 0] Gamma
+    return np.stack([(1 + theta[:, 1, None]) * normal, turned, np.zeros_like(turned)], -1)
+
+
+def range_jacobian(receivers: np.ndarray, offset: np.ndarray, theta: np.ndarray, ranges: Ranges) -> np.ndarray:
+    """``(B, J, 5)``, the gradient of the range model (eq. A2) over its sigma in ``(x, y, beta,
+    kappa, rho)`` of every slot (zero where masked), at the true ``(B, J, 2)`` ``receivers`` ``X``,
+    with ``(B, J, 2)`` ``offset`` ``o`` and the true ``(B, 3)`` ``theta``.
+
+    With ``e = X - (1 + kappa) R(beta) o - a``, ``r = sqrt(|e|^2 + dz^2)`` and ``u = (1 + rho) e
+    / r``: ``dh/dX = u``, ``dh/dbeta = -(1 + kappa) u . R(beta) [0 -1; 1 0] o``, ``dh/dkappa = -u
+    . R(beta) o``, ``dh/drho = r``; this is the one copy of the model's gradient in the bound.
+    """
     receivers = finite_array("receivers", receivers, (ranges.batch, ranges.slots, 2))
-    e = receivers - ranges.anchor
+    turned = np.einsum("bik,bjk->bji", rotation(theta[:, 0]), offset)  # R(beta) o
+    scale = 1 + theta[:, 1, None, None]
+    e = receivers - scale * turned - ranges.anchor
     slant = np.sqrt((e * e).sum(-1) + ranges.depth_difference**2)
-    return np.where(ranges.mask[..., None], e / (slant * ranges.sigma)[..., None], 0.0)
+    u = (1 + theta[:, 2, None, None]) * e / (slant * ranges.sigma)[..., None]
+    normal = np.stack([-turned[..., 1], turned[..., 0]], -1)
+    jacobian = np.concatenate(
+        [
+            u,
+            -scale * (u * normal).sum(-1, keepdims=True),
+            -(u * turned).sum(-1, keepdims=True),
+            (slant / ranges.sigma)[..., None],
+        ],
+        -1,
+    )
+    return np.where(ranges.mask[..., None], jacobian, 0.0)
 
 
-def outer(a: np.ndarray, weight: np.ndarray | float = 1.0) -> np.ndarray:
-    """``(B, 2, 2)``, ``sum_j weight_j a_j a_j^T`` over the slots of ``(B, J, 2)`` gradients."""
-    return np.einsum("bj,bji,bjk->bik", np.broadcast_to(weight, a.shape[:2]), a, a)
-
-
-def range_information(truth: np.ndarray, ranges: Ranges) -> np.ndarray:
-    """``(B, 2, 2)`` m^-2, ``E[H^T R^-1 H]`` of the heard slots at the true node positions
-    ``(B, 2)``, each slot received at the node's position minus its ``offset``."""
-    truth = finite_array("truth", truth, (ranges.batch, 2))
-    return outer(range_gradients(truth[:, None] - ranges.offset, ranges))
+def outer(a: np.ndarray, weight: np.ndarray | float = 1.0, c: np.ndarray | None = None) -> np.ndarray:
+    """``(B, n, m)``, ``sum_j weight_j a_j c_j^T`` over the slots of ``(B, J, n)`` ``a`` and
+    ``(B, J, m)`` ``c`` (default ``a``)."""
+    return np.einsum("bj,bji,bjk->bik", np.broadcast_to(weight, a.shape[:2]), a, a if c is None else c)
 
 
 def fix_information(fixes: Fixes) -> np.ndarray:
@@ -78,20 +205,33 @@ def fix_information(fixes: Fixes) -> np.ndarray:
 
 
 class PosteriorCRLB:
-    """Recursive PCRLB of the slaves' positions along known true trajectories.
+    """Recursive PCRLB of the slaves' positions (and bias parameters) along known true trajectories.
 
     Parameters:
-        prior_cov: ``(B, 2, 2)`` m^2, covariance of the node-0 prior (``J_0 = P_0^-1``).
+        prior_cov: ``(B, 2, 2)`` m^2, covariance of the node-0 position prior.
         truth: ``(B, 2)`` m, true node-0 positions (needed for ranges heard between nodes).
+        parameters: the bias parameters augmented to the state; ``None``: the white-noise model.
+            ``J_0 = blockdiag(P_0, diag(prior_sigma^2))^-1`` over the estimated ones.
 
     Attributes:
-        information: ``(B, 2, 2)`` m^-2, ``J_k`` of the newest node.
+        information: ``(B, 2 + m, 2 + m)``, ``J_k`` of the newest node's position and the ``m``
+            estimated parameters (:attr:`BiasParameters.free`).
         truth: ``(B, 2)`` m, the newest node's true positions.
     """
 
-    def __init__(self, prior_cov, truth: np.ndarray | None = None) -> None:
+    def __init__(self, prior_cov, truth: np.ndarray | None = None, parameters: BiasParameters | None = None) -> None:
         cov = finite_array("prior_cov", prior_cov, (None, 2, 2))
-        self.information = np.linalg.inv(cov)
+        self.parameters = BiasParameters.none(len(cov)) if parameters is None else parameters
+        if self.parameters.batch != len(cov):
+            raise ValueError(f"parameters: batch size {self.parameters.batch} does not match the prior's {len(cov)}")
+        free = self.parameters.free
+        self._theta = self.parameters.theta
+        self._columns = self.parameters.columns()
+        self._walk = np.diag(np.square(self.parameters.walk_sigma)[free])
+        joint = np.zeros((len(cov), 2 + len(free), 2 + len(free)))
+        joint[:, :2, :2] = cov
+        joint[:, 2:, 2:] = np.diag(np.square(self.parameters.prior_sigma)[free])
+        self.information = np.linalg.inv(joint)
         self.truth = None if truth is None else finite_array("truth", truth, (len(cov), 2))
 
     @property
@@ -99,14 +239,30 @@ class PosteriorCRLB:
         return self.information.shape[0]
 
     @property
+    def joint_covariance(self) -> np.ndarray:
+        """``(B, 2 + p, 2 + p)``, ``J_k^-1`` over the position and every enabled parameter (zero
+        rows and columns for those known exactly): the lower bound on the joint error covariance."""
+        inverse = np.linalg.inv(self.information)
+        index = np.array([0, 1] + [2 + i for i in self.parameters.free])
+        out = np.zeros((self.batch, 2 + len(self.parameters.enabled), 2 + len(self.parameters.enabled)))
+        out[:, index[:, None], index] = inverse
+        return out
+
+    @property
     def covariance(self) -> np.ndarray:
-        """``(B, 2, 2)`` m^2, ``J_k^-1``: the lower bound on the error covariance."""
-        return np.linalg.inv(self.information)
+        """``(B, 2, 2)`` m^2, the position block of ``J_k^-1`` (the inverse of the Schur complement
+        of the parameters' block): the lower bound on the position error covariance."""
+        return self.joint_covariance[:, :2, :2]
 
     @property
     def rmse(self) -> np.ndarray:
-        """``(B,)`` m, ``sqrt(trace(J_k^-1))``: the bound on the position RMSE."""
+        """``(B,)`` m, ``sqrt(trace)`` of :attr:`covariance`: the bound on the position RMSE."""
         return np.sqrt(np.trace(self.covariance, axis1=1, axis2=2))
+
+    @property
+    def parameter_rmse(self) -> np.ndarray:
+        """``(B, p)``, the bound on each enabled parameter's RMSE (its units; 0 where known)."""
+        return np.sqrt(np.diagonal(self.joint_covariance, axis1=1, axis2=2)[:, 2:])
 
     def step(
         self,
@@ -126,33 +282,61 @@ class PosteriorCRLB:
             if data is not None and data.batch != self.batch:
                 raise ValueError(f"{name}: batch size {data.batch} does not match the bound's {self.batch}")
         truth = finite_array("truth", truth, (self.batch, 2))
+        g = process_jacobian(motion, self._theta)[:, :, self._columns]  # dg/dtheta, (B, 2, m)
         if fraction is None or ranges is None:
-            information = np.linalg.inv(motion.covariance + self.covariance)  # (Q_k + J_k^-1)^-1
-            if ranges is not None:
-                information = information + range_information(truth, ranges)
+            information = self._at_node(motion, g, truth, ranges)
         else:
-            information = self._between_nodes(motion, truth, ranges, fraction)
+            information = self._between_nodes(motion, g, truth, ranges, fraction)
         if fixes is not None:
-            information = information + fix_information(fixes)
+            information[:, :2, :2] += fix_information(fixes)
         self.information = 0.5 * (information + np.swapaxes(information, 1, 2))
         self.truth = truth
         return self.information
 
-    def _between_nodes(self, motion: Motion, truth: np.ndarray, ranges: Ranges, fraction) -> np.ndarray:
-        """``D22 - D21 (J_k + D11)^-1 D12`` with ranges heard at ``fraction`` of the step
-        (``Q_k`` must be positive definite: a DVL/compass motion always is)."""
+    def _at_node(self, motion: Motion, g: np.ndarray, truth: np.ndarray, ranges: Ranges | None) -> np.ndarray:
+        """``(F J_k^-1 F^T + blockdiag(Q_k, Q_theta))^-1 + H^T R^-1 H`` (eq. A3), ranges moved to
+        the node with their ``offset`` (eq. A2)."""
+        n = self.information.shape[1]
+        f = np.broadcast_to(np.eye(n), self.information.shape).copy()
+        f[:, :2, 2:] = g
+        noise = np.zeros_like(self.information)
+        noise[:, :2, :2] = motion.covariance
+        noise[:, 2:, 2:] = self._walk
+        information = np.linalg.inv(f @ np.linalg.inv(self.information) @ np.swapaxes(f, 1, 2) + noise)
+        if ranges is not None:
+            receivers = np.broadcast_to(truth[:, None], ranges.offset.shape)
+            jacobian = range_jacobian(receivers, ranges.offset, self._theta, ranges)
+            information = information + outer(jacobian[..., [0, 1] + [2 + i for i in self._columns]])
+        return information
+
+    def _between_nodes(self, motion: Motion, g: np.ndarray, truth: np.ndarray, ranges: Ranges, fraction) -> np.ndarray:
+        """``D22 - D21 (J_k + D11)^-1 D12`` over ``(x_{k+1}, theta)`` with ranges heard at
+        ``fraction`` of the step (eq. A4; ``Q_k`` must be positive definite: a DVL/compass motion
+        always is, and ``theta`` constant)."""
         if self.truth is None:
             raise ValueError("fraction: needs the node-0 truth, PosteriorCRLB(prior_cov, truth=...)")
+        if np.any(self._walk):
+            raise ValueError("fraction: cannot be combined with a random-walk theta (walk_sigma > 0)")
         alpha = finite_array("fraction", fraction, (self.batch, ranges.slots))
         if np.any((alpha < 0) | (alpha > 1)):
             raise ValueError("fraction: must be in [0, 1]")
         receivers = (1 - alpha[..., None]) * self.truth[:, None] + alpha[..., None] * truth[:, None]
-        a = range_gradients(receivers, ranges)
+        jacobian = range_jacobian(receivers, np.zeros_like(receivers), self._theta, ranges)
+        a, c = jacobian[..., :2], jacobian[..., [2 + i for i in self._columns]]
         q_inv = np.linalg.inv(motion.covariance)
-        d11 = q_inv + outer(a, (1 - alpha) ** 2)
-        d12 = -q_inv + outer(a, alpha * (1 - alpha))
-        d22 = q_inv + outer(a, alpha**2)
-        return d22 - np.swapaxes(d12, 1, 2) @ np.linalg.solve(self.information + d11, d12)
+        qg = q_inv @ g
+        prior = self.information
+        d11 = prior[:, :2, :2] + (q_inv + outer(a, (1 - alpha) ** 2))
+        consecutive = -q_inv + outer(a, alpha * (1 - alpha))  # x_k - x_{k+1}
+        d12 = np.concatenate([consecutive, prior[:, :2, 2:] + qg + outer(a, 1 - alpha, c)], 2)  # x_k - theta
+        cross = -qg + outer(a, alpha, c)  # x_{k+1} - theta
+        d22 = np.block(
+            [
+                [q_inv + outer(a, alpha**2), cross],
+                [np.swapaxes(cross, 1, 2), prior[:, 2:, 2:] + np.swapaxes(g, 1, 2) @ qg + outer(c)],
+            ]
+        )
+        return d22 - np.swapaxes(d12, 1, 2) @ np.linalg.solve(d11, d12)
 
 
 def pcrlb_covariances(
@@ -161,18 +345,21 @@ def pcrlb_covariances(
     truth: np.ndarray,
     ranges: list[Ranges] | None = None,
     fractions: list[np.ndarray] | None = None,
+    parameters: BiasParameters | None = None,
 ) -> np.ndarray:
-    """``(B, K + 1, 2, 2)`` m^2, the bound ``J_k^-1`` at nodes ``0 .. K`` of one run.
+    """``(B, K + 1, 2 + p, 2 + p)``, the bound :attr:`PosteriorCRLB.joint_covariance` at nodes
+    ``0 .. K`` of one run: position (m^2) first, then the ``p`` enabled ``parameters`` (``(B, K
+    + 1, 2, 2)`` without them).
 
     ``motions`` and ``ranges`` hold the ``K`` steps (the ranges received in step ``k``, moved to
     node ``k + 1``); ``truth`` is ``(B, K + 1, 2)``, the true positions at the nodes; ``fractions``
     the ``(B, J)`` reception fractions of each step (see :meth:`PosteriorCRLB.step`).
     """
     truth = finite_array("truth", truth, (len(prior_cov), len(motions) + 1, 2))
-    bound = PosteriorCRLB(prior_cov, truth[:, 0])
-    out = [bound.covariance]
+    bound = PosteriorCRLB(prior_cov, truth[:, 0], parameters)
+    out = [bound.joint_covariance]
     for k, motion in enumerate(motions):
         step_ranges = None if ranges is None else ranges[k]
         bound.step(motion, truth[:, k + 1], step_ranges, fraction=None if fractions is None else fractions[k])
-        out.append(bound.covariance)
+        out.append(bound.joint_covariance)
     return np.stack(out, 1)
