@@ -145,6 +145,7 @@ class BiasParameters:
         out[:, [PARAMETERS.index(name) for name in self.enabled]] = self.truth
         return out
 
+    @property
     def columns(self) -> list[int]:
         """Indices into ``(beta, kappa, rho)`` of the estimated parameters."""
         return [PARAMETERS.index(self.enabled[i]) for i in self.free]
@@ -226,7 +227,7 @@ class PosteriorCRLB:
             raise ValueError(f"parameters: batch size {self.parameters.batch} does not match the prior's {len(cov)}")
         free = self.parameters.free
         self._theta = self.parameters.theta
-        self._columns = self.parameters.columns()
+        self._columns = self.parameters.columns
         self._walk = np.diag(np.square(self.parameters.walk_sigma)[free])
         joint = np.zeros((len(cov), 2 + len(free), 2 + len(free)))
         joint[:, :2, :2] = cov
