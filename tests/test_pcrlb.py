@@ -309,9 +309,9 @@ def test_bias_bound_is_the_inverse_joint_information(rng, between, walk):
 
 def test_an_unknown_range_scale_raises_the_position_bound_and_is_learnt_from_the_ranges():
     """Fixed seed, 40 slaves, 200 steps, the master circling each (diverse geometry), rho uniform in
-    +-1 % (the env's sound-speed error): the position bound is never below the white-noise one and
-    ends well above it; rho's bound never grows and shrinks with more ranges; known (sigma 0) rho
-    gives the white-noise bound."""
+    +-1 % (the env's sound-speed error): the position bound is never below the one with rho known
+    at its true value and ends well above the white-noise one; rho's bound never grows and shrinks
+    with more ranges; rho known (sigma 0) at zero gives the white-noise bound."""
     sc = simulate(np.random.default_rng(11), 40, 200, sigma_range=2.0, prior_sigma=20.0)
     sigma = 0.01 / np.sqrt(3)
     truth = np.random.default_rng(12).uniform(-0.01, 0.01, (40, 1))
@@ -319,15 +319,19 @@ def test_an_unknown_range_scale_raises_the_position_bound_and_is_learnt_from_the
     bound = pcrlb_covariances(
         sc.prior_cov, sc.motions, sc.truth, sc.ranges, parameters=BiasParameters(("range_scale",), (sigma,), truth)
     )
-    ratio = np.sqrt(np.trace(bound[..., :2, :2], axis1=2, axis2=3) / np.trace(white, axis1=2, axis2=3))
-    assert np.all(ratio >= 1 - 1e-12)
+    known = pcrlb_covariances(
+        sc.prior_cov, sc.motions, sc.truth, sc.ranges, parameters=BiasParameters(("range_scale",), (0.0,), truth)
+    )
+    position = np.trace(bound[..., :2, :2], axis1=2, axis2=3)
+    assert np.all(position >= (1 - 1e-12) * np.trace(known[..., :2, :2], axis1=2, axis2=3))
+    ratio = np.sqrt(position / np.trace(white, axis1=2, axis2=3))
     assert ratio[:, -1].mean() > 1.4, ratio[:, -1].mean()
     rho = np.sqrt(bound[..., 2, 2])
     assert np.all(np.diff(rho, axis=1) <= 1e-12 * sigma)
     assert np.all(rho[:, 200] < rho[:, 100]) and np.all(rho[:, 100] < rho[:, 50])
     assert rho[:, -1].mean() < 0.6 * sigma
-    known = BiasParameters(("range_scale",), (0.0,), np.zeros((40, 1)))
-    known_bound = pcrlb_covariances(sc.prior_cov, sc.motions, sc.truth, sc.ranges, parameters=known)
+    at_zero = BiasParameters(("range_scale",), (0.0,), np.zeros((40, 1)))
+    known_bound = pcrlb_covariances(sc.prior_cov, sc.motions, sc.truth, sc.ranges, parameters=at_zero)
     np.testing.assert_allclose(known_bound[..., :2, :2], white, rtol=1e-12)
 
 
