@@ -2,10 +2,12 @@
 
 Dead reckoning, EKF (eq. 9-17), full-information estimation (eq. 18) and MHE with EKF arrival
 cost (eq. 19-22), with IPOPT and fast batched solver backends, and the posterior Cramér-Rao
-bound they are measured against. No environment imports: they run on recorded arrays as well.
+bound they are measured against, and their consistency (NEES, NIS, chi-square bands). No
+environment imports: they run on recorded arrays as well.
 """
 
 from estimators.backends import BACKENDS, FastBackend, IpoptBackend, SolveResult, make_backend
+from estimators.consistency import chi2_band, inside_band, nees, nis
 from estimators.constraints import Constraints
 from estimators.dead_reckoning import DeadReckoning
 from estimators.ekf import ExtendedKalmanFilter
@@ -32,9 +34,13 @@ __all__ = [
     "SolveResult",
     "SolveStatus",
     "SolverSettings",
+    "chi2_band",
     "compose_motions",
     "dvl_motion",
+    "inside_band",
     "make_backend",
+    "nees",
+    "nis",
     "paired_ranges",
     "pcrlb_covariances",
 ]
