@@ -33,6 +33,16 @@ def test_nees_batched_over_leading_axes_and_dimensions():
     np.testing.assert_allclose(nees(errors, cov), [[1 + 1 + 1], [4 / 9]])
 
 
+def test_2d_closed_form_agrees_with_the_general_solve():
+    rng = np.random.default_rng(1)
+    a = rng.standard_normal((50, 2, 2))
+    cov, errors = a @ np.swapaxes(a, 1, 2) + 0.01 * np.eye(2), rng.standard_normal((50, 2))
+    embedded = np.zeros((50, 3, 3))  # the same quadratic form plus an independent unit third axis: the LAPACK path
+    embedded[:, :2, :2], embedded[:, 2, 2] = cov, 1.0
+    padded = np.concatenate([errors, np.ones((50, 1))], axis=1)
+    np.testing.assert_allclose(nees(errors, cov) + 1.0, nees(padded, embedded), rtol=1e-9)
+
+
 def test_band_matches_chi2_tables():
     np.testing.assert_allclose(chi2_band(1, 2), (0.0506, 7.378), rtol=1e-3)
     np.testing.assert_allclose(chi2_band(1, 1), (0.000982, 5.024), rtol=1e-3)
