@@ -9,6 +9,7 @@ batch runs the same episode, bit for bit, as a single env seeded like it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -18,7 +19,7 @@ from coop_auv_env.noise import draw_per_env
 from coop_auv_env.pipeline import ESTIMATORS, SlavePipeline
 from coop_auv_env.rewards import master_rewards, slave_rewards
 from coop_auv_env.simulator import Simulator, StepResult
-from estimators import SolveStatus
+from estimators import SolveStatus, consistency
 
 
 @dataclass(frozen=True)
@@ -31,6 +32,8 @@ class Transition:
         master_rewards: ``(E, M)``. slave_rewards: ``(E, S)``.
         reward_terms: the master reward's terms, ``(E, M)`` each.
         errors: ``(E, S)`` m, each estimator's position error, by name.
+        nees: ``(E, S)``, each estimator's 2-D position NEES (error under its reported covariance;
+            chi-square with 2 dof when consistent), by name.
         truncated: the episodes reached ``max_cycles`` (all envs run in lockstep).
     """
 
@@ -41,7 +44,19 @@ class Transition:
     slave_rewards: np.ndarray
     reward_terms: dict[str, np.ndarray]
     errors: dict[str, np.ndarray]
+    nees: dict[str, np.ndarray]
     truncated: bool
+
+
+class TeamSummary(NamedTuple):
+    """What the masters' infos report of a step, per env: each estimator's mean slave error
+    ``mean_errors`` ``(E,)`` m and mean slave NEES ``mean_nees`` ``(E,)``, the fraction of slaves
+    that heard each master ``contact`` ``(E, M)``, the MHE's fallbacks ``(E,)``."""
+
+    mean_errors: dict[str, np.ndarray]
+    mean_nees: dict[str, np.ndarray]
+    contact: np.ndarray
+    fallbacks: np.ndarray
 
 
 class EnvCore:
@@ -114,7 +129,9 @@ class EnvCore:
         self.heard.update(result)
         self.reports.update(result.ping_log.heard, previous, self.measured_velocity(), previous_time)
         truth = result.slaves.position
-        errors = {k: np.linalg.norm(self.estimate("mean", k) - truth, axis=-1) for k in ESTIMATORS}
+        offsets = np.stack([self.estimate("mean", k) - truth for k in ESTIMATORS])  # (estimators, E, S, 2)
+        errors = dict(zip(ESTIMATORS, np.linalg.norm(offsets, axis=-1)))
+        nees = dict(zip(ESTIMATORS, consistency.nees(offsets, np.stack([self.estimate("cov", k) for k in ESTIMATORS]))))
         r_master, terms = master_rewards(cfg, errors["mhe"], result.masters.position, truth, master_actions)
         r_slave = slave_rewards(cfg, errors["mhe"], result.mission_progress - self.progress)
         self.progress = result.mission_progress
@@ -123,15 +140,16 @@ class EnvCore:
         self.sensors = np.stack([result.slave_speed, result.slave_heading, result.slave_depth], -1)
         master_obs, slave_obs = self.observe(result.time, result.master_nav, own, self.sensors)
         truncated = self.sim.state.steps >= cfg.max_cycles
-        return Transition(result, master_obs, slave_obs, r_master, r_slave, terms, errors, truncated)
+        return Transition(result, master_obs, slave_obs, r_master, r_slave, terms, errors, nees, truncated)
 
-    def team_summary(self, step: Transition) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
-        """What the masters' infos report of ``step``: each estimator's mean slave error ``(E,)``
-        m, the fraction of slaves that heard each master ``(E, M)``, MHE fallbacks ``(E,)``."""
-        mean_errors = {k: v.mean(axis=1) for k, v in step.errors.items()}
-        contact = step.result.ping_log.heard.mean(axis=1)
-        fallbacks = (self.estimates.status != SolveStatus.OK).reshape(self.n_envs, -1).sum(axis=1)
-        return mean_errors, contact, fallbacks
+    def team_summary(self, step: Transition) -> TeamSummary:
+        """What the masters' infos report of ``step``."""
+        return TeamSummary(
+            mean_errors={k: v.mean(axis=1) for k, v in step.errors.items()},
+            mean_nees={k: v.mean(axis=1) for k, v in step.nees.items()},
+            contact=step.result.ping_log.heard.mean(axis=1),
+            fallbacks=(self.estimates.status != SolveStatus.OK).reshape(self.n_envs, -1).sum(axis=1),
+        )
 
     def checked(self, name: str, actions: np.ndarray, agents: int) -> np.ndarray:
         """``actions`` as ``(E, agents, 2)`` floats clipped to ``[-1, 1]``; a clear error otherwise."""

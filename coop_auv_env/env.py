@@ -91,10 +91,13 @@ class CoopAUVEnv(ParallelEnv):
 
     ## Infos
     ``infos[slave]``: ``true_position``, ``estimates`` and ``covariances`` (``dr``/``ekf``/``mhe``),
-    ``errors`` (m), ``measurements`` (speed, heading, depth, the step's ``motion``, each master's
+    ``errors`` (m), ``nees`` (each estimator's 2-D position NEES ``e^T P^-1 e`` of its error under
+    its covariance: chi-square with 2 dof, mean 2, when the estimator is consistent; see
+    :mod:`estimators.consistency`), ``measurements`` (speed, heading, depth, the step's ``motion``, each master's
     ping or ``None``: see :mod:`coop_auv_env.logs`), ``solver_status`` (``SolveStatus`` name;
     not ``OK`` means the MHE fell back to its EKF), ``ranges_used`` (after outlier gating).
-    ``infos[master]``: ``true_position``, ``navigation``, ``mean_errors``, ``contact_fraction``,
+    ``infos[master]``: ``true_position``, ``navigation``, ``mean_errors``, ``mean_nees`` (means over
+    the slaves), ``contact_fraction``,
     ``reward_terms``, ``solver_fallbacks``. The infos of ``reset`` hold the truth and, per slave,
     the prior every estimator starts from.
 
@@ -218,21 +221,24 @@ class CoopAUVEnv(ParallelEnv):
 
     def _infos(self, step: Transition) -> dict:
         est, result = self.core.estimates, step.result
-        errors = {k: e[0] for k, e in step.errors.items()}
-        mean_errors, contact, fallbacks = self.core.team_summary(step)
+        errors = {k: e[0].tolist() for k, e in step.errors.items()}
+        nees = {k: v[0].tolist() for k, v in step.nees.items()}
+        team = self.core.team_summary(step)
         infos = {}
         for j, agent in enumerate(self.masters):
             infos[agent] = {
                 "true_position": result.masters.position[0, j].copy(),
                 "navigation": result.master_nav[0, j].copy(),
-                "mean_errors": {k: float(e[0]) for k, e in mean_errors.items()},
-                "contact_fraction": float(contact[0, j]),
+                "mean_errors": {k: float(e[0]) for k, e in team.mean_errors.items()},
+                "mean_nees": {k: float(v[0]) for k, v in team.mean_nees.items()},
+                "contact_fraction": float(team.contact[0, j]),
                 "reward_terms": {k: float(v[0, j]) for k, v in step.reward_terms.items()},
-                "solver_fallbacks": int(fallbacks[0]),
+                "solver_fallbacks": int(team.fallbacks[0]),
             }
         for i, agent in enumerate(self.slaves):
             infos[agent] = self._slave_info(i, result.slaves.position[0, i]) | {
-                "errors": {k: float(errors[k][i]) for k in ESTIMATORS},
+                "errors": {k: errors[k][i] for k in ESTIMATORS},
+                "nees": {k: nees[k][i] for k in ESTIMATORS},
                 "measurements": slave_measurements(result, i),
                 "solver_status": SolveStatus(est.status[i]).name,
                 "ranges_used": est.used[i].copy(),

@@ -108,6 +108,23 @@ def test_observations_hold_estimates_not_truth():
     assert env.observation_space("master_0").contains(master)
 
 
+def test_infos_nees_is_each_estimate_error_under_its_covariance():
+    """Written out with the 2x2 inverse ``[[d, -b], [-c, a]] / (a d - b c)``, independent of
+    :func:`estimators.nees`; the masters' ``mean_nees`` is its mean over the slaves."""
+    env = coop_auv_v0.parallel_env(max_cycles=30, n_slaves=3)
+    for _, _, infos in rollout(env, 3, 30)[1:]:
+        for name in ("dr", "ekf", "mhe"):
+            values = []
+            for agent in env.slaves:
+                info = infos[agent]
+                x, y = info["estimates"][name] - info["true_position"]
+                (a, b), (c, d) = info["covariances"][name]
+                expected = (d * x * x - (b + c) * x * y + a * y * y) / (a * d - b * c)
+                assert info["nees"][name] == pytest.approx(expected, rel=1e-9)
+                values.append(expected)
+            assert infos["master_0"]["mean_nees"][name] == pytest.approx(np.mean(values), rel=1e-9)
+
+
 def test_noise_free_dead_reckoning_equals_truth():
     quiet = dict(
         dvl_sigma_fraction=0.0,

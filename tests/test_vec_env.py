@@ -45,6 +45,7 @@ def test_vectorized_envs_run_exactly_the_single_envs_episodes(preset, n_masters)
                 assert vec_rewards[slot] == np.float32(r[agent])
                 assert dones[slot] == trunc[agent]
                 assert infos[slot]["mean_errors"] == info[agent]["mean_errors"]
+                assert infos[slot]["mean_nees"] == info[agent]["mean_nees"]
                 assert infos[slot]["contact_fraction"] == info[agent]["contact_fraction"]
                 if trunc[agent]:
                     terminal = normalize_observation(o[agent], config)
@@ -112,6 +113,7 @@ def test_gymnasium_vector_env_matches_gymnasiums_own_sync_vector_env():
         np.testing.assert_array_equal(truncated, ref_truncated)
         if k % (kwargs["max_cycles"] + 1) != kwargs["max_cycles"]:  # not an autoreset step
             np.testing.assert_array_equal(infos["mean_errors_mhe"], ref_infos["mean_errors"]["mhe"])
+            np.testing.assert_array_equal(infos["mean_nees_ekf"], ref_infos["mean_nees"]["ekf"])
             np.testing.assert_array_equal(infos["contact_fraction"], ref_infos["contact_fraction"])
     with pytest.raises(ValueError, match="seed"):
         native.reset(seed=[1, 2])
