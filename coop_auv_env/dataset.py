@@ -6,12 +6,12 @@ back. ``run_estimators`` replays the measurements through the pipeline's DR, EKF
 same numbers the env produced online, bit for bit) or through any estimator you bring;
 ``pcrlb`` gives the posterior Cramér-Rao bound along the recorded truths.
 
-Format (``FORMAT_VERSION = 1``), ``numpy.savez_compressed`` arrays, SI units, ``E`` episodes of
+Format (``FORMAT_VERSION = 2``), ``numpy.savez_compressed`` arrays, SI units, ``E`` episodes of
 ``K`` steps, ``S`` slaves, ``M`` masters; node ``k`` is the end of step ``k`` (node 0: the start):
 
 | key | shape | units | meaning |
 |---|---|---|---|
-| ``format_version`` | () | - | 1 |
+| ``format_version`` | () | - | 2 (1 lacked the covariances) |
 | ``config`` | () | - | JSON of the ``EnvConfig`` (``Dataset.config`` rebuilds it) |
 | ``seeds`` | (E,) | - | ``env.reset(seed=...)`` of each episode |
 | ``time`` | (K+1,) | s | node times |
@@ -25,6 +25,7 @@ Format (``FORMAT_VERSION = 1``), ``numpy.savez_compressed`` arrays, SI units, ``
 | ``mask`` | (E, K, S, M) | bool | a range was heard (other slots hold placeholders) |
 | ``send_time``, ``reception_time`` | (E, K, S, M) | s | of each heard ping, NaN where none |
 | ``online_dr``, ``online_ekf``, ``online_mhe`` | (E, K+1, S, 2) | m | the env's own estimates |
+| ``online_dr_cov``, ``online_ekf_cov``, ``online_mhe_cov`` | (E, K+1, S, 2, 2) | m^2 | their covariances |
 | ``mhe_status`` | (E, K, S) | - | ``SolveStatus`` of each online MHE step |
 
 The ranges are one slot per master as heard (never paired): with ``paired`` configured, the
@@ -50,7 +51,7 @@ from coop_auv_env.logs import measurements_from_infos
 from coop_auv_env.pipeline import ESTIMATORS, SlavePipeline
 from estimators import Motion, Ranges, SolveStatus, pcrlb_covariances
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 RANGE_FIELDS = ("range", "sigma", "anchor", "depth_difference", "offset", "mask")
 
 
@@ -110,6 +111,9 @@ class Dataset:
     online_dr: np.ndarray
     online_ekf: np.ndarray
     online_mhe: np.ndarray
+    online_dr_cov: np.ndarray
+    online_ekf_cov: np.ndarray
+    online_mhe_cov: np.ndarray
     mhe_status: np.ndarray
 
     @property
@@ -131,6 +135,10 @@ class Dataset:
     def online(self, name: str) -> np.ndarray:
         """``(E, K + 1, S, 2)`` m, the env's online estimates of ``"dr"``, ``"ekf"`` or ``"mhe"``."""
         return getattr(self, f"online_{name}")
+
+    def online_cov(self, name: str) -> np.ndarray:
+        """``(E, K + 1, S, 2, 2)`` m^2, the covariances the env reported with :meth:`online`."""
+        return getattr(self, f"online_{name}_cov")
 
     def save(self, path: str | Path) -> None:
         arrays = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "config"}
@@ -175,6 +183,7 @@ def record_episode(env: CoopAUVEnv, policy: MasterController, seed: int) -> dict
             "master_navigation": [infos[a]["navigation"] for a in masters],
         }
         out |= {f"online_{k}": [infos[a]["estimates"][k] for a in slaves] for k in ESTIMATORS}
+        out |= {f"online_{k}_cov": [infos[a]["covariances"][k] for a in slaves] for k in ESTIMATORS}
         return out
 
     nodes, steps = [node(infos)], []

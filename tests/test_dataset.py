@@ -33,6 +33,9 @@ def test_replay_of_a_recorded_file_equals_the_online_pipeline_bit_for_bit(record
     for name in ("dr", "ekf", "mhe"):
         np.testing.assert_array_equal(replay[name].estimates, data.online(name))
         np.testing.assert_array_equal(replay[name].errors, np.linalg.norm(data.online(name) - data.truth, axis=-1))
+        cov = data.online_cov(name)
+        assert cov.shape == (*data.truth.shape, 2) and (np.linalg.eigvalsh(cov) > 0).all()
+        np.testing.assert_array_equal(cov[:, 0], data.prior_cov)  # every estimator starts from the prior
 
 
 class MyEKF:
@@ -88,7 +91,7 @@ def test_bad_files_and_arguments_name_them(tmp_path, recorded):
 def test_record_command_writes_a_loadable_file(tmp_path, capsys):
     out = tmp_path / "runs" / "two.npz"
     cli(["record", "--episodes", "2", "--out", str(out), "--preset", "paper", "--set", "max_cycles=4"])
-    assert "format_version 1" in capsys.readouterr().out
+    assert "format_version 2" in capsys.readouterr().out
     assert dataset.load(out).truth.shape == (2, 5, 3, 2)
     with pytest.raises(SystemExit, match="--episodes: must be >= 1, got 0"):
         cli(["record", "--episodes", "0", "--out", str(out)])
