@@ -5,10 +5,14 @@
 Every policy flies the same ``--episodes`` seeded episodes (seeds ``--seed``, ``--seed + 1``,
 ...); with several masters each master runs the policy on its own observation. Prints per
 policy the slaves' DR, EKF and MHE RMSE (mean over episodes and 95 % confidence interval,
-normal approximation), the final MHE error, the fraction of time in acoustic contact and the
-master's distance travelled, and the paired difference of each policy's MHE RMSE to the first
-policy's on the same seeds. ``--out DIR`` writes ``results.json``, ``episodes.csv`` (one row per
-policy and episode) and PNG plots: trajectories with estimates, error vs time, a bar chart.
+normal approximation) and mean NEES (over all slaves and steps of all episodes, with the 95 %
+chi-square band of the mean of as many independent samples: the samples are correlated in time,
+so the band is a reference, not an exact test; :mod:`agents.consistency`), the final MHE error,
+the fraction of time in acoustic contact and the master's distance travelled, and the paired
+difference of each policy's MHE RMSE to the first policy's on the same seeds. ``--out DIR``
+writes ``results.json``, ``episodes.csv`` (one row per policy and episode, its NEES band that of
+the episode's samples) and PNG plots: trajectories with estimates, error vs time, NEES vs time
+with its band, a bar chart.
 
 ``--policies`` takes scripted names, SB3 ``.zip`` models and RLlib checkpoint folders.
 ``--engine ray`` runs the episodes on ``--workers`` Ray actors (local Ray, or the cluster at
@@ -28,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.config_args import add_config_arguments, config_from_args
+from agents.consistency import BAND_NOTE, band_text, nees_fields
 from agents.policies import MasterPolicy, make_policy
 from agents.sb3_policy import SB3Policy
 from coop_auv_env.config import EnvConfig
@@ -51,10 +56,11 @@ def load_policy(spec: str) -> MasterPolicy:
 
 @dataclass
 class Episode:
-    """One episode's record: errors ``(T, S)`` by estimator, contact ``(T, S)``, true master
-    ``(T + 1, M, 2)`` and slave ``(T + 1, S, 2)`` positions, MHE estimates ``(T + 1, S, 2)``."""
+    """One episode's record: errors and NEES ``(T, S)`` by estimator, contact ``(T, S)``, true
+    master ``(T + 1, M, 2)`` and slave ``(T + 1, S, 2)`` positions, MHE estimates ``(T + 1, S, 2)``."""
 
     errors: dict[str, np.ndarray]
+    nees: dict[str, np.ndarray]
     contact: np.ndarray
     masters: np.ndarray
     slaves: np.ndarray
@@ -63,6 +69,8 @@ class Episode:
 
     def metrics(self) -> dict[str, float]:
         out = {f"{k}_rmse": float(np.sqrt((e**2).mean())) for k, e in self.errors.items()}
+        for k, v in self.nees.items():
+            out |= nees_fields(k, v)
         out["final_mhe_error"] = float(np.sqrt((self.errors["mhe"][-1] ** 2).mean()))
         out["contact_fraction"] = float(self.contact.mean())
         out["distance_travelled"] = float(np.linalg.norm(np.diff(self.masters, axis=0), axis=-1).sum(0).mean())
@@ -84,19 +92,21 @@ def run_episode(env: CoopAUVEnv, policy: MasterPolicy, seed: int) -> Episode:
     masters = [[infos[a]["true_position"] for a in env.masters]]
     slaves = [[infos[a]["true_position"] for a in env.slaves]]
     mhe = [[infos[a]["estimates"]["mhe"] for a in env.slaves]]
-    errors, contact, total = {k: [] for k in ESTIMATORS}, [], 0.0
+    errors, nees, contact, total = {k: [] for k in ESTIMATORS}, {k: [] for k in ESTIMATORS}, [], 0.0
     while env.agents:
         actions = {a: pilot.act(observations[a]) for a, pilot in pilots.items()}
         observations, rewards, _, _, infos = env.step(actions)
         total += rewards[env.masters[0]]
         for k in ESTIMATORS:
             errors[k].append([infos[a]["errors"][k] for a in env.slaves])
+            nees[k].append([infos[a]["nees"][k] for a in env.slaves])
         contact.append([any(p is not None for p in infos[a]["measurements"]["ranges"]) for a in env.slaves])
         masters.append([infos[a]["true_position"] for a in env.masters])
         slaves.append([infos[a]["true_position"] for a in env.slaves])
         mhe.append([infos[a]["estimates"]["mhe"] for a in env.slaves])
     return Episode(
         {k: np.array(v) for k, v in errors.items()},
+        {k: np.array(v) for k, v in nees.items()},
         np.array(contact),
         np.array(masters),
         np.array(slaves),
@@ -106,13 +116,15 @@ def run_episode(env: CoopAUVEnv, policy: MasterPolicy, seed: int) -> Episode:
 
 
 def summarize(episodes: list[Episode]) -> dict[str, float]:
-    """Mean over episodes of each metric; ``*_ci``: the 95 % half-width of the RMSE means."""
+    """Mean over episodes of each metric; ``*_ci``: the 95 % half-width of the RMSE means;
+    ``*_nees*``: the mean NEES over every slave and step of the episodes, and its band."""
     table = [e.metrics() for e in episodes]
     out = {k: float(np.mean([t[k] for t in table])) for k in table[0]}
     for k in ESTIMATORS:
         values = np.array([t[f"{k}_rmse"] for t in table])
         sd = values.std(ddof=1) if len(values) > 1 else 0.0
         out[f"{k}_rmse_ci"] = float(Z95 * sd / np.sqrt(len(values)))
+        out |= nees_fields(k, np.stack([e.nees[k] for e in episodes]))
     return out
 
 
@@ -140,16 +152,20 @@ def evaluate(config: EnvConfig, specs: list[str], episodes: int, seed: int) -> d
 
 
 def print_table(summary: dict[str, dict[str, float]]) -> None:
-    head = f"{'policy':<28}{'MHE RMSE':>16}{'EKF RMSE':>16}{'DR RMSE':>16}{'final MHE':>11}{'contact':>9}{'dist km':>9}"
+    estimators = ("mhe", "ekf", "dr")
+    head = "".join(f"{f'{k.upper()} RMSE':>16}{'NEES':>8}" for k in estimators)
+    head = f"{'policy':<28}{head}{'NEES band':>15}{'final MHE':>11}{'contact':>9}{'dist km':>9}"
     print(head + f"{'MHE - first':>17}")
     for name, s in summary.items():
-        cells = "".join(f"{s[f'{k}_rmse']:>9.2f} ±{s[f'{k}_rmse_ci']:>5.2f}" for k in ("mhe", "ekf", "dr"))
+        cells = "".join(f"{s[f'{k}_rmse']:>9.2f} ±{s[f'{k}_rmse_ci']:>5.2f}{s[f'{k}_nees']:>8.2f}" for k in estimators)
         label = name if len(name) <= 27 else "…" + name[-26:]
         tail = f"{s['final_mhe_error']:>11.2f}{s['contact_fraction']:>9.2f}{s['distance_travelled'] / 1000:>9.2f}"
         paired = f"{s['mhe_rmse_minus_first']:>10.2f} ±{s['mhe_rmse_minus_first_ci']:>5.2f}"
-        print(f"{label:<28}{cells}{tail}{paired}")
+        print(f"{label:<28}{cells}{band_text(s, 'mhe'):>15}{tail}{paired}")
     print("RMSE in metres (mean over episodes ± 95 % CI); contact: fraction of slave-steps with a range;")
-    print("MHE - first: per-episode MHE RMSE minus the first policy's on the same seed (mean ± 95 % CI)")
+    print("MHE - first: per-episode MHE RMSE minus the first policy's on the same seed (mean ± 95 % CI);")
+    print("NEES: the mean over all slaves and steps of all episodes (as many for each estimator: one band);")
+    print(BAND_NOTE)
 
 
 def write_outputs(out: Path, config: EnvConfig, results: dict[str, list[Episode]], summary: dict) -> None:
@@ -166,11 +182,12 @@ def write_outputs(out: Path, config: EnvConfig, results: dict[str, list[Episode]
         writer.writerows(rows)
     plots.trajectories(out / "trajectories.png", config, {n: eps[0] for n, eps in results.items()})
     plots.error_vs_time(out / "error_vs_time.png", config, results)
+    plots.nees_vs_time(out / "nees_vs_time.png", config, results)
     plots.comparison(out / "comparison.png", summary)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="coop-auv evaluate", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="coop-auv evaluate", description=__doc__.splitlines()[0], epilog=BAND_NOTE)
     parser.add_argument(
         "--policies",
         default="stationary,greedy",
@@ -206,7 +223,8 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     print_table(summary)
     if args.out is not None:
         write_outputs(args.out, config, results, summary)
-        print(f"wrote {args.out}/results.json, episodes.csv, trajectories.png, error_vs_time.png, comparison.png")
+        figures = "trajectories.png, error_vs_time.png, nees_vs_time.png, comparison.png"
+        print(f"wrote {args.out}/results.json, episodes.csv, {figures}")
     return summary
 
 

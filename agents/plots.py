@@ -8,7 +8,10 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from agents.consistency import DOF
 from coop_auv_env.config import EnvConfig
+from coop_auv_env.pipeline import ESTIMATORS
+from estimators import chi2_band
 
 COLOURS = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray"]
 
@@ -62,6 +65,27 @@ def error_vs_time(path: Path, config: EnvConfig, results: dict) -> None:
     ax.set_ylabel("mean slave position error (m)")
     ax.set_yscale("log")
     ax.legend(fontsize=7)
+    _save(fig, path)
+
+
+def nees_vs_time(path: Path, config: EnvConfig, results: dict) -> None:
+    """One panel per estimator: its NEES, mean over slaves and episodes, vs time per policy, with
+    the 95 % band of the mean of as many independent chi-square(2) samples (shaded) and 2 (dotted)."""
+    fig = Figure(figsize=(13, 4.5))
+    axes = fig.subplots(1, len(ESTIMATORS), sharey=True)
+    for ax, estimator in zip(axes, ESTIMATORS):
+        for k, (name, eps) in enumerate(results.items()):
+            nees = np.concatenate([e.nees[estimator] for e in eps], axis=1)  # (T, episodes * S)
+            t = config.decision_interval * np.arange(1, len(nees) + 1)
+            ax.plot(t, nees.mean(axis=1), color=COLOURS[k % len(COLOURS)], lw=1.0, label=short_name(name))
+        lo, hi = chi2_band(nees.shape[1], DOF)
+        ax.axhspan(lo, hi, color="0.5", alpha=0.2, lw=0, label=f"95 % band ({nees.shape[1]} samples)")
+        ax.axhline(DOF, color="0.3", lw=0.8, ls=":")
+        ax.set_title(estimator.upper())
+        ax.set_xlabel("time (s)")
+        ax.set_yscale("log")
+    axes[0].set_ylabel("mean slave NEES (2-D position)")
+    axes[0].legend(fontsize=7)
     _save(fig, path)
 
 

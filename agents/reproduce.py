@@ -14,7 +14,10 @@ Writes to ``--out``: ``fig4_trajectories.png`` (true, DR, EKF and MHE tracks of 
 the master's path), ``fig5_errors.png`` (each estimator's error vs time: RMS over the runs with
 the 10-90 % band, and the posterior Cramér-Rao bound) and ``results.json``: ``dr_rmse``,
 ``ekf_rmse``, ``mhe_rmse``, ``pcrlb_rmse`` (m, over every run, node ``k >= N``: after the first
-window) and the ratios ``*_over_pcrlb``, with the configuration. ``--set key=value`` overrides
+window), the ratios ``*_over_pcrlb``, and each estimator's mean NEES over the same nodes
+``*_nees`` with ``*_nees_lo``/``*_nees_hi``, the 95 % chi-square band of the mean of
+``*_nees_samples`` independent samples (correlated in time, they spread wider: the band is a
+reference; :mod:`agents.consistency`), with the configuration. ``--set key=value`` overrides
 the preset (e.g. ``--set range_sigma=1.0``).
 """
 
@@ -28,10 +31,12 @@ from pathlib import Path
 import numpy as np
 
 from agents.config_args import parse_overrides
+from agents.consistency import BAND_NOTE, band_text, nees_fields
 from agents.policies import SCRIPTED, MasterPolicy, make_policy, speed_command
 from coop_auv_env import dataset
 from coop_auv_env.config import EnvConfig, make_config
 from coop_auv_env.pipeline import ESTIMATORS
+from estimators import nees
 
 MASTER_SPEED = 2.0  #: m/s
 MASTER_RADIUS = 300.0  #: m
@@ -73,16 +78,19 @@ def paper_config(steps: int, master: str = "curved", **overrides) -> EnvConfig:
 
 def summarize(data: dataset.Dataset) -> dict[str, float]:
     """RMSE of each online estimator and of the bound over nodes ``k >= N``, the ratios, the
-    95 % half-width of the per-run RMSE mean, and the fraction of MHE steps that fell back."""
+    95 % half-width of the per-run RMSE mean, the mean NEES over the same nodes with its band, and
+    the fraction of MHE steps that fell back."""
     skip = data.config.estimator.window
     bound = dataset.pcrlb(data)[:, skip:]
     out = {"pcrlb_rmse": float(np.sqrt((bound**2).mean()))}
     for name in ESTIMATORS:
-        errors = np.linalg.norm(data.online(name) - data.truth, axis=-1)[:, skip:]
+        offsets = (data.online(name) - data.truth)[:, skip:]
+        errors = np.linalg.norm(offsets, axis=-1)
         per_run = np.sqrt((errors**2).mean(axis=(1, 2)))
         out[f"{name}_rmse"] = float(np.sqrt((errors**2).mean()))
         out[f"{name}_rmse_ci"] = float(1.96 * per_run.std(ddof=1) / np.sqrt(len(per_run))) if len(per_run) > 1 else 0.0
         out[f"{name}_over_pcrlb"] = out[f"{name}_rmse"] / out["pcrlb_rmse"]
+        out |= nees_fields(name, nees(offsets, data.online_cov(name)[:, skip:]))
     out["mhe_over_ekf"] = out["mhe_rmse"] / out["ekf_rmse"]
     out["mhe_fallback_fraction"] = float((data.mhe_status != 0).mean())
     return out
@@ -164,7 +172,9 @@ def check_run_arguments(args: argparse.Namespace) -> dict:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="coop-auv reproduce-paper", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="coop-auv reproduce-paper", description=__doc__.splitlines()[0], epilog=BAND_NOTE
+    )
     add_run_arguments(parser, runs=100, steps=300)
     parser.add_argument("--out", type=Path, default=Path("runs/paper"), help="folder for the figures and results")
     return parser
@@ -182,11 +192,15 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     (args.out / "results.json").write_text(json.dumps(results, indent=2))
     fig4_trajectories(args.out / "fig4_trajectories.png", data)
     fig5_errors(args.out / "fig5_errors.png", data)
-    print(f"{'':<8}{'RMSE (m)':>10}{'± 95 %':>8}{'/ √PCRLB':>10}   after the first window, {args.runs} runs")
+    print(f"{'':<8}{'RMSE (m)':>10}{'± 95 %':>8}{'/ √PCRLB':>10}{'NEES':>8}{'95 % band':>15}", end="")
+    print(f"   after the first window, {args.runs} runs")
     for name in ESTIMATORS:
         ci, ratio = summary[f"{name}_rmse_ci"], summary[f"{name}_over_pcrlb"]
-        print(f"{name.upper():<8}{summary[f'{name}_rmse']:>10.2f}{ci:>8.2f}{ratio:>10.2f}")
+        print(f"{name.upper():<8}{summary[f'{name}_rmse']:>10.2f}{ci:>8.2f}{ratio:>10.2f}", end="")
+        print(f"{summary[f'{name}_nees']:>8.2f}{band_text(summary, name):>15}")
     print(f"{'√PCRLB':<8}{summary['pcrlb_rmse']:>10.2f}")
+    print(f"NEES: the mean over every run and slave at the nodes k >= N ({summary['mhe_nees_samples']} samples);")
+    print(BAND_NOTE)
     print(f"wrote {args.out}/results.json, fig4_trajectories.png, fig5_errors.png")
     return summary
 

@@ -7,7 +7,10 @@ steps) over a grid of prior uncertainty (5 m: well initialized, 30 m), range noi
 ping interval (every step, every 3rd: 10 s, 30 s) and packet loss (0, 30 %), ``--runs`` Monte
 Carlo runs per cell. Prints a Markdown table (RMSE after the first window, m, and the ratios to
 the bound, with the issue's targets: well initialized MHE <= 1.1 x bound; 30 m prior MHE <= 1.5 x
-bound and <= 0.25 x EKF) and writes ``sweep.json``, ``sweep.md`` and ``sweep.png`` to ``--out``.
+bound and <= 0.25 x EKF; and each estimator's mean NEES over the same nodes with the 95 %
+chi-square band of the mean of as many independent samples, a reference since they are correlated
+in time: :mod:`agents.consistency`) and writes ``sweep.json``, ``sweep.md`` and ``sweep.png`` to
+``--out``.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.consistency import BAND_NOTE, band_text
 from agents.reproduce import add_run_arguments, check_run_arguments, master_policy, paper_config, summarize
 from coop_auv_env import dataset
 
@@ -51,15 +55,19 @@ def targets(cell: dict) -> str:
 
 
 def markdown(cells: list[dict]) -> str:
-    head = "| prior | σ_r | ping | loss | DR | EKF | MHE | √PCRLB | EKF/√PCRLB | MHE/√PCRLB | MHE/EKF | targets |"
-    rows = [head, "|" + "---|" * 12]
+    head = "| prior | σ_r | ping | loss | DR | EKF | MHE | √PCRLB | EKF/√PCRLB | MHE/√PCRLB | MHE/EKF "
+    head += "| DR NEES | EKF NEES | MHE NEES | NEES 95 % band | targets |"
+    rows = [head, "|" + "---|" * 16]
     for c in cells:
         rows.append(
             f"| {c['prior']:g} m | {c['range_sigma']:g} m | {c['ping']:g} s | {c['loss']:.0%} "
             f"| {c['dr_rmse']:.1f} | {c['ekf_rmse']:.2f} | {c['mhe_rmse']:.2f} | {c['pcrlb_rmse']:.2f} "
-            f"| {c['ekf_over_pcrlb']:.2f} | {c['mhe_over_pcrlb']:.2f} | {c['mhe_over_ekf']:.2f} | {c['targets']} |"
+            f"| {c['ekf_over_pcrlb']:.2f} | {c['mhe_over_pcrlb']:.2f} | {c['mhe_over_ekf']:.2f} "
+            f"| {c['dr_nees']:.2f} | {c['ekf_nees']:.2f} | {c['mhe_nees']:.2f} | {band_text(c, 'mhe')} "
+            f"| {c['targets']} |"
         )
-    return "\n".join(rows)
+    samples = f"NEES: the mean over every run at the nodes k >= N, {cells[0]['mhe_nees_samples']} samples per cell;"
+    return "\n".join(rows) + f"\n\n{samples}\n{BAND_NOTE}"
 
 
 def plot(path: Path, cells: list[dict]) -> None:
@@ -85,7 +93,7 @@ def plot(path: Path, cells: list[dict]) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="coop-auv sweep", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="coop-auv sweep", description=__doc__.splitlines()[0], epilog=BAND_NOTE)
     add_run_arguments(parser, runs=20, steps=300)
     parser.add_argument("--out", type=Path, default=Path("runs/sweep"), help="folder for sweep.json/.md/.png")
     return parser

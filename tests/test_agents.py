@@ -105,11 +105,22 @@ def test_evaluate_writes_results_and_is_reproducible(tmp_path, capsys):
         - results["stationary"]["mhe_rmse"]
     )
     assert results["transit"]["mhe_rmse_minus_first"] == pytest.approx(expected)
-    for png in ("trajectories.png", "error_vs_time.png", "comparison.png"):
+    rows = [r for r in csv.DictReader(open(tmp_path / "eval" / "episodes.csv")) if r["policy"] == "transit"]
+    slaves = make_config("realistic").n_slaves
+    for k in ("dr", "ekf", "mhe"):
+        s = results["transit"]
+        assert np.isfinite(s[f"{k}_nees"]) and s[f"{k}_nees"] > 0
+        assert s[f"{k}_nees_lo"] < 2.0 < s[f"{k}_nees_hi"]
+        assert s[f"{k}_nees_samples"] == 2 * 15 * slaves  # episodes x steps x slaves
+        assert s[f"{k}_nees"] == pytest.approx(np.mean([float(r[f"{k}_nees"]) for r in rows]))
+        episode_band = (float(rows[0][f"{k}_nees_lo"]), float(rows[0][f"{k}_nees_hi"]))
+        assert episode_band[0] < s[f"{k}_nees_lo"] < s[f"{k}_nees_hi"] < episode_band[1]  # half the samples: wider
+    for png in ("trajectories.png", "error_vs_time.png", "nees_vs_time.png", "comparison.png"):
         assert (tmp_path / "eval" / png).read_bytes()[:4] == b"\x89PNG"
     lines = (tmp_path / "eval" / "episodes.csv").read_text().strip().splitlines()
     assert len(lines) == 1 + 3 * 2
-    assert "MHE RMSE" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "MHE RMSE" in out and "NEES band" in out and "correlated in time" in out
 
 
 def test_bad_policy_and_override_arguments():

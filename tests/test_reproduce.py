@@ -23,7 +23,12 @@ def test_reproduce_paper_writes_figures_and_results(tmp_path, capsys):
     assert summary["dr_rmse"] == results["dr_rmse"]
     for figure in ("fig4_trajectories.png", "fig5_errors.png"):
         assert (tmp_path / figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "√PCRLB" in capsys.readouterr().out
+    for name in ("dr", "ekf", "mhe"):
+        assert np.isfinite(results[f"{name}_nees"]) and results[f"{name}_nees"] > 0
+        assert results[f"{name}_nees_lo"] < 2.0 < results[f"{name}_nees_hi"]
+        assert results[f"{name}_nees_samples"] == 3 * (20 + 1 - 6)  # runs x nodes k >= N (one slave)
+    out = capsys.readouterr().out
+    assert "√PCRLB" in out and "95 % band" in out
 
 
 def test_the_curved_master_flies_its_circle():
@@ -43,6 +48,10 @@ def test_sweep_reports_every_cell_against_the_targets(tmp_path, capsys):
     assert all(c["targets"] == sweep.targets(c) for c in saved)
     assert [c["mhe_rmse"] for c in cells] == [c["mhe_rmse"] for c in saved]
     assert (tmp_path / "sweep.png").exists() and "| prior |" in (tmp_path / "sweep.md").read_text()
+    for cell in saved:
+        for name in ("dr", "ekf", "mhe"):
+            assert np.isfinite(cell[f"{name}_nees"]) and cell[f"{name}_nees_lo"] < cell[f"{name}_nees_hi"]
+    assert "MHE NEES" in (tmp_path / "sweep.md").read_text()
     assert "MHE/√PCRLB" in capsys.readouterr().out
 
 
