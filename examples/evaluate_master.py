@@ -24,7 +24,7 @@ def main() -> None:
 
     config = make_config("realistic", max_cycles=args.max_cycles)
     results = evaluate(config, args.policies.split(","), args.episodes, seed=0)  # {policy: [Episode]}
-    summary = summarize_all(results)  # RMSE means and 95 % intervals, paired differences
+    summary = summarize_all(results)  # RMSE means and 95 % intervals, mean NEES and bands, paired differences
     print_table(summary)
     if args.out is not None:
         write_outputs(args.out, config, results, summary)

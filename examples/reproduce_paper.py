@@ -20,7 +20,7 @@ def main() -> None:
         return
     config = paper_config(steps=300)  # paper preset, 1 slave, the curved master
     data = dataset.record(config, CurvedMaster(), episodes=20, seed=0, progress="runs")
-    summary = summarize(data)  # RMSE after the first window, the bound, the ratios
+    summary = summarize(data)  # RMSE after the first window, the bound, the ratios, the mean NEES
     for key in ("dr_rmse", "ekf_rmse", "mhe_rmse", "pcrlb_rmse", "ekf_over_pcrlb", "mhe_over_pcrlb"):
         print(f"{key:<16}{summary[key]:8.2f}")
 
