@@ -3,7 +3,8 @@
     coop-auv reproduce-paper --runs 100 --out runs/paper
 
 The ``"paper"`` preset (sigma_v = 0.5 kn, sigma_phi = 0.3 deg, sigma_r = 10 m, window N = 6,
-paired squared ranges of eq. 4-5, a ping every 10 s step, 30 m GPS prior), one slave on its
+squared ranges of eq. 5, each ping used once, a ping every 10 s step, 30 m GPS prior; ``--set
+paired=True`` reuses each ping at the next node as eq. 4-5 do, which counts it twice), one slave on its
 curved (elliptical) mission and one master on a curved path of its own: a circle of
 ``MASTER_RADIUS`` at ``MASTER_SPEED`` around the area's centre, inside the slave's ellipse.
 ``--runs`` Monte Carlo runs (seeds ``--seed ...``) of ``--steps`` steps each. ``--master NAME``

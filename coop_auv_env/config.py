@@ -268,7 +268,8 @@ OVERRIDE_KEYS = override_keys()
 
 
 def paper_preset() -> dict[str, Any]:
-    """Section IV of the paper: sigma_v = 0.5 kn, sigma_phi = 0.3 deg, 10 m ranges, N = 6."""
+    """Section IV of the paper: sigma_v = 0.5 kn, sigma_phi = 0.3 deg, 10 m ranges, N = 6, the
+    squared-range model of eq. (5) with each ping used once (``paired=True``: eq. 4-5 literally)."""
     return {
         "dvl_sigma_fraction": 0.0,
         "dvl_sigma_floor": 0.5 * KNOT,
@@ -294,7 +295,10 @@ def paper_preset() -> dict[str, Any]:
         "heading_time_constant": 10.0,
         "window": 6,
         "range_model": "squared",
-        "paired": True,
+        # each ping once: the paired model (eq. 4-5) reuses it at the next node with the same noise
+        # draw, which counts it twice (overconfident filters, the MHE worse than the EKF); opt in
+        # with paired=True
+        "paired": False,
         "gate": None,
         "constrain_max_range": False,
         "initial_sigma": 30.0,

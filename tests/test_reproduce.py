@@ -9,6 +9,8 @@ from agents import reproduce, sweep
 from agents.cli import main as cli
 from agents.reproduce import MASTER_RADIUS, MASTER_SPEED, CurvedMaster, paper_config
 from coop_auv_env import dataset
+from coop_auv_env.pipeline import SlavePipeline
+from estimators import Motion, PosteriorCRLB, Ranges
 
 KEYS = ("dr_rmse", "ekf_rmse", "mhe_rmse", "pcrlb_rmse", "mhe_over_pcrlb", "ekf_over_pcrlb")
 
@@ -24,6 +26,35 @@ def test_reproduce_paper_writes_figures_and_results(tmp_path, capsys):
     for figure in ("fig4_trajectories.png", "fig5_errors.png"):
         assert (tmp_path / figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "√PCRLB" in capsys.readouterr().out
+
+
+def test_paper_preset_filters_count_each_ping_once():
+    """Oracle: a still slave hears exact pings from anchors all around it, with a prior at the truth
+    and noise-free motion, so every linearization is at the truth and a filter that counts each ping
+    once carries exactly its Fisher information, ``P_0^-1 + sum a a^T`` (the bound of the raw ranges).
+    The paired model (eq. 4-5) reuses each ping at the next node and would hold about twice that
+    (issue 12, item 8: overconfident filters, NEES 3.3 instead of 2, and an MHE worse than the EKF)."""
+    config = paper_config(10)
+    truth, prior_cov = np.array([[1000.0, 1000.0]]), np.array([900.0 * np.eye(2)])
+    pipeline, bound = SlavePipeline(config), PosteriorCRLB(prior_cov)
+    pipeline.reset(truth, prior_cov)
+    still = Motion(np.zeros((1, 2)), np.zeros((1, 2, 2)))
+    for k in range(8):
+        anchor = truth + 600.0 * np.array([[np.cos(0.7 * k), np.sin(0.7 * k)]])
+        slant = np.hypot(600.0, 30.0)
+        ranges = Ranges(
+            range=np.array([[slant]]),
+            sigma=np.array([[config.acoustic.range_sigma]]),
+            anchor=anchor[:, None],
+            depth_difference=np.array([[30.0]]),
+            offset=np.zeros((1, 1, 2)),
+            mask=np.array([[True]]),
+        )
+        estimates = pipeline.step(still, ranges)
+        bound.step(still, truth, ranges)
+    np.testing.assert_allclose(np.linalg.inv(estimates.cov["ekf"][0]), bound.information[0], rtol=1e-9)
+    np.testing.assert_allclose(np.linalg.inv(estimates.cov["mhe"][0]), bound.information[0], rtol=1e-4)
+    np.testing.assert_allclose(estimates.mean["mhe"], truth, atol=1e-6)
 
 
 def test_the_curved_master_flies_its_circle():
