@@ -21,12 +21,12 @@ import json
 import time
 
 import numpy as np
-from scipy.stats import chi2
 
 from agents.policies import make_policy
 from coop_auv_env import make_config
 from coop_auv_env.core import EnvCore
 from coop_auv_env.pipeline import ESTIMATORS
+from estimators import consistency
 
 SOURCES = {
     "heading bias": "heading_bias_sigma",
@@ -39,18 +39,14 @@ WHITE = {"estimate_heading_bias": False, "estimate_dvl_scale": False, "estimate_
 
 def worlds() -> dict[str, dict[str, float]]:
     """Configuration overrides of each world: one source alone, all (the default), none."""
+    config = make_config()
+    default = {
+        key: getattr(config.acoustic if key == "sound_speed_error" else config.sensors, key) for key in SOURCES.values()
+    }
     off = {key: 0.0 for key in SOURCES.values()}
     out = {"all sources": {}, "no biases": off}
-    out.update({f"{name} alone": {**off, key: getattr_default(key)} for name, key in SOURCES.items()})
+    out.update({f"{name} alone": {**off, key: default[key]} for name, key in SOURCES.items()})
     return out
-
-
-def getattr_default(key: str) -> float:
-    config = make_config()
-    for section in (config.sensors, config.acoustic):
-        if hasattr(section, key):
-            return getattr(section, key)
-    raise KeyError(key)
 
 
 def run(overrides: dict, master: str, episodes: int, seed: int) -> dict[str, dict[str, float]]:
@@ -76,13 +72,9 @@ def run(overrides: dict, master: str, episodes: int, seed: int) -> dict[str, dic
         obs = transition.master_obs
         if step < config.max_cycles // 2:
             continue
-        truth = transition.result.slaves.position
-        for k in ESTIMATORS:
-            error = core.estimate("mean", k) - truth
-            squared[k].append((error**2).sum(-1))
-            nees[k].append(
-                np.einsum("esi,esi->es", error, np.linalg.solve(core.estimate("cov", k), error[..., None])[..., 0])
-            )
+        for k in ESTIMATORS:  # the core's own per-slave errors and NEES (E, S)
+            squared[k].append(transition.errors[k] ** 2)
+            nees[k].append(transition.nees[k])
         fallbacks.append(core.estimates.status != 0)
     return {
         k: {"rmse": float(np.sqrt(np.mean(squared[k]))), "nees": float(np.mean(nees[k])), "samples": np.size(nees[k])}
@@ -108,7 +100,7 @@ def main() -> None:
                 print(f"{world:22s} {model:6s} {cells}  {row['fallback']:6.1%}  ({time.perf_counter() - start:.0f} s)")
                 results.append({"master": master, "world": world, "model": model, **row})
     n = results[0]["mhe"]["samples"]
-    band = [float(chi2.ppf(q, 2 * n) / n) for q in (0.025, 0.975)]
+    band = [float(v) for v in consistency.chi2_band(n, 2)]
     print(f"\n95 % band of a mean NEES of {n} independent 2-dof samples: [{band[0]:.2f}, {band[1]:.2f}]")
     floor = {
         r["master"]: r["mhe"]["rmse"] for r in results if r["world"] == "master drift alone" and r["model"] == "bias"

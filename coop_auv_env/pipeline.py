@@ -69,19 +69,25 @@ def estimated_biases(config: EnvConfig) -> BiasModel:
     )
 
 
-def unmodelled_inputs(motion: Motion, ranges: Ranges, every: BiasModel, modelled: BiasModel) -> tuple[Motion, Ranges]:
-    """``motion`` and ``ranges`` with the covariance of each bias in ``every`` but not in
-    ``modelled`` added as white noise: :func:`estimators.models.bias_covariance` to the motion, and
-    a range scale error's ``(sigma_rho z)^2`` to each range's variance."""
+def unmodelled_motion(motion: Motion, every: BiasModel, modelled: BiasModel) -> Motion:
+    """``motion`` with the covariance of the DVL scale and compass biases in ``every`` but not in
+    ``modelled`` added as white noise (:func:`estimators.models.bias_covariance`)."""
     sigma_scale = 0.0 if modelled.dvl_scale else every.dvl_scale
     sigma_heading = 0.0 if modelled.heading else every.heading
-    if sigma_scale or sigma_heading:
-        extra = bias_covariance(motion.displacement, sigma_scale, sigma_heading)
-        motion = Motion(motion.displacement, motion.covariance + extra)
+    if not (sigma_scale or sigma_heading):
+        return motion
+    return Motion(
+        motion.displacement, motion.covariance + bias_covariance(motion.displacement, sigma_scale, sigma_heading)
+    )
+
+
+def unmodelled_inputs(motion: Motion, ranges: Ranges, every: BiasModel, modelled: BiasModel) -> tuple[Motion, Ranges]:
+    """:func:`unmodelled_motion`, and ``ranges`` with an unmodelled range scale error's
+    ``(sigma_rho z)^2`` added to each range's variance."""
     if every.range_scale and not modelled.range_scale:
         sigma = np.sqrt(ranges.sigma**2 + (every.range_scale * ranges.range) ** 2)
         ranges = Ranges._of_checked(**{**vars(ranges), "sigma": sigma})
-    return motion, ranges
+    return unmodelled_motion(motion, every, modelled), ranges
 
 
 @dataclass(frozen=True)
@@ -141,7 +147,7 @@ class SlavePipeline:
         """Feed one step's motion and the ranges heard in it to every estimator."""
         if self.config.estimator.paired:
             ranges, self.previous = paired_ranges(ranges, self.previous, motion), ranges
-        self.filters["dr"].step(unmodelled_inputs(motion, ranges, self.every, NO_BIASES)[0])
+        self.filters["dr"].step(unmodelled_motion(motion, self.every, NO_BIASES))
         motion, ranges = unmodelled_inputs(motion, ranges, self.every, self.biases)
         self.filters["ekf"].step(motion, ranges)
         self.filters["mhe"].step(motion, ranges)

@@ -30,33 +30,30 @@ def predict(
     """
     if not biases.size:
         return mean + motion.displacement, cov + motion.covariance
-    jac = motion_jacobian(mean, motion.displacement, biases)
+    step, jac = corrected_motion(mean[:, 2:], motion.displacement, biases)
     new_mean = mean.copy()
-    new_mean[:, :2] += jac[:, :2, 0]  # column 0 carries the corrected displacement itself
+    new_mean[:, :2] += step
     f = np.broadcast_to(np.eye(mean.shape[1]), cov.shape).copy()
-    f[:, :2, 2:] = jac[:, :, 1:]
+    f[:, :2, 2:] = jac
     new_cov = f @ cov @ np.swapaxes(f, 1, 2)
     new_cov[:, :2, :2] += motion.covariance
     new_cov[:, 2:, 2:] += biases.walk_cov()
     return new_mean, new_cov
 
 
-def motion_jacobian(mean: np.ndarray, displacement: np.ndarray, biases: BiasModel) -> np.ndarray:
-    """``(B, 2, 1 + P)``: the corrected displacement ``g = (1 + kappa) R(beta) Gamma`` and its
-    derivatives in ``theta`` (zero for ``rho``), at the parameters in ``mean[:, 2:]``."""
+def corrected_motion(theta: np.ndarray, displacement: np.ndarray, biases: BiasModel) -> tuple[np.ndarray, np.ndarray]:
+    """The corrected displacement ``g = (1 + kappa) R(beta) Gamma`` ``(B, 2)`` at the parameters
+    ``theta`` ``(B, P)`` and its Jacobian in ``theta`` ``(B, 2, P)`` (zero for ``rho``)."""
     i_heading, i_dvl, _ = biases.index
-    theta = mean[:, 2:]
-    beta = theta[:, i_heading] if i_heading >= 0 else np.zeros(len(mean))
-    dvl = 1.0 + theta[:, i_dvl] if i_dvl >= 0 else np.ones(len(mean))
-    c = Corrections(np.cos(beta), np.sin(beta), dvl, 1.0)
-    gx, gy = corrected(displacement[:, 0], displacement[:, 1], c)
-    out = np.zeros((len(mean), 2, 1 + biases.size))
-    out[:, 0, 0], out[:, 1, 0] = gx, gy
+    beta = theta[:, i_heading] if i_heading >= 0 else np.zeros(len(theta))
+    dvl = 1.0 + theta[:, i_dvl] if i_dvl >= 0 else np.ones(len(theta))
+    gx, gy = corrected(displacement[:, 0], displacement[:, 1], Corrections(np.cos(beta), np.sin(beta), dvl, 1.0))
+    jac = np.zeros((len(theta), 2, biases.size))
     if i_heading >= 0:
-        out[:, 0, 1 + i_heading], out[:, 1, 1 + i_heading] = -gy, gx  # d R(beta) / d beta = R(beta + pi / 2)
+        jac[:, 0, i_heading], jac[:, 1, i_heading] = -gy, gx  # d R(beta) / d beta = R(beta + pi / 2)
     if i_dvl >= 0:
-        out[:, 0, 1 + i_dvl], out[:, 1, 1 + i_dvl] = gx / dvl, gy / dvl
-    return out
+        jac[:, 0, i_dvl], jac[:, 1, i_dvl] = gx / dvl, gy / dvl
+    return np.stack([gx, gy], -1), jac
 
 
 @njit(cache=True)

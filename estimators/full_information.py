@@ -46,8 +46,9 @@ class FullInformationEstimator:
     ) -> None:
         self.spec = EstimationProblemSpec(slots, fixes, range_model, constraints, process_floor, biases, huber)
         self.backend = resolve_backend(backend)
-        self.mean, self.cov = ekf.augmented_prior(mean, cov, biases)
-        self.parameters = self.mean[:, 2:].copy()
+        self.mean, self.cov = ekf.check_prior(mean, cov)
+        self._prior = ekf.augmented_prior(mean, cov, biases)  # positions and parameters, for the problem
+        self.parameters = self._prior[0][:, 2:].copy()
         ranges, node_fixes = self.spec.node_inputs(self.batch, None, None)
         self._motions: list[Motion] = []
         self._ranges: list[Ranges | None] = [ranges]
@@ -77,11 +78,10 @@ class FullInformationEstimator:
         """
         if guess is None:
             steps = [np.zeros((self.batch, 2))] + [m.displacement for m in self._motions]
-            guess = self.mean[:, None, :2] + np.cumsum(np.stack(steps, 1), axis=1)
-        guess = np.concatenate([np.asarray(guess, dtype=float).reshape(self.batch, -1), self.mean[:, 2:]], 1)
+            guess = self.mean[:, None] + np.cumsum(np.stack(steps, 1), axis=1)
+        guess = np.concatenate([np.asarray(guess, dtype=float).reshape(self.batch, -1), self._prior[0][:, 2:]], 1)
         data = WindowData(
-            self.mean,
-            self.cov,
+            *self._prior,
             self._motions,
             self._ranges if self.spec.slots else None,
             self._fixes if self.spec.fixes else None,

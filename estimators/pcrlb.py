@@ -78,8 +78,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimators.biases import PARAMETERS
+from estimators.biases import PARAMETERS, BiasModel
+from estimators.ekf import corrected_motion
 from estimators.measurements import Fixes, Motion, Ranges, finite_array
+from estimators.models import slot_residuals
 
 """The bias parameters ``theta = (beta, kappa, rho)``, in the order the state holds them."""
 
@@ -151,46 +153,27 @@ class BiasParameters:
         return [PARAMETERS.index(self.enabled[i]) for i in self.free]
 
 
-def rotation(angle: np.ndarray) -> np.ndarray:
-    """``(B, 2, 2)`` counter-clockwise rotations ``R(angle)``."""
-    c, s = np.cos(angle), np.sin(angle)
-    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+ALL_PARAMETERS = BiasModel(1.0, 1.0, 1.0)  #: every parameter in theta, so the shared models give all columns
 
 
 def process_jacobian(motion: Motion, theta: np.ndarray) -> np.ndarray:
     """``(B, 2, 3)`` m, ``dg/d(beta, kappa, rho)`` of ``g = (1 + kappa) R(beta) Gamma`` (eq. A1) at
-    the true ``(B, 3)`` ``theta`` and the measured ``Gamma``: ``(1 + kappa) R(beta) [0 -1; 1 0]
-    Gamma``, ``R(beta) Gamma`` and 0."""
-    turned = np.einsum("bik,bk->bi", rotation(theta[:, 0]), motion.displacement)  # R(beta) Gamma
-    normal = np.stack([-turned[:, 1], turned[:, 0]], -1)  # R(beta) [0 -1; 1 0] Gamma
-    return np.stack([(1 + theta[:, 1, None]) * normal, turned, np.zeros_like(turned)], -1)
+    the true ``(B, 3)`` ``theta`` and the measured ``Gamma`` (:func:`estimators.ekf.corrected_motion`)."""
+    return corrected_motion(theta, motion.displacement, ALL_PARAMETERS)[1]
 
 
 def range_jacobian(receivers: np.ndarray, offset: np.ndarray, theta: np.ndarray, ranges: Ranges) -> np.ndarray:
     """``(B, J, 5)``, the gradient of the range model (eq. A2) over its sigma in ``(x, y, beta,
     kappa, rho)`` of every slot (zero where masked), at the true ``(B, J, 2)`` ``receivers`` ``X``,
-    with ``(B, J, 2)`` ``offset`` ``o`` and the true ``(B, 3)`` ``theta``.
-
-    With ``e = X - (1 + kappa) R(beta) o - a``, ``r = sqrt(|e|^2 + dz^2)`` and ``u = (1 + rho) e
-    / r``: ``dh/dX = u``, ``dh/dbeta = -(1 + kappa) u . R(beta) [0 -1; 1 0] o``, ``dh/dkappa = -u
-    . R(beta) o``, ``dh/drho = r``; this is the one copy of the model's gradient in the bound.
+    with ``(B, J, 2)`` ``offset`` ``o`` and the true ``(B, 3)`` ``theta``: the compiled gradient
+    of the estimators' range model (:func:`estimators.models.slot_residuals`, slant ranges).
     """
     receivers = finite_array("receivers", receivers, (ranges.batch, ranges.slots, 2))
-    turned = np.einsum("bik,bjk->bji", rotation(theta[:, 0]), offset)  # R(beta) o
-    scale = 1 + theta[:, 1, None, None]
-    e = receivers - scale * turned - ranges.anchor
-    slant = np.sqrt((e * e).sum(-1) + ranges.depth_difference**2)
-    u = (1 + theta[:, 2, None, None]) * e / (slant * ranges.sigma)[..., None]
-    normal = np.stack([-turned[..., 1], turned[..., 0]], -1)
-    jacobian = np.concatenate(
-        [
-            u,
-            -scale * (u * normal).sum(-1, keepdims=True),
-            -(u * turned).sum(-1, keepdims=True),
-            (slant / ranges.sigma)[..., None],
-        ],
-        -1,
-    )
+    fields = (ranges.range, ranges.sigma, ranges.anchor, ranges.depth_difference, np.ascontiguousarray(offset, float))
+    jacobian = np.empty((ranges.batch, ranges.slots, 2 + len(PARAMETERS)))
+    for j in range(ranges.slots):
+        state = np.concatenate([receivers[:, j], theta], 1)
+        jacobian[:, j] = slot_residuals(state, ALL_PARAMETERS.index, fields, j, False)[1]
     return np.where(ranges.mask[..., None], jacobian, 0.0)
 
 

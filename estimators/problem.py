@@ -58,7 +58,9 @@ def _put_sqrt_information(out, b, k, a, c, d) -> bool:
 @njit(cache=True)
 def _put_joint_sqrt_information(out, b, k, cov) -> bool:
     """Write ``L = C^-1`` row-major at ``out[b, k : k + n^2]``, with ``C`` the lower Cholesky factor
-    of the ``(n, n)`` ``cov`` (so ``L^T L = cov^-1``); ``False`` unless ``cov`` is positive definite."""
+    of the ``(n, n)`` ``cov`` (so ``L^T L = cov^-1``); ``False`` (and NaN written) unless ``cov`` is
+    positive definite. (The ``n = 2`` arrival of a window without parameters keeps
+    :func:`_put_sqrt_information`'s upper-triangular factor, so its results are as before.)"""
     n = cov.shape[0]
     chol = np.zeros((n, n))
     for i in range(n):
@@ -68,6 +70,8 @@ def _put_joint_sqrt_information(out, b, k, cov) -> bool:
                 v -= chol[i, m] * chol[j, m]
             if i == j:
                 if not v > 0:
+                    for t in range(n * n):
+                        out[b, k + t] = np.nan
                     return False
                 chol[i, i] = np.sqrt(v)
             else:
