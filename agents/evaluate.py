@@ -157,7 +157,7 @@ def print_table(summary: dict[str, dict[str, float]]) -> None:
     head = f"{'policy':<28}{head}{'NEES band':>15}{'final MHE':>11}{'contact':>9}{'dist km':>9}"
     print(head + f"{'MHE - first':>17}")
     for name, s in summary.items():
-        cells = "".join(f"{s[f'{k}_rmse']:>9.2f} ±{s[f'{k}_rmse_ci']:>5.2f}{s[f'{k}_nees']:>8.2f}" for k in estimators)
+        cells = "".join(f"{s[f'{k}_rmse']:>9.2f} ±{s[f'{k}_rmse_ci']:>5.2f}{s[f'{k}_nees']:>8.3g}" for k in estimators)
         label = name if len(name) <= 27 else "…" + name[-26:]
         tail = f"{s['final_mhe_error']:>11.2f}{s['contact_fraction']:>9.2f}{s['distance_travelled'] / 1000:>9.2f}"
         paired = f"{s['mhe_rmse_minus_first']:>10.2f} ±{s['mhe_rmse_minus_first_ci']:>5.2f}"

@@ -193,12 +193,12 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     (args.out / "results.json").write_text(json.dumps(results, indent=2))
     fig4_trajectories(args.out / "fig4_trajectories.png", data)
     fig5_errors(args.out / "fig5_errors.png", data)
-    print(f"{'':<8}{'RMSE (m)':>10}{'± 95 %':>8}{'/ √PCRLB':>10}{'NEES':>8}{'95 % band':>15}", end="")
+    print(f"{'':<8}{'RMSE (m)':>10}{'± 95 %':>8}{'/ √PCRLB':>10}{'NEES':>10}{'95 % band':>15}", end="")
     print(f"   after the first window, {args.runs} runs")
     for name in ESTIMATORS:
         ci, ratio = summary[f"{name}_rmse_ci"], summary[f"{name}_over_pcrlb"]
         print(f"{name.upper():<8}{summary[f'{name}_rmse']:>10.2f}{ci:>8.2f}{ratio:>10.2f}", end="")
-        print(f"{summary[f'{name}_nees']:>8.2f}{band_text(summary, name):>15}")
+        print(f"{summary[f'{name}_nees']:>10.4g}{band_text(summary, name):>15}")
     print(f"{'√PCRLB':<8}{summary['pcrlb_rmse']:>10.2f}")
     print(f"NEES: the mean over every run and slave at the nodes k >= N ({summary['mhe_nees_samples']} samples);")
     print(BAND_NOTE)

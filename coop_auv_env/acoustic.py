@@ -213,6 +213,7 @@ def channel_step(
         (heard, outlier, pending, log_send, log_reception, log_range, measured, heard_anchor, depth_difference, offset),
         heard_sigma,
     )
+    fraction = np.where(heard, (log_reception - t0) / (t1 - t0), 1.0)
     rows = e * s
     ranges = Ranges(
         range=measured.reshape(rows, m),
@@ -221,6 +222,7 @@ def channel_step(
         depth_difference=depth_difference.reshape(rows, m),
         offset=offset.reshape(rows, m, 2),
         mask=heard.reshape(rows, m),
+        fraction=np.clip(fraction, 0.0, 1.0).reshape(rows, m),
     )
     log = PingLog(log_send, log_reception, log_range, heard, outlier)
     next_state = ChannelState(

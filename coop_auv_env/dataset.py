@@ -6,12 +6,12 @@ back. ``run_estimators`` replays the measurements through the pipeline's DR, EKF
 same numbers the env produced online, bit for bit) or through any estimator you bring;
 ``pcrlb`` gives the posterior Cramér-Rao bound along the recorded truths.
 
-Format (``FORMAT_VERSION = 2``), ``numpy.savez_compressed`` arrays, SI units, ``E`` episodes of
+Format (``FORMAT_VERSION = 3``), ``numpy.savez_compressed`` arrays, SI units, ``E`` episodes of
 ``K`` steps, ``S`` slaves, ``M`` masters; node ``k`` is the end of step ``k`` (node 0: the start):
 
 | key | shape | units | meaning |
 |---|---|---|---|
-| ``format_version`` | () | - | 2 (1 lacked the covariances) |
+| ``format_version`` | () | - | 3 (2 lacked ``fraction``, 1 the covariances) |
 | ``config`` | () | - | JSON of the ``EnvConfig`` (``Dataset.config`` rebuilds it) |
 | ``seeds`` | (E,) | - | ``env.reset(seed=...)`` of each episode |
 | ``time`` | (K+1,) | s | node times |
@@ -23,6 +23,7 @@ Format (``FORMAT_VERSION = 2``), ``numpy.savez_compressed`` arrays, SI units, ``
 | ``range``, ``sigma``, ``depth_difference`` | (E, K, S, M) | m | ranges heard in step ``k`` (``Ranges``) |
 | ``anchor``, ``offset`` | (E, K, S, M, 2) | m | broadcast master position, DR from reception to node |
 | ``mask`` | (E, K, S, M) | bool | a range was heard (other slots hold placeholders) |
+| ``fraction`` | (E, K, S, M) | - | when in step ``k`` it was heard, 0 (start) to 1 (end, also where none) |
 | ``send_time``, ``reception_time`` | (E, K, S, M) | s | of each heard ping, NaN where none |
 | ``online_dr``, ``online_ekf``, ``online_mhe`` | (E, K+1, S, 2) | m | the env's own estimates |
 | ``online_dr_cov``, ``online_ekf_cov``, ``online_mhe_cov`` | (E, K+1, S, 2, 2) | m^2 | their covariances |
@@ -51,8 +52,8 @@ from coop_auv_env.logs import measurements_from_infos
 from coop_auv_env.pipeline import ESTIMATORS, SlavePipeline
 from estimators import Motion, Ranges, SolveStatus, pcrlb_covariances
 
-FORMAT_VERSION = 2
-RANGE_FIELDS = ("range", "sigma", "anchor", "depth_difference", "offset", "mask")
+FORMAT_VERSION = 3
+RANGE_FIELDS = ("range", "sigma", "anchor", "depth_difference", "offset", "mask", "fraction")
 
 
 class MasterController(Protocol):
@@ -106,6 +107,7 @@ class Dataset:
     anchor: np.ndarray
     offset: np.ndarray
     mask: np.ndarray
+    fraction: np.ndarray
     send_time: np.ndarray
     reception_time: np.ndarray
     online_dr: np.ndarray
@@ -289,15 +291,6 @@ def run_estimators(
     return out
 
 
-def reception_fraction(dataset: Dataset) -> np.ndarray:
-    """``(E, K, S, M)`` in ``[0, 1]``: how far through its step each range was received (1 where
-    none). The slave moves at constant velocity within a physics sub-step, so with one sub-step
-    per step (the paper preset) it was at that fraction between the two nodes."""
-    start = dataset.time[:-1, None, None]
-    fraction = (dataset.reception_time - start) / dataset.config.decision_interval
-    return np.clip(np.where(dataset.mask, fraction, 1.0), 0.0, 1.0)
-
-
 def bound_assumptions_broken(config: EnvConfig) -> list[str]:
     """The settings of ``config`` that make :func:`pcrlb` approximate rather than a strict bound."""
     sensors, acoustic = config.sensors, config.acoustic
@@ -333,9 +326,7 @@ def pcrlb(dataset: Dataset) -> np.ndarray:
 
     motions = [Motion(batch(d.displacement, k), batch(d.process_cov, k)) for k in range(n - 1)]
     ranges = [Ranges(**{f: batch(getattr(d, f), k) for f in RANGE_FIELDS}) for k in range(n - 1)]
-    fraction = reception_fraction(d)
-    fractions = [batch(fraction, k) for k in range(n - 1)]
     truth = np.swapaxes(d.truth, 1, 2).reshape(e * s, n, 2)
-    cov = pcrlb_covariances(d.prior_cov.reshape(e * s, 2, 2), motions, truth, ranges, fractions)
+    cov = pcrlb_covariances(d.prior_cov.reshape(e * s, 2, 2), motions, truth, ranges)
     bound = np.sqrt(np.trace(cov, axis1=2, axis2=3)).reshape(e, s, n)
     return np.swapaxes(bound, 1, 2)

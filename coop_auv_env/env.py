@@ -93,8 +93,11 @@ class CoopAUVEnv(ParallelEnv):
     ``infos[slave]``: ``true_position``, ``estimates`` and ``covariances`` (``dr``/``ekf``/``mhe``),
     ``errors`` (m), ``nees`` (each estimator's 2-D position NEES ``e^T P^-1 e`` of its error under
     its covariance: chi-square with 2 dof, mean 2, when the estimator is consistent; see
-    :mod:`estimators.consistency`), ``measurements`` (speed, heading, depth, the step's ``motion``, each master's
-    ping or ``None``: see :mod:`coop_auv_env.logs`), ``solver_status`` (``SolveStatus`` name;
+    :mod:`estimators.consistency`), ``nis`` (``ekf``/``mhe``: by master name, the normalized
+    innovation squared ``nu^2 / S`` of the ping heard from it this step, chi-square with 1 dof when
+    consistent; masters not heard are absent; the MHE's is its newest node's filter),
+    ``measurements`` (speed, heading, depth, the step's ``motion``, each master's ping or
+    ``None``: see :mod:`coop_auv_env.logs`), ``solver_status`` (``SolveStatus`` name;
     not ``OK`` means the MHE fell back to its EKF), ``ranges_used`` (after outlier gating).
     ``infos[master]``: ``true_position``, ``navigation``, ``mean_errors``, ``mean_nees`` (means over
     the slaves), ``contact_fraction``,
@@ -239,11 +242,16 @@ class CoopAUVEnv(ParallelEnv):
             infos[agent] = self._slave_info(i, result.slaves.position[0, i]) | {
                 "errors": {k: errors[k][i] for k in ESTIMATORS},
                 "nees": {k: nees[k][i] for k in ESTIMATORS},
+                "nis": {k: self._heard_nis(v[i]) for k, v in est.nis.items()},
                 "measurements": slave_measurements(result, i),
                 "solver_status": SolveStatus(est.status[i]).name,
                 "ranges_used": est.used[i].copy(),
             }
         return infos
+
+    def _heard_nis(self, nis: np.ndarray) -> dict[str, float]:
+        """NIS of this step's pings by master name, for the masters heard (the first ``M`` slots)."""
+        return {agent: float(nis[j]) for j, agent in enumerate(self.masters) if np.isfinite(nis[j])}
 
     # ------------------------------------------------------------------ rendering
     def render(self) -> np.ndarray | None:

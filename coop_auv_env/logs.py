@@ -24,6 +24,7 @@ def slave_measurements(step: StepResult, i: int, env: int = 0) -> dict:
             "master_position": r.anchor[row, j].copy(),
             "depth_difference": float(r.depth_difference[row, j]),
             "offset": r.offset[row, j].copy(),
+            "fraction": float(r.fraction[row, j]),
             "send_time": float(log.send_time[env, i, j]),
             "reception_time": float(log.reception_time[env, i, j]),
         }
@@ -51,7 +52,12 @@ def measurements_from_infos(infos: dict, slaves: list[str]) -> tuple[Motion, Ran
         np.stack([m["motion"]["covariance"] for m in logged]),
     )
     empty = Ranges.empty(len(slaves), len(logged[0]["ranges"]))
-    fields = {"range": empty.range, "sigma": empty.sigma, "depth_difference": empty.depth_difference}
+    fields = {
+        "range": empty.range,
+        "sigma": empty.sigma,
+        "depth_difference": empty.depth_difference,
+        "fraction": empty.fraction,
+    }
     anchor, offset, mask = empty.anchor, empty.offset, empty.mask
     for i, m in enumerate(logged):
         for j, ping in enumerate(m["ranges"]):

@@ -95,7 +95,9 @@ class Estimates:
     """Position estimates ``(S, 2)`` and covariances ``(S, 2, 2)`` by estimator name, per slave
     MHE ``status`` ``(S,)`` (:class:`estimators.SolveStatus`), gated range slots ``used``, the
     bias parameters ``(S, P)`` and their standard deviations by estimator (``ekf``, ``mhe``), and
-    the EKF's normalized innovations squared ``nis`` ``(S, J)`` (NaN where nothing was heard)."""
+    the range slots' normalized innovations squared ``nis`` ``(S, J)`` by estimator (``ekf``, and
+    ``mhe``: its newest node's filter; NaN where nothing was heard; chi-square with 1 dof, mean 1,
+    when consistent)."""
 
     mean: dict[str, np.ndarray]
     cov: dict[str, np.ndarray]
@@ -103,7 +105,7 @@ class Estimates:
     used: np.ndarray
     parameters: dict[str, np.ndarray]
     parameter_sigma: dict[str, np.ndarray]
-    nis: np.ndarray
+    nis: dict[str, np.ndarray]
 
 
 class SlavePipeline:
@@ -165,5 +167,8 @@ class SlavePipeline:
             parameter_sigma={
                 name: np.sqrt(np.diagonal(f.parameter_cov, axis1=1, axis2=2)) for name, f in augmented.items()
             },
-            nis=np.full(mhe.used.shape, np.nan) if ekf.nis is None else ekf.nis.copy(),
+            nis={
+                name: np.full(mhe.used.shape, np.nan) if f.nis is None else f.nis.copy()
+                for name, f in augmented.items()
+            },
         )

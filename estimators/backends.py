@@ -24,11 +24,13 @@ IPOPT_CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Search_Dire
 
 @dataclass(frozen=True)
 class SolveResult:
-    """Per-problem outcome: ``z`` ``(B, n_z)``, and ``converged``, ``iterations`` ``(B,)``."""
+    """Per-problem outcome: ``z`` ``(B, n_z)``, and ``converged``, ``iterations`` and ``cost``
+    (``r^T r / 2`` at ``z``) ``(B,)``."""
 
     z: np.ndarray
     converged: np.ndarray
     iterations: np.ndarray
+    cost: np.ndarray
 
 
 class IpoptBackend:
@@ -56,19 +58,19 @@ class IpoptBackend:
     def solve(self, problem: WindowProblem, z0: np.ndarray, p: np.ndarray) -> SolveResult:
         solver = self._solver(problem)
         m = problem.constraints.numel()
-        z = np.empty_like(z0)
+        z, cost = np.empty_like(z0), np.full(len(z0), np.nan)
         converged = np.zeros(len(z0), dtype=bool)
         iterations = np.zeros(len(z0), dtype=int)
         for b in range(len(z0)):
             try:
                 sol = solver(x0=z0[b], p=p[b], lbg=-np.inf * np.ones(m), ubg=np.zeros(m))
                 stats = solver.stats()
-                z[b] = np.asarray(sol["x"]).ravel()
+                z[b], cost[b] = np.asarray(sol["x"]).ravel(), float(sol["f"])
                 converged[b] = stats["return_status"] in IPOPT_CONVERGED
                 iterations[b] = stats["iter_count"]
             except RuntimeError:  # IPOPT's own evaluation errors: report, never raise
                 z[b] = np.nan
-        return SolveResult(z, converged & np.isfinite(z).all(1), iterations)
+        return SolveResult(z, converged & np.isfinite(z).all(1), iterations, cost)
 
 
 @dataclass
@@ -100,15 +102,15 @@ class FastBackend:
 
     def solve(self, problem: WindowProblem, z0: np.ndarray, p: np.ndarray) -> SolveResult:
         s = self.settings
-        z, max_g, iters = self.kernel(problem, False).run(z0, p, s.lm_max_iter)
+        z, max_g, cost, iters = self.kernel(problem, False).run(z0, p, s.lm_max_iter)
         converged = (iters < s.lm_max_iter) & (max_g <= -FEASIBILITY_TOL) & np.isfinite(z).all(1)
         redo = ~converged
         if problem.constraints.numel() and redo.any():
-            zc, max_gc, iters_c = self.kernel(problem, True).run(z0[redo], p[redo], s.max_iter)
-            z, iters = z.copy(), iters.copy()
-            z[redo], iters[redo] = zc, s.lm_max_iter + iters_c
+            zc, max_gc, cost_c, iters_c = self.kernel(problem, True).run(z0[redo], p[redo], s.max_iter)
+            z, cost, iters = z.copy(), cost.copy(), iters.copy()
+            z[redo], cost[redo], iters[redo] = zc, cost_c, s.lm_max_iter + iters_c
             converged[redo] = (iters_c < s.max_iter) & (max_gc <= FEASIBILITY_TOL) & np.isfinite(zc).all(1)
-        return SolveResult(z, converged, iters)
+        return SolveResult(z, converged, iters, cost)
 
 
 def make_backend(name: str, **options) -> IpoptBackend | FastBackend:

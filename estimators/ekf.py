@@ -7,7 +7,7 @@ from numba import njit
 
 from estimators.biases import NO_BIASES, BiasModel
 from estimators.measurements import Fixes, Motion, Ranges, check_covariance, finite_array
-from estimators.models import Corrections, corrected, slot_residuals
+from estimators.models import Corrections, corrected, receiver_node, slot_residuals
 
 RANGE_MODELS = ("range", "squared")
 
@@ -30,6 +30,12 @@ def predict(
     """
     if not biases.size:
         return mean + motion.displacement, cov + motion.covariance
+    new_mean, new_cov, _ = _predict(mean, cov, motion, biases)
+    return new_mean, new_cov
+
+
+def _predict(mean, cov, motion: Motion, biases: BiasModel):
+    """:func:`predict` and its state transition Jacobian ``F`` ``(B, n, n)``."""
     step, jac = corrected_motion(mean[:, 2:], motion.displacement, biases)
     new_mean = mean.copy()
     new_mean[:, :2] += step
@@ -38,7 +44,7 @@ def predict(
     new_cov = f @ cov @ np.swapaxes(f, 1, 2)
     new_cov[:, :2, :2] += motion.covariance
     new_cov[:, 2:, 2:] += biases.walk_cov()
-    return new_mean, new_cov
+    return new_mean, new_cov, f
 
 
 def corrected_motion(theta: np.ndarray, displacement: np.ndarray, biases: BiasModel) -> tuple[np.ndarray, np.ndarray]:
@@ -109,12 +115,15 @@ def update_ranges(
     model: str = "range",
     gate: float | None = None,
     biases: BiasModel = NO_BIASES,
+    linearization: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Sequential EKF update with each heard range slot, eq. (13)-(17), in Joseph form.
 
     ``mean`` ``(B, 2 + P)`` and ``cov`` hold positions and the parameters of ``biases``. A slot
     whose normalized innovation squared exceeds ``gate`` (a chi-square quantile with one degree
-    of freedom, e.g. 9 for 3 sigma) is rejected as an outlier.
+    of freedom, e.g. 9 for 3 sigma) is rejected as an outlier. The range model is linearized at
+    the current mean, or at ``linearization`` ``(B, 2 + P)`` when given (a better estimate of the
+    same state, as in an iterated EKF): ``h(x) ~ h(x_l) + H (x - x_l)``.
 
     Returns the updated mean and covariance, the ``(B, J)`` mask of slots actually used and the
     ``(B, J)`` normalized innovations squared (NIS, NaN where nothing was heard).
@@ -128,13 +137,100 @@ def update_ranges(
         )
     squared, gate = model == "squared", np.inf if gate is None else float(gate)
     used, nis = np.zeros_like(ranges.mask), np.empty(ranges.mask.shape)
-    fields = (ranges.range, ranges.sigma, ranges.anchor, ranges.depth_difference, ranges.offset)
+    fields = slot_fields(ranges)
     column = np.empty(ranges.batch)
     for j in range(ranges.slots):
-        r, a = slot_residuals(mean, biases.index, fields, j, squared)
+        if linearization is None:
+            r, a = slot_residuals(mean, biases.index, fields, j, squared)
+        else:
+            r, a = slot_residuals(linearization, biases.index, fields, j, squared)
+            r = r + np.einsum("bi,bi->b", a, mean - linearization)
         used[:, j] = _update_rows(mean, cov, r, a, ranges.mask[:, j], gate, column)
         nis[:, j] = column
     return mean, cov, used, nis
+
+
+def predict_update(
+    mean: np.ndarray,
+    cov: np.ndarray,
+    motion: Motion,
+    ranges: Ranges,
+    model: str = "range",
+    gate: float | None = None,
+    biases: BiasModel = NO_BIASES,
+    floor: float = 0.0,
+    linearization: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One filter step, eq. (9)-(17): predict ``(x, theta)`` ``(B, 2 + P)`` with ``motion`` (and
+    ``floor`` m^2 added to the position covariance), then update with the ranges received during
+    the step, gated as in :func:`update_ranges`.
+
+    A range received a ``fraction`` ``alpha < 1`` into the step measures the slave at reception,
+    :func:`estimators.models.receiver_node`, a function of ``x_{k-1}`` as well as ``x_k``: the
+    previous position is kept as a delayed state through the update and marginalized out after
+    it, which is exact for a linear model (the information form is :mod:`estimators.pcrlb`'s eq.
+    A4). At ``alpha = 1`` that is the plain update at the node (:func:`update_ranges`).
+
+    ``linearization``: ``(previous (B, 2), current (B, 2 + P))``, the points at which to linearize
+    the range model (default: the current mean, as an EKF does). Returns the updated mean and
+    covariance of ``(x_k, theta)``, the slots used and their NIS (see :func:`update_ranges`).
+    """
+    prior_mean, prior_cov, f = _predict(mean, cov, motion, biases)
+    prior_cov[:, :2, :2] += floor * np.eye(2)
+    heard = ranges.mask & (ranges.fraction < 1.0)
+    if not heard.any():
+        point = None if linearization is None else linearization[1]
+        return update_ranges(prior_mean, prior_cov, ranges, model, gate, biases, point)
+    n = mean.shape[1]
+    joint_mean = np.concatenate([prior_mean, mean[:, :2]], 1)  # (x_k, theta, x_{k-1})
+    cross = f @ cov[:, :, :2]
+    joint_cov = np.block([[prior_cov, cross], [np.swapaxes(cross, 1, 2), cov[:, :2, :2]]])
+    squared, gate = model == "squared", np.inf if gate is None else float(gate)
+    used, nis, column = np.zeros_like(ranges.mask), np.empty(ranges.mask.shape), np.empty(ranges.batch)
+    fields, alpha = slot_fields(ranges), ranges.fraction
+    for j in range(ranges.slots):
+        previous, current = linearization or (joint_mean[:, n:], joint_mean[:, :n])
+        receiver, g_theta = _receiver(previous, current, motion, alpha[:, j, None], biases)
+        share = 1.0 - alpha[:, j, None]
+        r, a = slot_residuals(receiver, biases.index, fields, j, squared)
+        grad = np.concatenate([(1.0 - share) * a[:, :2], a[:, 2:], share * a[:, :2]], 1)
+        grad[:, 2:n] += share * np.einsum("bi,bip->bp", a[:, :2], g_theta)
+        if linearization is not None:
+            r = r + np.einsum("bi,bi->b", grad, joint_mean - np.concatenate([current, previous], 1))
+        used[:, j] = _update_rows(joint_mean, joint_cov, r, grad, ranges.mask[:, j], gate, column)
+        nis[:, j] = column
+    return joint_mean[:, :n], np.ascontiguousarray(joint_cov[:, :n, :n]), used, nis
+
+
+def _receiver(previous, current, motion: Motion, alpha, biases: BiasModel):
+    """``(B, 2 + P)``: :func:`estimators.models.receiver_node` of ``previous`` ``(B, 2)`` and
+    ``current`` ``(B, 2 + P)`` for receptions at ``alpha`` ``(B, 1)``, with ``current``'s
+    parameters; and ``dg/dtheta`` ``(B, 2, P)`` of the step's corrected displacement ``g``."""
+    g, g_theta = corrected_motion(current[:, 2:], motion.displacement, biases)
+    return np.concatenate([receiver_node(previous, current[:, :2], g, alpha), current[:, 2:]], 1), g_theta
+
+
+def slot_fields(ranges: Ranges) -> tuple:
+    """The fields :func:`estimators.models.slot_residuals` takes."""
+    return ranges.range, ranges.sigma, ranges.anchor, ranges.depth_difference, ranges.offset
+
+
+def receiver_residuals(
+    previous: np.ndarray,
+    current: np.ndarray,
+    motion: Motion,
+    ranges: Ranges,
+    model: str = "range",
+    biases: BiasModel = NO_BIASES,
+) -> np.ndarray:
+    """``(B, J)`` normalized residuals ``(h - z) / sigma`` of every slot with the slave at
+    ``previous`` ``(B, 2)`` and ``current`` ``(B, 2 + P)`` before and after the step ``motion``."""
+    fields, squared = slot_fields(ranges), model == "squared"
+    out = np.empty(ranges.mask.shape)
+    for j in range(ranges.slots):
+        receiver, _ = _receiver(previous, current, motion, ranges.fraction[:, j, None], biases)
+        out[:, j] = slot_residuals(receiver, biases.index, fields, j, squared)[0]
+    return out
 
 
 def update_fixes(mean: np.ndarray, cov: np.ndarray, fixes: Fixes) -> tuple[np.ndarray, np.ndarray]:
@@ -250,10 +346,13 @@ class ExtendedKalmanFilter(AugmentedState):
         for name, data in (("ranges", ranges), ("fixes", fixes)):
             if data is not None:
                 check_batch(name, data.batch, self.batch)
-        mean, cov = predict(self.state, self.state_cov, motion, self.biases)
         used, nis = self.used, self.nis
-        if ranges is not None:
-            mean, cov, used, nis = update_ranges(mean, cov, ranges, self.range_model, self.gate, self.biases)
+        if ranges is None:
+            mean, cov = predict(self.state, self.state_cov, motion, self.biases)
+        else:
+            mean, cov, used, nis = predict_update(
+                self.state, self.state_cov, motion, ranges, self.range_model, self.gate, self.biases
+            )
         if fixes is not None:
             mean, cov = update_fixes(mean, cov, fixes)
         self.state, self.state_cov, self.used, self.nis = mean, cov, used, nis

@@ -86,6 +86,6 @@ class FullInformationEstimator:
             self._ranges if self.spec.slots else None,
             self._fixes if self.spec.fixes else None,
         )
-        z, status = solve_window(self.spec, self.backend, data, guess)
+        z, status, _ = solve_window(self.spec, self.backend, data, guess)
         self.parameters = z[:, 2 * self.nodes :]
         return z[:, : 2 * self.nodes].reshape(self.batch, self.nodes, 2), status

@@ -41,8 +41,8 @@ class SolverSettings:
 
     tol: float = 1e-9
     step_tol: float = 1e-8
-    max_iter: int = 80
-    lm_max_iter: int = 40
+    max_iter: int = 200
+    lm_max_iter: int = 200
     mu_init: float = 0.1
     damping_init: float = 1e-4
 
@@ -59,7 +59,7 @@ class SolverSettings:
 @dataclass(frozen=True)
 class IterationFunctions:
     """CasADi functions of one problem: ``init(z0, p) -> v``, ``step(v, p) -> (v, done)`` and
-    ``finish(v, p) -> (z, max_g)``."""
+    ``finish(v, p) -> (z, max_g, cost)``."""
 
     init: ca.Function
     step: ca.Function
@@ -238,5 +238,6 @@ def build_iteration(problem: WindowProblem, constrained: bool, settings: SolverS
     step = ca.Function("coop_auv_step", [v, p], [ca.if_else(done, v, stepped), done])
 
     vf = ca.SX.sym("v", nz + 2 * m + 4)
-    finish = ca.Function("coop_auv_finish", [vf, p], [vf[:nz], max_g(vf[:nz], p)])
+    r_f = res(vf[:nz], p)
+    finish = ca.Function("coop_auv_finish", [vf, p], [vf[:nz], max_g(vf[:nz], p), 0.5 * ca.dot(r_f, r_f)])
     return IterationFunctions(init, step, finish)

@@ -53,9 +53,9 @@ static int run_one(const casadi_real* z0, const casadi_real* p, casadi_real* out
     memcpy(v, v_next, sizeof(v));
     if (done > 0.5) break;
   }}
-  arg[0] = v; arg[1] = p; res[0] = out; res[1] = out + NZ;
+  arg[0] = v; arg[1] = p; res[0] = out; res[1] = out + NZ; res[2] = out + NZ + 1;
   if (coop_auv_finish(arg, res, iw, w, 0)) return 1;
-  out[NZ + 1] = (casadi_real)(done > 0.5 ? it : max_iter);
+  out[NZ + 2] = (casadi_real)(done > 0.5 ? it : max_iter);
   return 0;
 }}
 
@@ -64,10 +64,10 @@ int coop_auv_run(long long batch, long long max_iter, const casadi_real* z0, con
   int failures = 0;
   #pragma omp parallel for schedule(static) reduction(+:failures) if(batch >= PARALLEL_BATCH)
   for (long long b = 0; b < batch; ++b) {{
-    casadi_real* row = out + b * (NZ + 2);
+    casadi_real* row = out + b * (NZ + 3);
     if (run_one(z0 + b * NZ, p + b * NP, row, max_iter)) {{  /* an evaluation error: this problem fails */
-      for (int k = 0; k < NZ + 1; ++k) row[k] = NAN;
-      row[NZ + 1] = (casadi_real)max_iter;
+      for (int k = 0; k < NZ + 2; ++k) row[k] = NAN;
+      row[NZ + 2] = (casadi_real)max_iter;
       failures += 1;
     }}
   }}
@@ -134,7 +134,7 @@ class Kernel:
     """Batched ``init -> step* -> finish`` of one problem shape.
 
     ``run(z0, p, max_iter)`` takes ``(B, n_z)`` guesses and ``(B, n_p)`` parameters and returns
-    ``(z, max_g, iterations)``; ``iterations == max_iter`` means not converged, and a problem
+    ``(z, max_g, cost, iterations)``; ``iterations == max_iter`` means not converged, and a problem
     whose evaluation failed has NaN in ``z``. If compiling fails the kernel warns and runs on
     CasADi's virtual machine.
     """
@@ -163,10 +163,10 @@ class Kernel:
     def run(self, z0: np.ndarray, p: np.ndarray, max_iter: int):
         b = z0.shape[0]
         if self._lib is not None:
-            out = np.empty((b, self.nz + 2))
+            out = np.empty((b, self.nz + 3))
             z0c, pc = np.ascontiguousarray(z0, float), np.ascontiguousarray(p, float)
             self._lib.coop_auv_run(b, max_iter, z0c, pc, out)  # a failed problem's row is NaN
-            return out[:, : self.nz], out[:, self.nz], out[:, self.nz + 1].astype(int)
+            return out[:, : self.nz], out[:, self.nz], out[:, self.nz + 1], out[:, self.nz + 2].astype(int)
         return self._run_virtual(z0, p, max_iter)
 
     def _run_virtual(self, z0, p, max_iter):
@@ -181,5 +181,5 @@ class Kernel:
             iterations = np.where(done & (iterations == max_iter), it, iterations)
             if done.all():
                 break
-        z, max_g = finish(v, pt)
-        return np.asarray(z).T, np.asarray(max_g).ravel(), iterations
+        z, max_g, cost = finish(v, pt)
+        return np.asarray(z).T, np.asarray(max_g).ravel(), np.asarray(cost).ravel(), iterations

@@ -107,6 +107,11 @@ class Ranges:
         depth_difference: ``(B, J)`` m, slave depth minus master depth (both measured).
         offset: ``(B, J, 2)`` m, slave's dead-reckoned displacement from reception to the node.
         mask: ``(B, J)`` bool, ``True`` where the slot holds a measurement.
+        fraction: ``(B, J)`` in ``[0, 1]``, when in the step that reached this node the ping was
+            received (``0``: at the previous node, ``1``, the default: at this node). The MHE,
+            which holds both nodes, gives the slave at reception its share of the step's process
+            noise (:func:`estimators.models.receiver_node`); a filter holds one node and uses the
+            offset alone.
     """
 
     range: np.ndarray
@@ -115,6 +120,7 @@ class Ranges:
     depth_difference: np.ndarray
     offset: np.ndarray
     mask: np.ndarray
+    fraction: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         r = finite_array("range", self.range, (None, None))
@@ -135,6 +141,10 @@ class Ranges:
         if np.any(r <= 0):
             raise ValueError("range: must be > 0 everywhere (masked slots too: Ranges.empty fills 1)")
         object.__setattr__(self, "mask", mask)
+        fraction = np.ones((b, j)) if self.fraction is None else finite_array("fraction", self.fraction, (b, j))
+        if np.any((fraction < 0) | (fraction > 1)):
+            raise ValueError("fraction: must be in [0, 1] (0: received at the previous node, 1: at this one)")
+        object.__setattr__(self, "fraction", fraction)
 
     @property
     def batch(self) -> int:
@@ -154,6 +164,7 @@ class Ranges:
             depth_difference=np.zeros((batch, slots)),
             offset=np.zeros((batch, slots, 2)),
             mask=np.zeros((batch, slots), dtype=bool),
+            fraction=np.ones((batch, slots)),
         )
 
     @classmethod
@@ -226,7 +237,8 @@ def paired_ranges(current: Ranges, previous: Ranges, motion: Motion) -> Ranges:
     """The paper's paired measurement (eq. 4-5): this node's ranges and the previous node's.
 
     The previous node's slots are moved to this node by adding the displacement travelled since
-    (``DX_{k,k+1}, DY_{k,k+1}``) to their offsets. Returns ``2 J`` slots.
+    (``DX_{k,k+1}, DY_{k,k+1}``) to their offsets (and their ``fraction`` becomes 1: they were
+    received before the step). Returns ``2 J`` slots.
     """
     shifted = previous.offset + motion.displacement[:, None, :]
     return Ranges._of_checked(
@@ -236,4 +248,5 @@ def paired_ranges(current: Ranges, previous: Ranges, motion: Motion) -> Ranges:
         depth_difference=np.concatenate([current.depth_difference, previous.depth_difference], 1),
         offset=np.concatenate([current.offset, shifted], 1),
         mask=np.concatenate([current.mask, previous.mask], 1),
+        fraction=np.concatenate([current.fraction, np.ones_like(previous.fraction)], 1),
     )

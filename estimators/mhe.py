@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import IntEnum
 from functools import lru_cache
 
 import numpy as np
+from scipy.stats import chi2
 
 from estimators import ekf
 from estimators.backends import FastBackend, IpoptBackend, make_backend
@@ -102,7 +103,7 @@ def solve_window(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Solve one window for all vehicles; ``guess`` (any shape with ``B`` rows) and the returned
     ``z`` hold ``2 n + P`` values per row (the nodes' positions, then the parameters); returns
-    ``(z (B, 2 n + P), status (B,))``.
+    ``(z (B, 2 n + P), status (B,), cost (B,))``, ``cost`` the window's ``r^T r / 2`` at ``z``.
 
     Never raises for a numerical failure, and a failure stays in its row: a vehicle whose
     covariances are not positive definite is not solved, one whose solve fails (NaN, or the
@@ -112,41 +113,47 @@ def solve_window(
     params, ok = problem.pack_rows(data, spec.constraints, spec.process_floor, spec.huber)
     guess = guess.reshape(len(guess), -1)
     if ok.all():
-        z, converged = _solve_rows(backend, problem, guess, params)
+        z, converged, cost = _solve_rows(backend, problem, guess, params)
     else:
-        z, converged = np.full(guess.shape, np.nan), np.zeros(len(guess), dtype=bool)
+        z, converged, cost = np.full(guess.shape, np.nan), np.zeros(len(guess), dtype=bool), np.full(len(guess), np.nan)
         if ok.any():
-            z[ok], converged[ok] = _solve_rows(backend, problem, guess[ok], params[ok])
+            z[ok], converged[ok], cost[ok] = _solve_rows(backend, problem, guess[ok], params[ok])
     failed = ~np.isfinite(z).all(axis=1)
     # plain ints: numpy converts them much faster than IntEnum members
     status = np.where(converged, int(SolveStatus.OK), int(SolveStatus.NOT_CONVERGED))
     status[failed] = SolveStatus.FAILED
-    return z, status
+    return z, status, cost
 
 
 def _solve_rows(backend, problem: WindowProblem, z0: np.ndarray, params: np.ndarray):
-    """``backend.solve``'s ``(z, converged)``; if the backend raises for the batch, its halves
-    are solved apart, down to single problems, so only a problem that raises alone is lost (NaN)."""
+    """``backend.solve``'s ``(z, converged, cost)``; if the backend raises for the batch, its
+    halves are solved apart, down to single problems, so only a problem that raises alone is lost (NaN)."""
     try:
         result = backend.solve(problem, z0, params)
-        return result.z, result.converged
+        return result.z, result.converged, result.cost
     except (np.linalg.LinAlgError, FloatingPointError, RuntimeError):
         if len(z0) <= 1:
-            return np.full(z0.shape, np.nan), np.zeros(len(z0), dtype=bool)
+            return np.full(z0.shape, np.nan), np.zeros(len(z0), dtype=bool), np.full(len(z0), np.nan)
         half = len(z0) // 2
-        first, second = (_solve_rows(backend, problem, z0[s], params[s]) for s in (np.s_[:half], np.s_[half:]))
-        return np.concatenate([first[0], second[0]]), np.concatenate([first[1], second[1]])
+        parts = [_solve_rows(backend, problem, z0[s], params[s]) for s in (np.s_[:half], np.s_[half:])]
+        return tuple(np.concatenate([a, b]) for a, b in zip(*parts))
+
+
+@lru_cache(maxsize=64)
+def plausible_cost(measurements: int) -> float:
+    """The 99.9 % quantile of ``2 cost`` of a window with ``measurements`` scalar measurements:
+    chi-square with that many degrees of freedom (the arrival and process terms fit exactly)."""
+    return float(chi2.isf(1e-3, max(measurements, 1))) / 2.0
 
 
 class WindowRing:
-    """The newest ``capacity`` nodes of an MHE in preallocated node-major ring buffers: a new
-    node overwrites the oldest row, and :meth:`push` returns the window as :class:`WindowArrays`
+    """The newest ``window`` nodes of an MHE in preallocated node-major ring buffers: a new node
+    overwrites the oldest row; :meth:`window_arrays` gives the window as :class:`WindowArrays`
     (views of the buffers, valid until the next push)."""
 
-    def __init__(self, capacity: int, batch: int, slots: int, fixes: bool, states: int = 2) -> None:
-        self.capacity = c = capacity
-        f = capacity if fixes else 0
-        self.prior_mean, self.prior_cov = np.zeros((c, batch, states)), np.zeros((c, batch, states, states))
+    def __init__(self, window: int, batch: int, slots: int, fixes: bool) -> None:
+        self.capacity = c = window
+        f = c if fixes else 0
         self.displacement, self.process_cov = np.zeros((c, batch, 2)), np.zeros((c, batch, 2, 2))
         self.ranges = np.zeros((c, batch, slots, len(RANGE_FIELDS)))
         self.fix_position, self.fix_cov, self.fix_mask = (
@@ -154,40 +161,46 @@ class WindowRing:
             np.zeros((f, batch, 2, 2)),
             np.zeros((f, batch)),
         )
+        self.measurements: list = [(None, None)] * c  #: each node's ``(Ranges with the window's mask, Fixes)``
         self.count = 0  #: nodes pushed so far
 
-    def push(
-        self,
-        prior_mean: np.ndarray,
-        prior_cov: np.ndarray,
-        motion: Motion | None,
-        ranges: Ranges | None,
-        used: np.ndarray,
-        fixes: Fixes | None,
-    ) -> WindowArrays:
-        """Add a node: the filter's prediction there (positions and parameters: the arrival cost
-        once it is the oldest), the motion that reached it, its ranges with the mask ``used``, its fixes."""
-        row = self.count % self.capacity
-        self.prior_mean[row], self.prior_cov[row] = prior_mean, prior_cov
+    def row(self, node: int) -> int:
+        """The buffer row of node ``node`` (one of the newest ``window``)."""
+        return node % self.capacity
+
+    def push(self, motion: Motion | None, ranges: Ranges | None, used: np.ndarray, fixes: Fixes | None) -> None:
+        """Add a node: the motion that reached it, its ranges with the mask ``used``, its fixes."""
+        row = self.row(self.count)
         if motion is not None:
             self.displacement[row], self.process_cov[row] = motion.displacement, motion.covariance
         if ranges is not None:
             self.ranges[row] = range_block(ranges, used)
+            ranges = replace(ranges, mask=used)
         if fixes is not None:
             self.fix_position[row], self.fix_cov[row], self.fix_mask[row] = fixes.position, fixes.covariance, fixes.mask
+        self.measurements[row] = ranges, fixes
         self.count += 1
+
+    def absorb(self, node: int) -> None:
+        """Take node ``node``'s measurements out of the window (the arrival cost now holds them)."""
+        row = self.row(node)
+        self.ranges[row, :, :, RANGE_FIELDS.index("mask")] = 0.0
+        if len(self.fix_mask):
+            self.fix_mask[row] = 0.0
+
+    def window_arrays(self, arrival_mean: np.ndarray, arrival_cov: np.ndarray) -> WindowArrays:
+        """The newest ``capacity`` nodes with the arrival cost of the first one."""
         nodes = min(self.count, self.capacity)
-        first = (self.count - nodes) % self.capacity
         return WindowArrays(
-            self.prior_mean[first],
-            self.prior_cov[first],
+            arrival_mean,
+            arrival_cov,
             self.displacement,
             self.process_cov,
             self.ranges,
             self.fix_position,
             self.fix_cov,
             self.fix_mask,
-            first,
+            self.row(self.count - nodes),
             nodes,
         )
 
@@ -207,18 +220,32 @@ class MovingHorizonEstimator(ekf.AugmentedState):
     filter that linearizes once. The arrival cost covers ``(X_T, theta)`` jointly, cross terms
     included.
 
-    The arrival cost comes from an (augmented) EKF run alongside as a filter: at each node ``k``
-    it predicts from the MHE's estimate of node ``k - 1`` and ``theta`` (eq. 9-10) and updates
-    with node ``k``'s measurements (eq. 13-17). ``X_bar_T, P_T`` are that filter's *prediction*
-    at ``T_N`` (``P_{T_N, T_N - 1}``), so node ``T_N``'s measurements, which are in the window,
-    count once; the paper's eq. (22) takes the updated ``P_{T_N}``, which would count them twice.
-    With a linear model and Kalman arrival cost the newest node equals the Kalman filter's estimate.
+    The arrival cost ``X_bar_T, P_T`` is an (augmented) EKF's estimate at ``T_N`` *updated*
+    with node ``T_N``'s measurements, as in eq. (22); those measurements are then not in the
+    window, so that each counts once. (Before the window is full its first node is node 0, which
+    has no measurements: the prior is the arrival cost, and the window is the full-information
+    problem.) That filter runs ``N - 1`` nodes behind the newest: when node ``T_N`` becomes the
+    window's first node, the filter steps from ``T_N - 1`` to it (eq. 9-17), linearized at the last
+    window's estimates of both and of ``theta``. The window's estimate only chooses where the
+    filter linearizes; it never becomes the filter's mean, so one poor window does not come back
+    as a poor arrival cost ``N`` steps later. With a linear model the arrival cost is the Kalman
+    filter's, and the newest node equals the Kalman filter's estimate.
+
+    Ranges received part-way through a step (``Ranges.fraction``) measure the slave between two
+    nodes (:func:`estimators.models.receiver_node`); the window holds both, and the filters keep
+    the previous node as a delayed state (:func:`estimators.ekf.predict_update`).
+
+    A second filter runs at the newest node: it steps from the MHE's estimate of node ``k - 1``
+    with node ``k``'s measurements. It gates the ranges, gives the reported covariance
+    ``state_cov``, and is the fallback.
 
     Outliers: the filter's update gates them (``gate``). The window either keeps the filter's
     verdict (``huber=None``) or judges every heard range itself with a Huber loss at its own
     iterate (``huber``: the threshold on the normalized residual), so a range rejected against a
     poor prediction counts again once the window has moved, and a vehicle locked out by its gate
-    comes back. The filter is also the fallback: a vehicle whose window does not converge gets the
+    comes back; the lagging filter then weighs each range of a leaving node as the window's loss
+    did at its estimate (the Huber weight ``min(1, c / |r|)``, as a variance ``sigma^2 / w``). The
+    newest node's filter is also the fallback: a vehicle whose window does not converge gets the
     filter's updated estimate, and ``status`` says so.
 
     Parameters:
@@ -262,15 +289,14 @@ class MovingHorizonEstimator(ekf.AugmentedState):
         self.window, self.gate = int(window), ekf.check_gate(gate)
         self.backend = resolve_backend(backend)
         self.state, self.state_cov = ekf.augmented_prior(mean, cov, biases)
-        b, n = self.batch, self.state.shape[1]
+        b = self.batch
         self.status = np.full(b, SolveStatus.OK)
         self.used = np.zeros((b, self.spec.slots), dtype=bool)
         self.nis = np.full((b, self.spec.slots), np.nan)
-        self._floor = np.zeros((n, n))
-        self._floor[:2, :2] = self.spec.process_floor * np.eye(2)
-        self._ring = WindowRing(self.window, b, self.spec.slots, self.spec.fixes, n)
+        self._ring = WindowRing(self.window, b, self.spec.slots, self.spec.fixes)
         ranges, fixes = self.spec.node_inputs(b, None, None)
-        self._ring.push(self.state, self.state_cov, None, ranges, self.used, fixes)  # node 0: the prior
+        self._ring.push(None, ranges, self.used, fixes)  # node 0: no measurements, the prior its arrival cost
+        self._arrival = self.state, self.state_cov  #: the lagging filter at the window's first node
         self.trajectory = self.mean[:, None, :].copy()
 
     def step(self, motion: Motion, ranges: Ranges | None = None, fixes: Fixes | None = None) -> np.ndarray:
@@ -278,26 +304,84 @@ class MovingHorizonEstimator(ekf.AugmentedState):
         ekf.check_batch("motion", motion.batch, self.batch)
         ranges, fixes = self.spec.node_inputs(self.batch, ranges, fixes)
         spec = self.spec
-        # the filter predicts from the MHE estimate, with the same process covariance as the window
-        prior_mean, prior_cov = ekf.predict(self.state, self.state_cov, motion, spec.biases)
-        prior_cov = prior_cov + self._floor
-        post_mean, post_cov = prior_mean, prior_cov
-        if ranges is not None:
-            post_mean, post_cov, self.used, self.nis = ekf.update_ranges(
-                post_mean, post_cov, ranges, spec.range_model, self.gate, spec.biases
-            )
-        if fixes is not None:
-            post_mean, post_cov = ekf.update_fixes(post_mean, post_cov, fixes)
+        # the newest node's filter steps from the MHE estimate, with the window's process covariance
+        post_mean, post_cov = self._filter_step(self.state, self.state_cov, motion, ranges, fixes, self.gate)
         window_mask = self.used if spec.huber is None or ranges is None else ranges.mask
-        data = self._ring.push(prior_mean, prior_cov, motion, ranges, window_mask, fixes)
+        self._ring.push(motion, ranges, window_mask, fixes)
+        if self._ring.count > self.window:  # node T_N - 1 left the window
+            self._advance_arrival(post_mean)
+        data = self._ring.window_arrays(*self._arrival)
         nodes = data.nodes
-        # warm start: the previous window's estimates of the nodes still in it, then the prediction
+        # warm start: the previous window's estimates of the nodes still in it, then the filter's
         kept = self.trajectory[:, self.trajectory.shape[1] - (nodes - 1) :]
-        guess = np.concatenate([kept.reshape(self.batch, -1), prior_mean], 1)
-        z, self.status = solve_window(spec, self.backend, data, guess)
+        guess = np.concatenate([kept.reshape(self.batch, -1), post_mean], 1)
+        z, self.status, cost = solve_window(spec, self.backend, data, guess)
+        self._second_start(data, z, cost)
         ok = self.status == int(SolveStatus.OK)
         self.state = np.where(ok[:, None], z[:, 2 * (nodes - 1) :], post_mean)
         positions = np.where(ok[:, None], z[:, : 2 * nodes], guess[:, : 2 * nodes]).reshape(self.batch, nodes, 2)
         positions[:, -1] = self.mean
         self.trajectory, self.state_cov = positions, post_cov
         return self.mean.copy()
+
+    def _second_start(self, data: WindowArrays, z: np.ndarray, cost: np.ndarray) -> None:
+        """Solve again, from dead reckoning from the arrival cost, the windows whose solve failed
+        or whose cost fails its chi-square test (:func:`plausible_cost`), and keep the better
+        solution (in ``z``, ``cost`` and ``status``, in place). Range-only windows have mirror
+        minima, and a warm start from the last window can stay in one of them."""
+        mask = RANGE_FIELDS.index("mask")
+        counts = data.ranges[..., mask].sum(axis=(0, 2)) + 2 * data.fix_mask.sum(axis=0)
+        limit = np.array([plausible_cost(int(m)) for m in counts])
+        rows = np.flatnonzero((self.status != int(SolveStatus.OK)) | ~(cost <= limit))
+        if not len(rows):
+            return
+        part = data.rows(rows)
+        z2, status2, cost2 = solve_window(self.spec, self.backend, part, self._dead_reckoning(part))
+        better = (status2 == int(SolveStatus.OK)) & ((self.status[rows] != int(SolveStatus.OK)) | (cost2 < cost[rows]))
+        keep = rows[better]
+        z[keep], cost[keep], self.status[keep] = z2[better], cost2[better], status2[better]
+
+    def _dead_reckoning(self, data: WindowArrays) -> np.ndarray:
+        """``(B, 2 n + P)``: the window's nodes dead-reckoned from the arrival mean with its ``theta``."""
+        start, theta = data.arrival_mean[:, :2], data.arrival_mean[:, 2:]
+        nodes = [start]
+        for i in range(1, data.nodes):
+            row = (data.first + i) % len(data.displacement)
+            step, _ = ekf.corrected_motion(theta, data.displacement[row], self.spec.biases)
+            nodes.append(nodes[-1] + step)
+        return np.concatenate(nodes + [theta], 1)
+
+    def _filter_step(self, mean, cov, motion, ranges, fixes, gate, linearization=None):
+        """An arrival filter's step, :func:`estimators.ekf.predict_update` with the window's
+        process floor, then the fixes; sets ``used`` and ``nis`` for the newest node's filter."""
+        spec = self.spec
+        if ranges is None:
+            mean, cov = ekf.predict(mean, cov, motion, spec.biases)
+            cov[:, :2, :2] += spec.process_floor * np.eye(2)
+        else:
+            mean, cov, used, nis = ekf.predict_update(
+                mean, cov, motion, ranges, spec.range_model, gate, spec.biases, spec.process_floor, linearization
+            )
+            if linearization is None:
+                self.used, self.nis = used, nis
+        if fixes is not None:
+            mean, cov = ekf.update_fixes(mean, cov, fixes)
+        return mean, cov
+
+    def _advance_arrival(self, newest: np.ndarray) -> None:
+        """Step the lagging filter from node ``T_N - 1``, which just left the window, to the new
+        first node ``T_N`` with its motion and measurements, linearized at the last window's
+        estimates of both (``newest``, the newest node's filter, for ``T_N`` when ``N = 1``), and
+        take ``T_N``'s measurements out of the window."""
+        ring, spec = self._ring, self.spec
+        first = ring.count - self.window
+        row = ring.row(first)
+        ranges, fixes = ring.measurements[row]
+        motion = Motion(ring.displacement[row], ring.process_cov[row])
+        current = self.trajectory[:, 1] if self.trajectory.shape[1] > 1 else newest[:, :2]
+        point = self.trajectory[:, 0], np.concatenate([current, self.parameters], 1)
+        if ranges is not None and spec.huber is not None:  # the window's verdict: weight min(1, c / |r|)
+            r = ekf.receiver_residuals(*point, motion, ranges, spec.range_model, spec.biases)
+            ranges = replace(ranges, sigma=ranges.sigma * np.sqrt(np.fmax(1.0, np.abs(r) / spec.huber)))
+        self._arrival = self._filter_step(*self._arrival, motion, ranges, fixes, None, point)
+        ring.absorb(first)

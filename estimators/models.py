@@ -164,6 +164,18 @@ def corrected(dx: Scalar, dy: Scalar, c: Corrections) -> tuple[Scalar, Scalar]:
     return c.dvl * (c.cos_heading * dx - c.sin_heading * dy), c.dvl * (c.sin_heading * dx + c.cos_heading * dy)
 
 
+def receiver_node(previous: Any, node: Any, step: Any, fraction: Scalar) -> Any:
+    """The node position the range model takes for a ping received ``fraction`` ``alpha`` of
+    the way through the step ``x_{k-1} -> x_k``: ``x_k - (1 - alpha) w_k``, the node less the share
+    of the step's process noise ``w_k = x_k - x_{k-1} - g`` (eq. 2, ``g`` the corrected
+    displacement) that is not yet travelled at reception. With the slot's ``offset`` (the
+    dead-reckoned rest of the step) it places the slave at reception on the estimated path:
+    ``(1 - alpha) (x_{k-1} + g - o) + alpha (x_k - o)``; for a straight, constant-speed step
+    (``o = (1 - alpha) g``) that is the interpolation ``(1 - alpha) x_{k-1} + alpha x_k``, exact in the
+    paper preset. ``alpha = 1`` gives the node itself. Arrays of 2 (numbers or CasADi symbols)."""
+    return np.asarray(node) - (1.0 - fraction) * (np.asarray(node) - np.asarray(previous) - np.asarray(step))
+
+
 def reception_offset(dx: Scalar, dy: Scalar, anchor_x: Scalar, anchor_y: Scalar, offset_x: Scalar, offset_y: Scalar):
     """Horizontal vector from the master at send time to the slave at reception.
 

@@ -35,13 +35,14 @@ Modelling choices, stated because they matter:
   received ping once, at the step where it was received; pass the raw (unpaired) ranges.
 - **Reception between nodes.** A ping heard a ``fraction`` ``alpha`` of the way through step
   ``k -> k + 1`` measures the slave at ``x_rx = (1 - alpha) x_k + alpha x_{k+1}`` (exact when the
-  step is one constant-velocity sub-step, as in the paper preset). The estimators move it to the
-  node with their dead-reckoned ``offset`` as if that were exact; its error is the step's process
-  noise, so the range tells less about ``x_{k+1}`` than they assume. With ``fraction`` the bound
-  uses that two-adjacent-state measurement: with Jacobians ``(1 - alpha) a`` and ``alpha a`` on
-  ``x_k`` and ``x_{k+1}``, ``D11 = Q^-1 + sum (1 - alpha)^2 a a^T``, ``D12 = -Q^-1 + sum alpha
-  (1 - alpha) a a^T``, ``D22 = Q^-1 + sum alpha^2 a a^T``. Without it (``alpha = 1``) the range is
-  a measurement of the node, with the offset taken as known.
+  step is one constant-velocity sub-step, as in the paper preset). The MHE models it so
+  (:func:`estimators.models.receiver_node`); a filter, which holds one node, moves it to the node
+  with its dead-reckoned ``offset`` as if that were exact (its error is part of the step's
+  process noise, so the range tells less about ``x_{k+1}`` than the filter assumes). With
+  ``Ranges.fraction < 1`` the bound uses that two-adjacent-state measurement: with Jacobians
+  ``(1 - alpha) a`` and ``alpha a`` on ``x_k`` and ``x_{k+1}``, ``D11 = Q^-1 + sum (1 - alpha)^2
+  a a^T``, ``D12 = -Q^-1 + sum alpha (1 - alpha) a a^T``, ``D22 = Q^-1 + sum alpha^2 a a^T``. At
+  ``alpha = 1`` the range is a measurement of the node, with the offset taken as known.
 
 **Bias parameters.** The per-episode constant biases ``theta`` (:class:`BiasParameters`, any
 subset of ``(beta, kappa, rho)``) join the state ``(x, theta)``:
@@ -254,23 +255,23 @@ class PosteriorCRLB:
         truth: np.ndarray,
         ranges: Ranges | None = None,
         fixes: Fixes | None = None,
-        fraction: np.ndarray | None = None,
     ) -> np.ndarray:
         """Add node ``k + 1`` at the true ``(B, 2)`` positions ``truth``, reached by ``motion``
         (its covariance is ``Q_k``), with the measurements received in the step; return ``J_{k+1}``.
 
-        ``fraction``: ``(B, J)`` in ``[0, 1]``, how far through the step each range was received
-        (needs the node-0 ``truth`` at construction); ``None``: at the node, ``offset`` known.
+        Ranges received part-way through the step (``ranges.fraction < 1``) are measurements of
+        the slave between the two nodes (this needs the node-0 ``truth`` at construction); at
+        ``fraction = 1`` they are measurements of the node, their ``offset`` known.
         """
         for name, data in (("motion", motion), ("ranges", ranges), ("fixes", fixes)):
             if data is not None and data.batch != self.batch:
                 raise ValueError(f"{name}: batch size {data.batch} does not match the bound's {self.batch}")
         truth = finite_array("truth", truth, (self.batch, 2))
         g = process_jacobian(motion, self._theta)[:, :, self._columns]  # dg/dtheta, (B, 2, m)
-        if fraction is None or ranges is None:
+        if ranges is None or np.all(ranges.fraction == 1.0):
             information = self._at_node(motion, g, truth, ranges)
         else:
-            information = self._between_nodes(motion, g, truth, ranges, fraction)
+            information = self._between_nodes(motion, g, truth, ranges)
         if fixes is not None:
             information[:, :2, :2] += fix_information(fixes)
         self.information = 0.5 * (information + np.swapaxes(information, 1, 2))
@@ -293,17 +294,15 @@ class PosteriorCRLB:
             information = information + outer(jacobian[..., [0, 1] + [2 + i for i in self._columns]])
         return information
 
-    def _between_nodes(self, motion: Motion, g: np.ndarray, truth: np.ndarray, ranges: Ranges, fraction) -> np.ndarray:
+    def _between_nodes(self, motion: Motion, g: np.ndarray, truth: np.ndarray, ranges: Ranges) -> np.ndarray:
         """``D22 - D21 (J_k + D11)^-1 D12`` over ``(x_{k+1}, theta)`` with ranges heard at
-        ``fraction`` of the step (eq. A4; ``Q_k`` must be positive definite: a DVL/compass motion
-        always is, and ``theta`` constant)."""
+        ``ranges.fraction`` of the step (eq. A4; ``Q_k`` must be positive definite: a DVL/compass
+        motion always is, and ``theta`` constant)."""
         if self.truth is None:
-            raise ValueError("fraction: needs the node-0 truth, PosteriorCRLB(prior_cov, truth=...)")
+            raise ValueError("ranges.fraction < 1: needs the node-0 truth, PosteriorCRLB(prior_cov, truth=...)")
         if np.any(self._walk):
-            raise ValueError("fraction: cannot be combined with a random-walk theta (walk_sigma > 0)")
-        alpha = finite_array("fraction", fraction, (self.batch, ranges.slots))
-        if np.any((alpha < 0) | (alpha > 1)):
-            raise ValueError("fraction: must be in [0, 1]")
+            raise ValueError("ranges.fraction < 1: cannot be combined with a random-walk theta (walk_sigma > 0)")
+        alpha = ranges.fraction
         receivers = (1 - alpha[..., None]) * self.truth[:, None] + alpha[..., None] * truth[:, None]
         jacobian = range_jacobian(receivers, np.zeros_like(receivers), self._theta, ranges)
         a, c = jacobian[..., :2], jacobian[..., [2 + i for i in self._columns]]
@@ -328,7 +327,6 @@ def pcrlb_covariances(
     motions: list[Motion],
     truth: np.ndarray,
     ranges: list[Ranges] | None = None,
-    fractions: list[np.ndarray] | None = None,
     parameters: BiasParameters | None = None,
 ) -> np.ndarray:
     """``(B, K + 1, 2 + p, 2 + p)``, the bound :attr:`PosteriorCRLB.joint_covariance` at nodes
@@ -336,14 +334,14 @@ def pcrlb_covariances(
     + 1, 2, 2)`` without them).
 
     ``motions`` and ``ranges`` hold the ``K`` steps (the ranges received in step ``k``, moved to
-    node ``k + 1``); ``truth`` is ``(B, K + 1, 2)``, the true positions at the nodes; ``fractions``
-    the ``(B, J)`` reception fractions of each step (see :meth:`PosteriorCRLB.step`).
+    node ``k + 1``, or between the nodes where their ``fraction`` says so: see
+    :meth:`PosteriorCRLB.step`); ``truth`` is ``(B, K + 1, 2)``, the true positions at the nodes.
     """
     truth = finite_array("truth", truth, (len(prior_cov), len(motions) + 1, 2))
     bound = PosteriorCRLB(prior_cov, truth[:, 0], parameters)
     out = [bound.joint_covariance]
     for k, motion in enumerate(motions):
         step_ranges = None if ranges is None else ranges[k]
-        bound.step(motion, truth[:, k + 1], step_ranges, fraction=None if fractions is None else fractions[k])
+        bound.step(motion, truth[:, k + 1], step_ranges)
         out.append(bound.joint_covariance)
     return np.stack(out, 1)

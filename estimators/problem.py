@@ -31,9 +31,26 @@ from estimators.biases import PARAMETERS
 from estimators.constraints import Constraints
 from estimators.ekf import check_range_model
 from estimators.measurements import Fixes, Motion, Ranges
-from estimators.models import Corrections, corrected, range_residual, slot_offset, squared_slant_range
+from estimators.models import (
+    Corrections,
+    corrected,
+    range_residual,
+    receiver_node,
+    slot_offset,
+    squared_slant_range,
+)
 
-RANGE_FIELDS = ("range", "sigma", "anchor_x", "anchor_y", "depth_difference", "offset_x", "offset_y", "mask")
+RANGE_FIELDS = (
+    "range",
+    "sigma",
+    "anchor_x",
+    "anchor_y",
+    "depth_difference",
+    "offset_x",
+    "offset_y",
+    "fraction",
+    "mask",
+)
 
 
 @njit(cache=True)
@@ -146,7 +163,7 @@ def range_block(r: Ranges, mask: np.ndarray | None = None) -> np.ndarray:
     ``mask``, default ``r.mask``, as 0/1)."""
     mask = r.mask if mask is None else mask
     fields = [r.range[..., None], r.sigma[..., None], r.anchor, r.depth_difference[..., None], r.offset]
-    return np.concatenate(fields + [mask[..., None]], axis=-1, dtype=float)
+    return np.concatenate(fields + [r.fraction[..., None], mask[..., None]], axis=-1, dtype=float)
 
 
 class WindowArrays(NamedTuple):
@@ -174,6 +191,15 @@ class WindowArrays(NamedTuple):
     fix_mask: np.ndarray
     first: int
     nodes: int
+
+    def rows(self, index: np.ndarray) -> WindowArrays:
+        """The same window for the vehicles ``index`` only."""
+        ring = ("displacement", "process_cov", "ranges", "fix_position", "fix_cov", "fix_mask")
+        return self._replace(
+            arrival_mean=self.arrival_mean[index],
+            arrival_cov=self.arrival_cov[index],
+            **{name: getattr(self, name)[:, index] for name in ring},
+        )
 
 
 @dataclass(frozen=True)
@@ -326,13 +352,14 @@ class WindowProblem:
             ca.cos(beta), ca.sin(beta), 1.0 + theta.get("dvl_scale", 0.0), 1.0 + theta.get("range_scale", 0.0)
         )
 
+    def _steps(self, par: dict[str, np.ndarray]) -> list[np.ndarray]:
+        """Each transition's displacement ``g``, corrected by ``theta`` if estimated (eq. 2)."""
+        c = self._corrections()
+        return [d if c is None else np.array(corrected(*d, c)) for d in par["displacement"][: self.nodes - 1]]
+
     def _noise(self, x: np.ndarray, par: dict[str, np.ndarray]) -> list[np.ndarray]:
-        """Whitened process noise ``L_i w_i`` of each transition (eq. 2, the displacement corrected by ``theta``)."""
-        c, out = self._corrections(), []
-        for i in range(self.nodes - 1):
-            step = par["displacement"][i] if c is None else np.array(corrected(*par["displacement"][i], c))
-            out.append(par["process_sqrt_info"][i] @ (x[i + 1] - x[i] - step))
-        return out
+        """Whitened process noise ``L_i w_i`` of each transition, ``w_i = X_{i+1} - X_i - g_i``."""
+        return [par["process_sqrt_info"][i] @ (x[i + 1] - x[i] - g) for i, g in enumerate(self._steps(par))]
 
     def _slot(self, par, i: int, j: int) -> dict:
         return dict(zip(RANGE_FIELDS, par["ranges"][i, j]))
@@ -353,10 +380,12 @@ class WindowProblem:
         res = list(par["arrival_sqrt_info"] @ (first - par["arrival_mean"]))
         for whitened in self._noise(x, par):
             res += list(whitened)
+        steps = self._steps(par)
         for i in range(self.nodes):
             for j in range(self.slots):
                 slot = self._slot(par, i, j)
-                r = range_residual(*self._heard_position(x[i], slot), slot, self.range_model, c)
+                node = x[i] if i == 0 else receiver_node(x[i - 1], x[i], steps[i - 1], slot["fraction"])
+                r = range_residual(*self._heard_position(node, slot), slot, self.range_model, c)
                 res.append(slot["mask"] * (huber(r, par["huber"][0]) if self.robust else r))
             if self.fixes:
                 whitened = par["fix_sqrt_info"][i] @ (x[i] - par["fix_position"][i])

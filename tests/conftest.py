@@ -18,13 +18,15 @@ def rng():
 
 
 class FailingBackend:
-    """Stands in for a solver that blows up (NaN) for vehicle 1; the others solve normally."""
+    """Stands in for a solver that blows up (NaN) for vehicle 1; the others solve normally. A
+    batch of one (the MHE solving that vehicle again from another start) blows up too."""
 
     def __init__(self, inner=None):
         self.inner = inner if inner is not None else FastBackend()
 
     def solve(self, problem, z0, p):
         result = self.inner.solve(problem, z0, p)
-        z = result.z.copy()
-        z[1] = np.nan
-        return SolveResult(z, result.converged, result.iterations)
+        z, cost = result.z.copy(), result.cost.copy()
+        row = 1 if len(z) > 1 else 0
+        z[row], cost[row] = np.nan, np.nan
+        return SolveResult(z, result.converged, result.iterations, cost)

@@ -153,9 +153,8 @@ def test_fast_backend_equals_ipopt_with_bias_parameters(rng, huber):
 
 def test_huber_window_recovers_from_a_gate_lock_out(rng):
     """A prior 60 m off with a 2 m sigma: the gate then rejects every range (NIS ~ 900), and with
-        the gate's mask in the window the MHE never comes back; with the Huber loss the window keeps
-        weighing the ranges (each pulls with at most the threshold) and the estimate comes back (slowly:
-    the arrival filter stays locked out, its prediction anchors each window)."""
+    the gate's mask in the window the MHE never comes back; with the Huber loss the window keeps
+    weighing the ranges (each pulls with at most the threshold) and the estimate comes back."""
     truth, motions, ranges, _, _ = biased_world(rng, 20, 100, heading=1e-9, scale=1e-9, rho=1e-9)
     prior = truth[:, 0] + 60.0 / np.sqrt(2), np.broadcast_to(4.0 * np.eye(2), (20, 2, 2))
     gated, robust = (MovingHorizonEstimator(*prior, window=6, gate=9.0, huber=h) for h in (None, 3.0))

@@ -93,7 +93,7 @@ def test_bad_files_and_arguments_name_them(tmp_path, recorded):
 def test_record_command_writes_a_loadable_file(tmp_path, capsys):
     out = tmp_path / "runs" / "two.npz"
     cli(["record", "--episodes", "2", "--out", str(out), "--preset", "paper", "--set", "max_cycles=4"])
-    assert "format_version 2" in capsys.readouterr().out
+    assert f"format_version {dataset.FORMAT_VERSION}" in capsys.readouterr().out
     assert dataset.load(out).truth.shape == (2, 5, 3, 2)
     with pytest.raises(SystemExit, match="--episodes: must be >= 1, got 0"):
         cli(["record", "--episodes", "0", "--out", str(out)])

@@ -21,7 +21,7 @@ import coop_auv_env
 from coop_auv_env import coop_auv_v0
 from coop_auv_env.logs import measurements_from_infos
 from coop_auv_env.pipeline import SlavePipeline
-from estimators import SolveStatus
+from estimators import SolveStatus, chi2_band
 
 SHORT = {"max_cycles": 25}
 
@@ -123,6 +123,24 @@ def test_infos_nees_is_each_estimate_error_under_its_covariance():
                 assert info["nees"][name] == pytest.approx(expected, rel=1e-9)
                 values.append(expected)
             assert infos["master_0"]["mean_nees"][name] == pytest.approx(np.mean(values), rel=1e-9)
+
+
+def test_infos_nis_covers_the_heard_pings_and_is_chi_square_in_a_white_noise_world():
+    """Without biases, drift or outliers the filters' models are right, so the NIS of the pings
+    heard is chi-square with 1 dof: its mean lies in the two-sided 95 % band (innovations of a
+    consistent filter are white, so the samples are independent)."""
+    white = dict(heading_bias_sigma=0.0, dvl_scale_bias_sigma=0.0, master_nav_drift=0.0, sound_speed_error=0.0)
+    env = coop_auv_v0.parallel_env(max_cycles=100, n_slaves=3, multipath_rate=0.0, burst_rate=0.0, **white)
+    samples = {"ekf": [], "mhe": []}
+    for _, _, infos in rollout(env, 3, 100)[1:]:
+        for agent in env.slaves:
+            heard = [m for m, ping in zip(env.masters, infos[agent]["measurements"]["ranges"]) if ping is not None]
+            for name, values in samples.items():
+                assert sorted(infos[agent]["nis"][name]) == heard
+                values += infos[agent]["nis"][name].values()
+    for name, values in samples.items():
+        lo, hi = chi2_band(len(values), 1)
+        assert len(values) > 150 and lo < np.mean(values) < hi, name
 
 
 def test_noise_free_dead_reckoning_equals_truth():

@@ -11,9 +11,10 @@ from estimators.measurements import Ranges
 FLOOR = 1e-6
 
 
-def _history(steps):
+def _history(steps, between=False):
     """Two vehicles, the first with its prior mean exactly at the origin (where node 0's empty
-    range slot has its anchor), ranged from a master about 100 m off at each later node."""
+    range slot has its anchor), ranged from a master about 100 m off at each later node (with
+    ``between``, received part-way through the step, ``Ranges.fraction``)."""
     rng = np.random.default_rng(21)
     mean, cov = np.array([[0.0, 0.0], [0.5, 0.5]]), np.array([4.0 * np.eye(2), [[3.0, 1.0], [1.0, 2.0]]])
     truth, motions, ranges = mean + rng.normal(0, 2, (2, 2)), [], []
@@ -26,13 +27,17 @@ def _history(steps):
         depth = np.array([[5.0], [-12.0]])
         slant = np.sqrt((((truth - anchor)[:, None] - offset) ** 2).sum(-1) + depth**2)
         heard = np.ones((2, 1), bool)
-        ranges.append(Ranges(slant + rng.normal(0, 1, (2, 1)), np.ones((2, 1)), anchor[:, None], depth, offset, heard))
+        fraction = rng.uniform(0, 1, (2, 1)) if between else np.ones((2, 1))
+        z = slant + rng.normal(0, 1, (2, 1))
+        ranges.append(Ranges(z, np.ones((2, 1)), anchor[:, None], depth, offset, heard, fraction))
     return mean, cov, motions, ranges
 
 
 def least_squares_trajectory(mean, cov, motions, ranges, b):
     """Vehicle ``b``'s minimizer of the window cost written out: prior, process (covariance plus
-    the floor) and slant-range terms, node 0 unheard; from dead reckoning."""
+    the floor) and slant-range terms, node 0 unheard; from dead reckoning. A range received a
+    fraction ``alpha`` into step ``i -> i + 1`` measures the point ``alpha`` of the way between the
+    two nodes' estimates of the slave at reception, ``x_i + u_i - o`` and ``x_{i+1} - o``."""
     n = len(motions) + 1
 
     def whitened(c, e):  # ||e||^2 in the metric c^-1
@@ -43,8 +48,9 @@ def least_squares_trajectory(mean, cov, motions, ranges, b):
         out = [whitened(cov[b], x[0] - mean[b])]
         for i, m in enumerate(motions):
             out.append(whitened(m.covariance[b] + FLOOR * np.eye(2), x[i + 1] - x[i] - m.displacement[b]))
-        for i, r in enumerate(ranges):
-            e = x[i + 1] - r.anchor[b, 0] - r.offset[b, 0]
+        for i, (m, r) in enumerate(zip(motions, ranges)):
+            o, alpha = r.offset[b, 0], r.fraction[b, 0]
+            e = (1 - alpha) * (x[i] + m.displacement[b] - o) + alpha * (x[i + 1] - o) - r.anchor[b, 0]
             out.append([(np.sqrt(e @ e + r.depth_difference[b, 0] ** 2) - r.range[b, 0]) / r.sigma[b, 0]])
         return np.concatenate(out)
 
@@ -57,10 +63,13 @@ def least_squares_trajectory(mean, cov, motions, ranges, b):
 CONSTRAINTS = [Constraints(), Constraints(area=(-1e4, 1e4, -1e4, 1e4), max_range=1e4)]
 
 
+@pytest.mark.parametrize("between", [False, True])
 @pytest.mark.parametrize("constraints", CONSTRAINTS)
 @pytest.mark.parametrize("backend", ["casadi", "fast"])
-def test_full_information_with_the_prior_at_an_empty_slots_anchor_is_the_least_squares_solution(backend, constraints):
-    mean, cov, motions, ranges = _history(4)
+def test_full_information_with_the_prior_at_an_empty_slots_anchor_is_the_least_squares_solution(
+    backend, constraints, between
+):
+    mean, cov, motions, ranges = _history(4, between)
     fie = FullInformationEstimator(mean, cov, constraints=constraints, backend=backend, process_floor=FLOOR)
     for motion, r in zip(motions, ranges):
         fie.step(motion, r)
@@ -70,9 +79,10 @@ def test_full_information_with_the_prior_at_an_empty_slots_anchor_is_the_least_s
         np.testing.assert_allclose(trajectory[b], least_squares_trajectory(mean, cov, motions, ranges, b), atol=1e-6)
 
 
+@pytest.mark.parametrize("between", [False, True])
 @pytest.mark.parametrize("constraints", CONSTRAINTS)
-def test_mhe_before_its_window_is_full_with_the_prior_at_the_origin_is_the_least_squares_solution(constraints):
-    mean, cov, motions, ranges = _history(4)
+def test_mhe_before_its_window_is_full_with_the_prior_at_the_origin_is_the_least_squares_solution(constraints, between):
+    mean, cov, motions, ranges = _history(4, between)
     mhe = MovingHorizonEstimator(mean, cov, window=6, constraints=constraints, process_floor=FLOOR)
     for k, (motion, r) in enumerate(zip(motions, ranges)):
         mhe.step(motion, r)

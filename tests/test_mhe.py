@@ -132,6 +132,7 @@ def _random_window(rng, batch, nodes, slots):
             rng.normal(0, 30, (batch, slots)),
             rng.normal(0, 5, (batch, slots, 2)),
             rng.random((batch, slots)) < 0.5,
+            rng.uniform(0, 1, (batch, slots)),
         )
         for _ in range(nodes)
     ]
@@ -171,6 +172,7 @@ def test_packed_parameters_follow_the_segments_and_a_ring_packs_like_the_list(rn
             *np.moveaxis(r.anchor, -1, 0),
             r.depth_difference,
             *np.moveaxis(r.offset, -1, 0),
+            r.fraction,
             r.mask,
         ]
         np.testing.assert_array_equal(blocks["ranges"][:, i], np.stack(fields, -1))
@@ -234,16 +236,6 @@ def _window(seed, batch, nodes):
     return data, sc.prior_mean[:, None] + np.cumsum(steps, 1)
 
 
-def _rows(data, index):
-    """Vehicles ``index`` of WindowArrays."""
-    ring = ("displacement", "process_cov", "ranges", "fix_position", "fix_cov", "fix_mask")
-    return data._replace(
-        arrival_mean=data.arrival_mean[index],
-        arrival_cov=data.arrival_cov[index],
-        **{name: getattr(data, name)[:, index] for name in ring},
-    )
-
-
 def _poison(data, what, row):
     indefinite = np.array([[1.0, 2.0], [2.0, 1.0]])
     if what == "arrival":
@@ -282,33 +274,28 @@ def test_a_poisoned_row_fails_alone_and_the_others_solve_as_without_it(backend, 
     else:
         _poison(data, what, row)
     solver = resolve_backend(backend)
-    z, status = solve_window(spec, solver, data, guess)
+    z, status, _ = solve_window(spec, solver, data, guess)
     assert status[row] == SolveStatus.FAILED and np.isnan(z[row]).all()
     others = np.delete(np.arange(batch), row)
-    z_others, status_others = solve_window(spec, solver, _rows(data, others), guess[others])
+    z_others, status_others, _ = solve_window(spec, solver, data.rows(others), guess[others])
     assert (status_others == SolveStatus.OK).all()
     np.testing.assert_array_equal(status[others], status_others)
     assert np.array_equal(z[others], z_others)  # bit-identical
 
 
-def test_a_vehicle_whose_covariance_lost_definiteness_falls_back_alone():
-    """Once the indefinite covariance is the window's arrival cost, that vehicle gets the filter's
-    estimate and FAILED; every other vehicle's estimates are bit-identical to a clean run's."""
+def test_a_vehicle_whose_filter_covariance_lost_definiteness_stays_alone_and_its_window_is_immune():
+    """An indefinite covariance in the newest node's filter changes nothing for the other
+    vehicles (bit-identical to a clean run), and nothing in that vehicle's window either: its
+    arrival cost comes from the lagging filter, which never reads the newest node's covariance."""
     sc = simulate(np.random.default_rng(9), 4, 6, sigma_range=1.0)
     clean, poisoned = (MovingHorizonEstimator(sc.prior_mean, sc.prior_cov, window=2) for _ in range(2))
     others = [0, 2, 3]
     for k, (motion, ranges) in enumerate(zip(sc.motions, sc.ranges)):
         if k == 2:
             poisoned.cov[1] = [[1.0, 3.0], [3.0, 1.0]]
-        previous = (poisoned.mean.copy(), poisoned.cov.copy())
         clean.step(motion, ranges)
         poisoned.step(motion, ranges)
-        assert (clean.status == SolveStatus.OK).all()
+        assert (clean.status == SolveStatus.OK).all() and (poisoned.status == SolveStatus.OK).all()
         for name in ("status", "trajectory", "mean", "cov"):
             assert np.array_equal(getattr(poisoned, name)[others], getattr(clean, name)[others]), name
-        if k < 3:
-            assert poisoned.status[1] == SolveStatus.OK
-        if k == 3:  # the indefinite covariance is the arrival cost (later ones depend on the filter's update)
-            assert poisoned.status[1] == SolveStatus.FAILED
-            expected, _ = _arrival_filter_update(*previous, motion, ranges)
-            np.testing.assert_array_equal(poisoned.mean[1], expected[1])
+        np.testing.assert_allclose(poisoned.trajectory[1], clean.trajectory[1], atol=1e-6)

@@ -1,6 +1,8 @@
 """The posterior Cramér-Rao bound: the Kalman filter on a linear problem, the inverse of the joint
 Fisher information on range-only problems, and Monte Carlo errors of every estimator above it."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from test_ekf import kalman_filter, linear_problem
@@ -35,6 +37,13 @@ def numerical_gradients(receivers: np.ndarray, ranges: Ranges, model: str, h: fl
     return out
 
 
+def with_fractions(ranges, fractions):
+    """``ranges`` received at ``fractions`` of their steps (``None``: at the nodes)."""
+    if fractions is None:
+        return ranges
+    return [dataclasses.replace(r, fraction=a) for r, a in zip(ranges, fractions)]
+
+
 def joint_information(prior_cov, motions, gradients, fractions) -> np.ndarray:
     """``(B, 2n, 2n)`` Fisher information of the whole trajectory ``x_0 .. x_K``: the prior,
     ``x_{k+1} - x_k ~ N(u_k, Q_k)`` and each range of step ``k``, a function of
@@ -59,12 +68,12 @@ def test_range_bound_is_the_last_block_of_the_inverse_joint_information(rng, mod
     sc = simulate(rng, batch=4, steps=12, sigma_range=2.0, prior_sigma=20.0)
     heard = rng.random((len(sc.ranges), 4, 1)) < 0.7
     offsets = rng.normal(0, 5, (len(sc.ranges), 4, 1, 2))
+    alphas = list(rng.uniform(0, 1, (len(sc.ranges), 4, 1)) if between else np.ones((len(sc.ranges), 4, 1)))
     ranges = [
-        Ranges(r.range, r.sigma, r.anchor, r.depth_difference, o, m) for r, o, m in zip(sc.ranges, offsets, heard)
+        Ranges(r.range, r.sigma, r.anchor, r.depth_difference, o, m, a)
+        for r, o, m, a in zip(sc.ranges, offsets, heard, alphas)
     ]
-    fractions = list(rng.uniform(0, 1, (len(ranges), 4, 1))) if between else None
-    covariances = pcrlb_covariances(sc.prior_cov, sc.motions, sc.truth, ranges, fractions)
-    alphas = fractions or [np.ones((4, 1))] * len(ranges)
+    covariances = pcrlb_covariances(sc.prior_cov, sc.motions, sc.truth, ranges)
     receivers = [
         (1 - a[..., None]) * sc.truth[:, k, None]
         + a[..., None] * sc.truth[:, k + 1, None]
@@ -81,13 +90,12 @@ def test_bad_batch_names_the_argument():
     bound = PosteriorCRLB(np.broadcast_to(np.eye(2), (3, 2, 2)))
     with pytest.raises(ValueError, match="motion: batch size 2"):
         bound.step(Motion(np.zeros((2, 2)), np.zeros((2, 2, 2))), np.zeros((2, 2)))
-    motion, ranges = Motion(np.zeros((3, 2)), np.broadcast_to(np.eye(2), (3, 2, 2))), Ranges.empty(3, 1)
-    with pytest.raises(ValueError, match="fraction: needs the node-0 truth"):
-        bound.step(motion, np.zeros((3, 2)), ranges, fraction=np.ones((3, 1)))
+    motion = Motion(np.zeros((3, 2)), np.broadcast_to(np.eye(2), (3, 2, 2)))
+    ranges = dataclasses.replace(Ranges.empty(3, 1), fraction=np.full((3, 1), 0.5))
+    with pytest.raises(ValueError, match="ranges.fraction < 1: needs the node-0 truth"):
+        bound.step(motion, np.zeros((3, 2)), ranges)
     with pytest.raises(ValueError, match=r"fraction: must be in \[0, 1\]"):
-        PosteriorCRLB(bound.covariance, np.zeros((3, 2))).step(
-            motion, np.zeros((3, 2)), ranges, fraction=np.full((3, 1), 2.0)
-        )
+        dataclasses.replace(ranges, fraction=np.full((3, 1), 2.0))
 
 
 @pytest.mark.parametrize(("sigma_range", "prior_sigma"), [(10.0, 30.0), (1.0, 30.0), (1.0, 5.0)])
@@ -185,10 +193,11 @@ def test_without_parameters_the_bound_is_the_white_noise_recursion(rng):
     np.testing.assert_allclose(white, np.stack(reference, 1), rtol=1e-12)
     known = BiasParameters(PARAMETERS, (0.0, 0.0, 0.0), np.zeros((5, 3)))
     for fractions in (None, list(rng.uniform(0, 1, (20, 5, 1)))):
-        white = pcrlb_covariances(sc.prior_cov, sc.motions, sc.truth, ranges, fractions)
-        empty = pcrlb_covariances(sc.prior_cov, sc.motions, sc.truth, ranges, fractions, BiasParameters.none(5))
+        heard = with_fractions(ranges, fractions)
+        white = pcrlb_covariances(sc.prior_cov, sc.motions, sc.truth, heard)
+        empty = pcrlb_covariances(sc.prior_cov, sc.motions, sc.truth, heard, BiasParameters.none(5))
         np.testing.assert_array_equal(empty, white)
-        bound = pcrlb_covariances(sc.prior_cov, sc.motions, sc.truth, ranges, fractions, known)
+        bound = pcrlb_covariances(sc.prior_cov, sc.motions, sc.truth, heard, known)
         np.testing.assert_allclose(bound[..., :2, :2], white, rtol=1e-12)
         np.testing.assert_array_equal(bound[..., 2:, :], 0.0)
 
@@ -297,7 +306,7 @@ def test_bias_bound_is_the_inverse_joint_information(rng, between, walk):
     truth = rng.normal(0, sigma, (b, 3))
     fractions = list(rng.uniform(0, 1, (10, b, 1))) if between else None
     parameters = BiasParameters(PARAMETERS, sigma, truth, walk)
-    bound = pcrlb_covariances(sc.prior_cov, sc.motions, sc.truth, ranges, fractions, parameters)
+    bound = pcrlb_covariances(sc.prior_cov, sc.motions, sc.truth, with_fractions(ranges, fractions), parameters)
     for k in range(1, 11):
         first = Scenario(sc.truth[:, : k + 1], sc.motions[:k], sc.ranges[:k], sc.prior_mean, sc.prior_cov)
         full, at_theta = bias_joint_information(first, ranges[:k], fractions and fractions[:k], sigma, truth, walk)
@@ -347,5 +356,5 @@ def test_bad_bias_parameters_name_the_argument():
         PosteriorCRLB(np.broadcast_to(np.eye(2), (3, 2, 2)), parameters=parameters)
     bound = PosteriorCRLB(np.broadcast_to(np.eye(2), (2, 2, 2)), np.zeros((2, 2)), parameters)
     motion = Motion(np.ones((2, 2)), np.broadcast_to(np.eye(2), (2, 2, 2)))
-    with pytest.raises(ValueError, match="fraction: cannot be combined with a random-walk"):
-        bound.step(motion, np.ones((2, 2)), Ranges.empty(2, 1), fraction=np.ones((2, 1)))
+    with pytest.raises(ValueError, match="fraction < 1: cannot be combined with a random-walk"):
+        bound.step(motion, np.ones((2, 2)), dataclasses.replace(Ranges.empty(2, 1), fraction=np.zeros((2, 1))))
