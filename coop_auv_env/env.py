@@ -54,7 +54,7 @@ class CoopAUVEnv(ParallelEnv):
     bounds (:func:`coop_auv_env.observations.bounds`: positions within the area widened by its
     size on each side, times within the episode). Nothing in them is truth, except that a
     master's heading and speed come from its high-grade INS, taken as exact. The uncertainty
-    (index 2-4) is the covariance of the MHE's arrival filter at the newest node. Slave
+    (index 2-4) is the covariance of the MHE's filter at the newest node. Slave
     (``9 + 5 M + 1``):
 
     | index | meaning | units |

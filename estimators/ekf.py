@@ -7,7 +7,9 @@ from numba import njit
 
 from estimators.biases import NO_BIASES, BiasModel
 from estimators.measurements import Fixes, Motion, Ranges, check_covariance, finite_array
-from estimators.models import Corrections, corrected, receiver_node, slot_residuals
+from estimators.models import Corrections, corrected, receiver_node, slot_residual_row, slot_residuals
+
+_corrected, _receiver_node = njit(corrected), njit(receiver_node)
 
 RANGE_MODELS = ("range", "squared")
 
@@ -72,40 +74,86 @@ def _update_rows(mean, cov, r, a, mask, gate, nis):
     """
     batch, n = mean.shape
     used = np.zeros(batch, dtype=np.bool_)
-    pa, gain, ikh, tmp = np.empty(n), np.empty(n), np.empty((n, n)), np.empty((n, n))
+    scratch = np.empty(n), np.empty(n), np.empty((n, n)), np.empty((n, n))
     for b in range(batch):
         nis[b] = np.nan
-        if not mask[b]:
-            continue
-        for i in range(n):
-            pa[i] = 0.0
-            for k in range(n):
-                pa[i] += cov[b, i, k] * a[b, k]
-        s = 1.0  # eq. (15), R = 1 after normalization
-        for i in range(n):
-            s += a[b, i] * pa[i]
-        nis[b] = r[b] * r[b] / s
-        if not nis[b] <= gate:
-            continue
-        for i in range(n):
-            gain[i] = pa[i] / s  # eq. (16)
-            mean[b, i] -= gain[i] * r[b]  # eq. (17): K (z - h) with z - h = -r sigma
-        for i in range(n):
-            for k in range(n):
-                ikh[i, k] = (1.0 if i == k else 0.0) - gain[i] * a[b, k]
-        for i in range(n):  # eq. (13), Joseph form: (I - K H) P (I - K H)^T + K K^T
-            for k in range(n):
-                tmp[i, k] = 0.0
-                for m in range(n):
-                    tmp[i, k] += ikh[i, m] * cov[b, m, k]
-        for i in range(n):
-            for k in range(i + 1):
-                v = gain[i] * gain[k]
-                for m in range(n):
-                    v += tmp[i, m] * ikh[k, m]
-                cov[b, i, k] = cov[b, k, i] = v
-        used[b] = True
+        if mask[b]:
+            nis[b], used[b] = _update_row(mean[b], cov[b], r[b], a[b], gate, scratch)
     return used
+
+
+@njit(cache=True)
+def _update_row(mean, cov, r, a, gate, scratch):
+    """:func:`_update_rows` of one row ``mean (n,)``, ``cov (n, n)``: returns ``(nis, used)``."""
+    pa, gain, ikh, tmp = scratch
+    n = len(mean)
+    for i in range(n):
+        pa[i] = 0.0
+        for k in range(n):
+            pa[i] += cov[i, k] * a[k]
+    s = 1.0  # eq. (15), R = 1 after normalization
+    for i in range(n):
+        s += a[i] * pa[i]
+    nis = r * r / s
+    if not nis <= gate:
+        return nis, False
+    for i in range(n):
+        gain[i] = pa[i] / s  # eq. (16)
+        mean[i] -= gain[i] * r  # eq. (17): K (z - h) with z - h = -r sigma
+    for i in range(n):
+        for k in range(n):
+            ikh[i, k] = (1.0 if i == k else 0.0) - gain[i] * a[k]
+    for i in range(n):  # eq. (13), Joseph form: (I - K H) P (I - K H)^T + K K^T
+        for k in range(n):
+            tmp[i, k] = 0.0
+            for m in range(n):
+                tmp[i, k] += ikh[i, m] * cov[m, k]
+    for i in range(n):
+        for k in range(i + 1):
+            v = gain[i] * gain[k]
+            for m in range(n):
+                v += tmp[i, m] * ikh[k, m]
+            cov[i, k] = cov[k, i] = v
+    return nis, True
+
+
+@njit(cache=True)
+def _delayed_rows(joint_mean, joint_cov, linearization, displacement, ranges, fraction, mask, index, gate, squared):
+    """The slot loop of :func:`predict_update` on the joint ``(x_k, theta, x_{k-1})``
+    ``(B, n + 2)``, in place; ``linearization`` ``(B, n + 2)`` in the same order, or an empty
+    array (linearize at the current joint mean). Returns ``used`` and ``nis`` ``(B, J)``."""
+    batch, m = joint_mean.shape
+    n, slots = m - 2, fraction.shape[1]
+    i_heading, i_dvl, _ = index
+    used, nis = np.zeros((batch, slots), dtype=np.bool_), np.full((batch, slots), np.nan)
+    scratch = np.empty(m), np.empty(m), np.empty((m, m)), np.empty((m, m))
+    point, receiver, a, grad = np.empty(m), np.empty(n), np.empty(n), np.empty(m)
+    for j in range(slots):
+        for b in range(batch):
+            if not mask[b, j]:
+                continue
+            for i in range(m):
+                point[i] = linearization[b, i] if len(linearization) else joint_mean[b, i]
+            beta = point[2 + i_heading] if i_heading >= 0 else 0.0
+            dvl = 1.0 + point[2 + i_dvl] if i_dvl >= 0 else 1.0
+            c = Corrections(np.cos(beta), np.sin(beta), dvl, 1.0)
+            gx, gy = _corrected(displacement[b, 0], displacement[b, 1], c)
+            share = 1.0 - fraction[b, j]
+            receiver[:2] = _receiver_node(point[n:], point[:2], np.array([gx, gy]), fraction[b, j])
+            receiver[2:] = point[2:n]
+            r = slot_residual_row(receiver, index, ranges, b, j, squared, a)
+            grad[0], grad[1], grad[n], grad[n + 1] = (1 - share) * a[0], (1 - share) * a[1], share * a[0], share * a[1]
+            for i in range(2, n):
+                grad[i] = a[i]
+            if i_heading >= 0:  # through g: dg/dbeta = (-gy, gx)
+                grad[2 + i_heading] += share * (-a[0] * gy + a[1] * gx)
+            if i_dvl >= 0:  # dg/dkappa = g / (1 + kappa)
+                grad[2 + i_dvl] += share * (a[0] * gx + a[1] * gy) / dvl
+            if len(linearization):
+                for i in range(m):
+                    r += grad[i] * (joint_mean[b, i] - point[i])
+            nis[b, j], used[b, j] = _update_row(joint_mean[b], joint_cov[b], r, grad, gate, scratch)
+    return used, nis
 
 
 def update_ranges(
@@ -183,22 +231,16 @@ def predict_update(
         return update_ranges(prior_mean, prior_cov, ranges, model, gate, biases, point)
     n = mean.shape[1]
     joint_mean = np.concatenate([prior_mean, mean[:, :2]], 1)  # (x_k, theta, x_{k-1})
-    cross = f @ cov[:, :, :2]
-    joint_cov = np.block([[prior_cov, cross], [np.swapaxes(cross, 1, 2), cov[:, :2, :2]]])
-    squared, gate = model == "squared", np.inf if gate is None else float(gate)
-    used, nis, column = np.zeros_like(ranges.mask), np.empty(ranges.mask.shape), np.empty(ranges.batch)
-    fields, alpha = slot_fields(ranges), ranges.fraction
-    for j in range(ranges.slots):
-        previous, current = linearization or (joint_mean[:, n:], joint_mean[:, :n])
-        receiver, g_theta = _receiver(previous, current, motion, alpha[:, j, None], biases)
-        share = 1.0 - alpha[:, j, None]
-        r, a = slot_residuals(receiver, biases.index, fields, j, squared)
-        grad = np.concatenate([(1.0 - share) * a[:, :2], a[:, 2:], share * a[:, :2]], 1)
-        grad[:, 2:n] += share * np.einsum("bi,bip->bp", a[:, :2], g_theta)
-        if linearization is not None:
-            r = r + np.einsum("bi,bi->b", grad, joint_mean - np.concatenate([current, previous], 1))
-        used[:, j] = _update_rows(joint_mean, joint_cov, r, grad, ranges.mask[:, j], gate, column)
-        nis[:, j] = column
+    joint_cov = np.empty((len(mean), n + 2, n + 2))
+    joint_cov[:, :n, :n], joint_cov[:, n:, n:] = prior_cov, cov[:, :2, :2]
+    joint_cov[:, :n, n:] = f @ cov[:, :, :2]
+    joint_cov[:, n:, :n] = np.swapaxes(joint_cov[:, :n, n:], 1, 2)
+    point = np.empty((0, n + 2)) if linearization is None else np.concatenate(linearization[::-1], 1)
+    gate = np.inf if gate is None else float(gate)
+    used, nis = _delayed_rows(
+        joint_mean, joint_cov, point, motion.displacement, slot_fields(ranges), ranges.fraction, ranges.mask,
+        biases.index, gate, model == "squared",
+    )  # fmt: skip
     return joint_mean[:, :n], np.ascontiguousarray(joint_cov[:, :n, :n]), used, nis
 
 

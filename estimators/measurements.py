@@ -108,10 +108,10 @@ class Ranges:
         offset: ``(B, J, 2)`` m, slave's dead-reckoned displacement from reception to the node.
         mask: ``(B, J)`` bool, ``True`` where the slot holds a measurement.
         fraction: ``(B, J)`` in ``[0, 1]``, when in the step that reached this node the ping was
-            received (``0``: at the previous node, ``1``, the default: at this node). The MHE,
-            which holds both nodes, gives the slave at reception its share of the step's process
-            noise (:func:`estimators.models.receiver_node`); a filter holds one node and uses the
-            offset alone.
+            received (``0``: at the previous node, ``1``, the default: at this node). The range
+            then measures the slave between the two nodes, with its share of the step's process
+            noise (:func:`estimators.models.receiver_node`): the MHE holds both nodes, the
+            filters carry the previous one as a delayed state (:func:`estimators.ekf.predict_update`).
     """
 
     range: np.ndarray

@@ -34,8 +34,8 @@ class SolveStatus(IntEnum):
     """Per-vehicle outcome of the last MHE step."""
 
     OK = 0  #: the window problem converged; the estimate is the MHE's
-    NOT_CONVERGED = 1  #: no convergence in the iteration cap; the estimate is the EKF's
-    FAILED = 2  #: the solver failed (NaN, evaluation error); the estimate is the EKF's
+    NOT_CONVERGED = 1  #: no convergence in the iteration cap; the estimate is the newest node's filter's
+    FAILED = 2  #: the solver failed (NaN, evaluation error); the estimate is the newest node's filter's
 
 
 @dataclass(frozen=True)
@@ -100,7 +100,7 @@ def resolve_backend(backend: str | FastBackend | IpoptBackend) -> FastBackend | 
 
 def solve_window(
     spec: EstimationProblemSpec, backend, data: WindowData | WindowArrays, guess: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Solve one window for all vehicles; ``guess`` (any shape with ``B`` rows) and the returned
     ``z`` hold ``2 n + P`` values per row (the nodes' positions, then the parameters); returns
     ``(z (B, 2 n + P), status (B,), cost (B,))``, ``cost`` the window's ``r^T r / 2`` at ``z``.
@@ -139,11 +139,11 @@ def _solve_rows(backend, problem: WindowProblem, z0: np.ndarray, params: np.ndar
         return tuple(np.concatenate([a, b]) for a, b in zip(*parts))
 
 
-@lru_cache(maxsize=64)
-def plausible_cost(measurements: int) -> float:
-    """The 99.9 % quantile of ``2 cost`` of a window with ``measurements`` scalar measurements:
-    chi-square with that many degrees of freedom (the arrival and process terms fit exactly)."""
-    return float(chi2.isf(1e-3, max(measurements, 1))) / 2.0
+def plausible_cost(measurements: np.ndarray) -> np.ndarray:
+    """Half the 99.9 % quantile of ``2 cost`` of windows with ``measurements`` scalar
+    measurements: chi-square with that many degrees of freedom (the arrival and process residuals
+    are as many as the unknowns, so the measurements are the redundancy)."""
+    return chi2.isf(1e-3, np.maximum(measurements, 1)) / 2.0
 
 
 class WindowRing:
@@ -225,8 +225,9 @@ class MovingHorizonEstimator(ekf.AugmentedState):
     window, so that each counts once. (Before the window is full its first node is node 0, which
     has no measurements: the prior is the arrival cost, and the window is the full-information
     problem.) That filter runs ``N - 1`` nodes behind the newest: when node ``T_N`` becomes the
-    window's first node, the filter steps from ``T_N - 1`` to it (eq. 9-17), linearized at the last
-    window's estimates of both and of ``theta``. The window's estimate only chooses where the
+    window's first node, the filter steps from ``T_N - 1`` to it (eq. 9-17), its range model
+    linearized at the last window's estimates of both and of ``theta`` (unless they fail a
+    chi-square test against the filter's own prediction). The window's estimate only chooses where the
     filter linearizes; it never becomes the filter's mean, so one poor window does not come back
     as a poor arrival cost ``N`` steps later. With a linear model the arrival cost is the Kalman
     filter's, and the newest node equals the Kalman filter's estimate.
@@ -260,7 +261,7 @@ class MovingHorizonEstimator(ekf.AugmentedState):
 
     Attributes:
         state, mean, parameters: ``(B, 2 + P)`` the newest node's positions and ``theta``, and their views.
-        state_cov, cov, parameter_cov: the arrival filter's covariance at the newest node, and its blocks.
+        state_cov, cov, parameter_cov: the newest node's filter's covariance, and its blocks.
         status: ``(B,)`` :class:`SolveStatus` of the last step.
         trajectory: ``(B, n, 2)`` estimates of the nodes in the window (smoothed).
         used: ``(B, J)`` range slots of the newest node that passed the filter's gate.
@@ -324,15 +325,28 @@ class MovingHorizonEstimator(ekf.AugmentedState):
         self.trajectory, self.state_cov = positions, post_cov
         return self.mean.copy()
 
+    def _trusted_point(self, previous: np.ndarray, current: np.ndarray, motion: Motion):
+        """The lagging filter's linearization point: the window's estimates ``(previous (B, 2),
+        current (B, 2 + P))`` where ``current`` passes a chi-square test (99.9 %) against the
+        filter's own prediction, else the filter's own mean and prediction (a window that left
+        for a far minimum must not steer the filter there)."""
+        mean, cov = self._arrival
+        predicted, predicted_cov = ekf.predict(mean, cov, motion, self.spec.biases)
+        gap = current - predicted
+        distance = np.einsum("bi,bi->b", gap, np.linalg.solve(predicted_cov, gap[..., None])[..., 0])
+        trusted = (distance <= chi2.isf(1e-3, gap.shape[1]))[:, None]
+        return np.where(trusted, previous, mean[:, :2]), np.where(trusted, current, predicted)
+
     def _second_start(self, data: WindowArrays, z: np.ndarray, cost: np.ndarray) -> None:
         """Solve again, from dead reckoning from the arrival cost, the windows whose solve failed
         or whose cost fails its chi-square test (:func:`plausible_cost`), and keep the better
         solution (in ``z``, ``cost`` and ``status``, in place). Range-only windows have mirror
         minima, and a warm start from the last window can stay in one of them."""
-        mask = RANGE_FIELDS.index("mask")
-        counts = data.ranges[..., mask].sum(axis=(0, 2)) + 2 * data.fix_mask.sum(axis=0)
-        limit = np.array([plausible_cost(int(m)) for m in counts])
-        rows = np.flatnonzero((self.status != int(SolveStatus.OK)) | ~(cost <= limit))
+        rows = [(data.first + i) % len(data.ranges) for i in range(data.nodes)]
+        counts = data.ranges[rows, ..., RANGE_FIELDS.index("mask")].sum(axis=(0, 2))
+        if len(data.fix_mask):
+            counts = counts + 2 * data.fix_mask[rows].sum(axis=0)
+        rows = np.flatnonzero((self.status != int(SolveStatus.OK)) | ~(cost <= plausible_cost(counts)))
         if not len(rows):
             return
         part = data.rows(rows)
@@ -379,7 +393,7 @@ class MovingHorizonEstimator(ekf.AugmentedState):
         ranges, fixes = ring.measurements[row]
         motion = Motion(ring.displacement[row], ring.process_cov[row])
         current = self.trajectory[:, 1] if self.trajectory.shape[1] > 1 else newest[:, :2]
-        point = self.trajectory[:, 0], np.concatenate([current, self.parameters], 1)
+        point = self._trusted_point(self.trajectory[:, 0], np.concatenate([current, self.parameters], 1), motion)
         if ranges is not None and spec.huber is not None:  # the window's verdict: weight min(1, c / |r|)
             r = ekf.receiver_residuals(*point, motion, ranges, spec.range_model, spec.biases)
             ranges = replace(ranges, sigma=ranges.sigma * np.sqrt(np.fmax(1.0, np.abs(r) / spec.huber)))

@@ -235,36 +235,45 @@ def slot_residuals(state, index, ranges, j, squared):
     gradient ``a = dr/dstate (B, 2 + P)`` (eq. 7 over ``sigma``, and the parameters' columns). A
     slot at its anchor (undefined gradient) gets a NaN residual, so that it is skipped.
     """
-    z, sigma, anchor, depth_difference, offset = ranges
     batch, n = state.shape
     r, grad = np.empty(batch), np.zeros((batch, n))
-    i_heading, i_dvl, i_range = index
     for b in range(batch):
-        beta = state[b, 2 + i_heading] if i_heading >= 0 else 0.0
-        dvl = 1.0 + state[b, 2 + i_dvl] if i_dvl >= 0 else 1.0
-        scale = 1.0 + state[b, 2 + i_range] if i_range >= 0 else 1.0
-        cos, sin = np.cos(beta), np.sin(beta)
-        ox, oy = offset[b, j, 0], offset[b, j, 1]
-        cx, cy = _corrected(ox, oy, Corrections(cos, sin, dvl, scale))
-        ex, ey = _reception_offset(state[b, 0], state[b, 1], anchor[b, j, 0], anchor[b, j, 1], cx, cy)
-        q = ex * ex + ey * ey + depth_difference[b, j] ** 2
-        zb, sb = z[b, j], sigma[b, j]
-        if squared:
-            r[b] = (scale * scale * q - zb * zb) / (2.0 * zb * sb)
-            w, d_scale = scale * scale / (zb * sb), scale * q / (zb * sb)
-        else:
-            h = np.sqrt(q)
-            if h == 0.0:
-                r[b] = np.nan
-                continue
-            r[b] = (scale * h - zb) / sb
-            w, d_scale = scale / (h * sb), h / sb
-        grad[b, 0], grad[b, 1] = w * ex, w * ey
-        # d(ex, ey) / d(beta) = -dvl R'(beta) o and d / d(kappa) = -R(beta) o
-        if i_heading >= 0:
-            grad[b, 2 + i_heading] = w * dvl * (ex * (sin * ox + cos * oy) - ey * (cos * ox - sin * oy))
-        if i_dvl >= 0:
-            grad[b, 2 + i_dvl] = -w * (ex * (cos * ox - sin * oy) + ey * (sin * ox + cos * oy))
-        if i_range >= 0:
-            grad[b, 2 + i_range] = d_scale
+        r[b] = slot_residual_row(state[b], index, ranges, b, j, squared, grad[b])
     return r, grad
+
+
+@njit(cache=True)
+def slot_residual_row(state, index, ranges, b, j, squared, grad):
+    """:func:`slot_residuals` of row ``b`` at ``state`` ``(2 + P,)``: returns ``r`` and writes
+    ``dr/dstate`` into ``grad`` ``(2 + P,)`` (zeros where ``r`` is NaN)."""
+    z, sigma, anchor, depth_difference, offset = ranges
+    i_heading, i_dvl, i_range = index
+    for i in range(len(grad)):
+        grad[i] = 0.0
+    beta = state[2 + i_heading] if i_heading >= 0 else 0.0
+    dvl = 1.0 + state[2 + i_dvl] if i_dvl >= 0 else 1.0
+    scale = 1.0 + state[2 + i_range] if i_range >= 0 else 1.0
+    cos, sin = np.cos(beta), np.sin(beta)
+    ox, oy = offset[b, j, 0], offset[b, j, 1]
+    cx, cy = _corrected(ox, oy, Corrections(cos, sin, dvl, scale))
+    ex, ey = _reception_offset(state[0], state[1], anchor[b, j, 0], anchor[b, j, 1], cx, cy)
+    q = ex * ex + ey * ey + depth_difference[b, j] ** 2
+    zb, sb = z[b, j], sigma[b, j]
+    if squared:
+        r = (scale * scale * q - zb * zb) / (2.0 * zb * sb)
+        w, d_scale = scale * scale / (zb * sb), scale * q / (zb * sb)
+    else:
+        h = np.sqrt(q)
+        if h == 0.0:
+            return np.nan
+        r = (scale * h - zb) / sb
+        w, d_scale = scale / (h * sb), h / sb
+    grad[0], grad[1] = w * ex, w * ey
+    # d(ex, ey) / d(beta) = -dvl R'(beta) o and d / d(kappa) = -R(beta) o
+    if i_heading >= 0:
+        grad[2 + i_heading] = w * dvl * (ex * (sin * ox + cos * oy) - ey * (cos * ox - sin * oy))
+    if i_dvl >= 0:
+        grad[2 + i_dvl] = -w * (ex * (cos * ox - sin * oy) + ey * (sin * ox + cos * oy))
+    if i_range >= 0:
+        grad[2 + i_range] = d_scale
+    return r

@@ -35,10 +35,8 @@ Modelling choices, stated because they matter:
   received ping once, at the step where it was received; pass the raw (unpaired) ranges.
 - **Reception between nodes.** A ping heard a ``fraction`` ``alpha`` of the way through step
   ``k -> k + 1`` measures the slave at ``x_rx = (1 - alpha) x_k + alpha x_{k+1}`` (exact when the
-  step is one constant-velocity sub-step, as in the paper preset). The MHE models it so
-  (:func:`estimators.models.receiver_node`); a filter, which holds one node, moves it to the node
-  with its dead-reckoned ``offset`` as if that were exact (its error is part of the step's
-  process noise, so the range tells less about ``x_{k+1}`` than the filter assumes). With
+  step is one constant-velocity sub-step, as in the paper preset), as the estimators model it
+  (:func:`estimators.models.receiver_node`; the filters with a delayed state). With
   ``Ranges.fraction < 1`` the bound uses that two-adjacent-state measurement: with Jacobians
   ``(1 - alpha) a`` and ``alpha a`` on ``x_k`` and ``x_{k+1}``, ``D11 = Q^-1 + sum (1 - alpha)^2
   a a^T``, ``D12 = -Q^-1 + sum alpha (1 - alpha) a a^T``, ``D22 = Q^-1 + sum alpha^2 a a^T``. At
@@ -304,7 +302,8 @@ class PosteriorCRLB:
             raise ValueError("ranges.fraction < 1: cannot be combined with a random-walk theta (walk_sigma > 0)")
         alpha = ranges.fraction
         receivers = (1 - alpha[..., None]) * self.truth[:, None] + alpha[..., None] * truth[:, None]
-        jacobian = range_jacobian(receivers, np.zeros_like(receivers), self._theta, ranges)
+        at_node = (alpha == 1.0)[..., None]  # received at the node: moved there by its offset, as in _at_node
+        jacobian = range_jacobian(receivers, np.where(at_node, ranges.offset, 0.0), self._theta, ranges)
         a, c = jacobian[..., :2], jacobian[..., [2 + i for i in self._columns]]
         q_inv = np.linalg.inv(motion.covariance)
         qg = q_inv @ g

@@ -10,8 +10,12 @@ Cost (``1/2`` the squared norm of the residual vector)::
 
     ||(X_0, theta) - (X_bar, theta_bar)||^2_{P^-1}       arrival cost, eq. (21) (the prior for FIE)
     + sum_i ||X_{i+1} - X_i - g(theta, Gamma(u_i))||^2_{Q^-1}  process, eq. (2)
-    + sum_{i,j} rho((h(X_i, theta) - z_ij) / sigma_ij)      ranges, eq. (5); rho: square or Huber
+    + sum_{i,j} rho((h(X_rx, theta) - z_ij) / sigma_ij)     ranges, eq. (5); rho: square or Huber
     + sum_i ||X_i - fix_i||^2_{R^-1}                      position fixes
+
+with ``X_rx = X_i - (1 - alpha_ij) w_i`` the slave where ping ``ij`` was heard, a fraction
+``alpha_ij`` into the step that reached node ``i`` (:func:`estimators.models.receiver_node`; at
+node 0, and for ``alpha = 1``, ``X_i`` itself).
 
 Constraints ``g(z) <= 0`` (eq. 8), each scaled to metres: the operating area, the bound on
 ``||w_i||_{Q^-1}`` and range consistency (heard slant distance at most the modem range).

@@ -3,8 +3,16 @@
 import numpy as np
 import pytest
 
-from estimators import ExtendedKalmanFilter, Fixes, Motion, Ranges
-from estimators.ekf import update_ranges
+from estimators import (
+    BiasModel,
+    ExtendedKalmanFilter,
+    Fixes,
+    FullInformationEstimator,
+    Motion,
+    Ranges,
+    SolveStatus,
+)
+from estimators.ekf import augmented_prior, predict_update, update_ranges
 
 
 def kalman_filter(mean, cov, motions, fixes):
@@ -86,3 +94,35 @@ def test_range_update_is_float_for_integer_input_and_skips_a_slot_at_its_anchor(
 def test_range_update_with_another_batch_raises_a_clear_error():
     with pytest.raises(ValueError, match="the ranges' batch"):
         update_ranges(np.zeros((4, 2)), np.broadcast_to(np.eye(2), (4, 2, 2)), one_range([30.0, 0.0], rows=1))
+
+
+@pytest.mark.parametrize("model", ["range", "squared"])
+def test_pings_between_nodes_update_to_the_one_step_full_information_solution(rng, model):
+    """Linearized at the optimum of the one-step full-information problem (prior, motion, two
+    pings heard part-way through the step; DVL-scale and range-scale parameters, in which the
+    motion is linear), the delayed-state update returns that optimum: at it, the linearized
+    problem it solves has the same stationary point."""
+    batch, floor = 5, 1e-6
+    biases = BiasModel(dvl_scale=0.02, range_scale=0.01)
+    mean, cov = rng.normal(0, 20, (batch, 2)), np.tile([[30.0, 5.0], [5.0, 20.0]], (batch, 1, 1))
+    motion = Motion(rng.normal(0, 15, (batch, 2)), np.tile([[4.0, 1.0], [1.0, 2.0]], (batch, 1, 1)))
+    anchor = mean[:, None] + rng.normal(0, 300, (batch, 2, 2))
+    ranges = Ranges(
+        np.linalg.norm(mean[:, None] - anchor, axis=-1) + rng.normal(0, 5, (batch, 2)),
+        np.full((batch, 2), 2.0),
+        anchor,
+        np.full((batch, 2), 10.0),
+        rng.normal(0, 5, (batch, 2, 2)),
+        np.ones((batch, 2), bool),
+        rng.uniform(0.1, 0.9, (batch, 2)),
+    )
+    fie = FullInformationEstimator(mean, cov, slots=2, range_model=model, biases=biases, process_floor=floor)
+    fie.step(motion, ranges)
+    trajectory, status = fie.solve()
+    assert (status == SolveStatus.OK).all()
+    optimum = np.concatenate([trajectory[:, 1], fie.parameters], 1)
+    state, state_cov = augmented_prior(mean, cov, biases)
+    point = trajectory[:, 0], optimum
+    updated, _, used, _ = predict_update(state, state_cov, motion, ranges, model, None, biases, floor, point)
+    assert used.all()
+    np.testing.assert_allclose(updated, optimum, atol=1e-7)

@@ -90,3 +90,23 @@ def test_mhe_before_its_window_is_full_with_the_prior_at_the_origin_is_the_least
         for b in range(2):
             expected = least_squares_trajectory(mean, cov, motions[: k + 1], ranges[: k + 1], b)
             np.testing.assert_allclose(mhe.trajectory[b], expected, atol=1e-6)
+
+
+def test_mhe_warm_started_in_a_mirror_minimum_still_equals_full_information():
+    """The paper preset read with centimetre ranges (run 13): the window of node 4 warm-started
+    from node 3's solution, which is 127-137 m off in a mirror minimum of the ranges, stays there
+    (155-317 m from the full-information solution without a second start); its cost fails the
+    chi-square test, and solved again from dead reckoning it is the full-information solution."""
+    from agents.reproduce import master_policy, paper_config
+    from coop_auv_env import dataset
+
+    data = dataset.record(paper_config(10, range_sigma=0.01), master_policy("curved"), 1, seed=13)
+    mean, cov = data.prior_mean[0], data.prior_cov[0]
+    mhe, fie = MovingHorizonEstimator(mean, cov, window=12), FullInformationEstimator(mean, cov)
+    for k in range(data.steps):
+        mhe.step(data.motion(0, k), data.ranges(0, k))
+        fie.step(data.motion(0, k), data.ranges(0, k))
+        trajectory, status = fie.solve()
+        assert (status == SolveStatus.OK).all() and (mhe.status == SolveStatus.OK).all()
+        np.testing.assert_allclose(mhe.trajectory, trajectory, atol=1e-4)
+    assert np.linalg.norm(trajectory[0, -1] - data.truth[0, -1, 0]) < 5.0

@@ -28,11 +28,13 @@ from estimators.synthetic import position_errors, simulate
 FLOOR = 1e-6
 
 
-@pytest.mark.parametrize("backend", ["fast", "casadi"])
-def test_linear_gaussian_newest_node_equals_the_kalman_filter(rng, backend):
+@pytest.mark.parametrize(("backend", "window"), [("fast", 1), ("fast", 2), ("fast", 4), ("fast", 20), ("casadi", 4)])
+def test_linear_gaussian_newest_node_equals_the_kalman_filter(rng, backend, window):
+    """Any window, shorter or longer than the 14 steps: the arrival filter and the window count
+    every fix once."""
     mean, cov, motions, fixes = linear_problem(rng, 3, 14)
     floored = [Motion(m.displacement, m.covariance + FLOOR * np.eye(2)) for m in motions]
-    mhe = MovingHorizonEstimator(mean, cov, window=4, slots=0, fixes=True, backend=backend, process_floor=FLOOR)
+    mhe = MovingHorizonEstimator(mean, cov, window=window, slots=0, fixes=True, backend=backend, process_floor=FLOOR)
     for (kf_mean, kf_cov), motion, fix in zip(kalman_filter(mean, cov, floored, fixes), motions, fixes):
         mhe.step(motion, fixes=fix)
         assert (mhe.status == SolveStatus.OK).all()

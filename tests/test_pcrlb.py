@@ -59,16 +59,20 @@ def joint_information(prior_cov, motions, gradients, fractions) -> np.ndarray:
     return full
 
 
-@pytest.mark.parametrize("between", [False, True])
+@pytest.mark.parametrize("between", ["none", "all", "mixed"])
 @pytest.mark.parametrize("model", ["range", "squared"])
 def test_range_bound_is_the_last_block_of_the_inverse_joint_information(rng, model, between):
     """Tichavský's recursion equals the filtering block of the inverted joint Fisher information,
     built here independently with the measurement Jacobians by finite differences of the model;
-    ranges heard at the node (offset known) or part-way through the step (``fraction``)."""
+    ranges heard at the node (offset known) or part-way through the step (``fraction``), or
+    (``mixed``) the first vehicle at its nodes and the others between them, which must not change
+    the first vehicle's bound."""
     sc = simulate(rng, batch=4, steps=12, sigma_range=2.0, prior_sigma=20.0)
     heard = rng.random((len(sc.ranges), 4, 1)) < 0.7
     offsets = rng.normal(0, 5, (len(sc.ranges), 4, 1, 2))
-    alphas = list(rng.uniform(0, 1, (len(sc.ranges), 4, 1)) if between else np.ones((len(sc.ranges), 4, 1)))
+    alphas = rng.uniform(0, 1, (len(sc.ranges), 4, 1)) if between != "none" else np.ones((len(sc.ranges), 4, 1))
+    alphas[:, 0] = 1.0 if between == "mixed" else alphas[:, 0]
+    alphas = list(alphas)
     ranges = [
         Ranges(r.range, r.sigma, r.anchor, r.depth_difference, o, m, a)
         for r, o, m, a in zip(sc.ranges, offsets, heard, alphas)
@@ -77,7 +81,7 @@ def test_range_bound_is_the_last_block_of_the_inverse_joint_information(rng, mod
     receivers = [
         (1 - a[..., None]) * sc.truth[:, k, None]
         + a[..., None] * sc.truth[:, k + 1, None]
-        - (0 if between else r.offset)
+        - np.where(a[..., None] == 1.0, r.offset, 0.0)
         for k, (r, a) in enumerate(zip(ranges, alphas))
     ]
     gradients = [numerical_gradients(x, r, model) for x, r in zip(receivers, ranges)]
