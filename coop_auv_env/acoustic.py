@@ -113,7 +113,8 @@ class PingLog:
     Attributes:
         send_time: s. reception_time: s. true_range: m, true slant distance at reception.
         heard: bool, a range was delivered (in range, not lost). outlier: bool, the delivered
-            range is a multipath or interference outlier.
+            range is a multipath or interference outlier. navigation_sigma: m, the per-axis
+            navigation sigma the master broadcast with the ping (0 where none).
     """
 
     send_time: np.ndarray
@@ -121,6 +122,7 @@ class PingLog:
     true_range: np.ndarray
     heard: np.ndarray
     outlier: np.ndarray
+    navigation_sigma: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -224,7 +226,7 @@ def channel_step(
         mask=heard.reshape(rows, m),
         fraction=np.clip(fraction, 0.0, 1.0).reshape(rows, m),
     )
-    log = PingLog(log_send, log_reception, log_range, heard, outlier)
+    log = PingLog(log_send, log_reception, log_range, heard, outlier, np.where(heard, heard_sigma, 0.0))
     next_state = ChannelState(
         send_time=np.where(sent, send_time, state.send_time),
         source=np.where(sent[:, None], source, state.source),

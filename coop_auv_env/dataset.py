@@ -11,7 +11,7 @@ Format (``FORMAT_VERSION = 3``), ``numpy.savez_compressed`` arrays, SI units, ``
 
 | key | shape | units | meaning |
 |---|---|---|---|
-| ``format_version`` | () | - | 3 (2 lacked ``fraction``, 1 the covariances) |
+| ``format_version`` | () | - | 3 (2 lacked ``fraction`` and ``navigation_sigma``, 1 the covariances) |
 | ``config`` | () | - | JSON of the ``EnvConfig`` (``Dataset.config`` rebuilds it) |
 | ``seeds`` | (E,) | - | ``env.reset(seed=...)`` of each episode |
 | ``time`` | (K+1,) | s | node times |
@@ -25,6 +25,7 @@ Format (``FORMAT_VERSION = 3``), ``numpy.savez_compressed`` arrays, SI units, ``
 | ``mask`` | (E, K, S, M) | bool | a range was heard (other slots hold placeholders) |
 | ``fraction`` | (E, K, S, M) | - | when in step ``k`` it was heard, 0 (start) to 1 (end, also where none) |
 | ``send_time``, ``reception_time`` | (E, K, S, M) | s | of each heard ping, NaN where none |
+| ``navigation_sigma`` | (E, K, S, M) | m | the master's navigation sigma broadcast with the ping, 0 where none |
 | ``online_dr``, ``online_ekf``, ``online_mhe`` | (E, K+1, S, 2) | m | the env's own estimates |
 | ``online_dr_cov``, ``online_ekf_cov``, ``online_mhe_cov`` | (E, K+1, S, 2, 2) | m^2 | their covariances |
 | ``mhe_status`` | (E, K, S) | - | ``SolveStatus`` of each online MHE step |
@@ -110,6 +111,7 @@ class Dataset:
     fraction: np.ndarray
     send_time: np.ndarray
     reception_time: np.ndarray
+    navigation_sigma: np.ndarray
     online_dr: np.ndarray
     online_ekf: np.ndarray
     online_mhe: np.ndarray
@@ -194,11 +196,12 @@ def record_episode(env: CoopAUVEnv, policy: MasterController, seed: int) -> dict
         observations, _, _, _, infos = env.step({a: pilot.act(observations[a]) for a, pilot in pilots.items()})
         motion, ranges = measurements_from_infos(infos, slaves)
         logged = [infos[a]["measurements"] for a in slaves]
-        pings = [[p or {"send_time": np.nan, "reception_time": np.nan} for p in m["ranges"]] for m in logged]
+        none = {"send_time": np.nan, "reception_time": np.nan, "navigation_sigma": 0.0}
+        pings = [[p or none for p in m["ranges"]] for m in logged]
         step = {"displacement": motion.displacement, "process_cov": motion.covariance}
         step |= {name: getattr(ranges, name) for name in RANGE_FIELDS}
         step |= {k: [m[k] for m in logged] for k in ("speed", "heading", "depth")}
-        step |= {k: [[p[k] for p in row] for row in pings] for k in ("send_time", "reception_time")}
+        step |= {k: [[p[k] for p in row] for row in pings] for k in ("send_time", "reception_time", "navigation_sigma")}
         step["mhe_status"] = [SolveStatus[infos[a]["solver_status"]] for a in slaves]
         steps.append(step)
         nodes.append(node(infos))
@@ -244,7 +247,8 @@ def replay_pipeline(dataset: Dataset, episode: int) -> dict[str, np.ndarray]:
     first = pipeline.reset(dataset.prior_mean[episode], dataset.prior_cov[episode])
     out = [first.mean]
     for k in range(dataset.steps):
-        out.append(pipeline.step(dataset.motion(episode, k), dataset.ranges(episode, k)).mean)
+        broadcast = dataset.navigation_sigma[episode, k]
+        out.append(pipeline.step(dataset.motion(episode, k), dataset.ranges(episode, k), broadcast).mean)
     return {name: np.stack([o[name] for o in out]) for name in ESTIMATORS}
 
 

@@ -25,6 +25,7 @@ def slave_measurements(step: StepResult, i: int, env: int = 0) -> dict:
             "depth_difference": float(r.depth_difference[row, j]),
             "offset": r.offset[row, j].copy(),
             "fraction": float(r.fraction[row, j]),
+            "navigation_sigma": float(log.navigation_sigma[env, i, j]),
             "send_time": float(log.send_time[env, i, j]),
             "reception_time": float(log.reception_time[env, i, j]),
         }

@@ -3,8 +3,9 @@
 One estimation node per env step, at the step's end. The MHE window therefore spans ``window``
 env steps (decision intervals; in the realistic preset one acoustic cycle each); the sub-steps
 of a decision interval are dead-reckoned into that step's :class:`estimators.Motion`, and every
-range heard during the interval is moved to the node by the slave's own dead reckoning from its
-reception time (the ``offset`` of :class:`estimators.Ranges`). With ``paired`` (the paper's
+range heard during the interval is a measurement of the slave between the step's two nodes: when
+it was heard (``fraction``) and the slave's own dead reckoning from there to the node
+(``offset``, :class:`estimators.Ranges`). With ``paired`` (the paper's
 model, eq. 4-5) every node also carries the previous node's ranges moved forward by the step's
 dead reckoning, so each ping is used twice (at its own node and the next), as the paper does.
 
@@ -14,7 +15,10 @@ configuration says so; for each error an estimator does not model, its covarianc
 the estimator's inputs as if it were white (:func:`unmodelled_inputs`), so that the estimator is
 not overconfident. Dead reckoning models none. The master's own navigation error is common to
 all its pings and cannot be estimated by the slaves: it enters the range variance through the
-uncertainty the master broadcasts with each ping, and sets a floor on the slaves' accuracy.
+uncertainty the master broadcasts with each ping, and sets a floor on the slaves' accuracy. Being
+common to every ping, it does not average out as the range variance assumes: the EKF's and MHE's
+reported covariances add it as a consider term (:func:`consider_variance`), so that they stay
+honest about it, without changing the estimates.
 """
 
 from __future__ import annotations
@@ -90,6 +94,17 @@ def unmodelled_inputs(motion: Motion, ranges: Ranges, every: BiasModel, modelled
     return unmodelled_motion(motion, every, modelled), ranges
 
 
+def consider_variance(navigation_variance: np.ndarray) -> np.ndarray:
+    """m^2 per axis, ``(S,)``: the common-mode error a slave inherits from the masters whose
+    broadcast navigation variances it last heard, ``(S, M)`` (NaN: never heard). Positioned
+    relative to them, the slave's absolute error includes their navigation errors, independent
+    between masters: their inverse-variance combination (Schmidt's consider covariance of an
+    unobservable offset, in the limit of accurate ranges). 0 before any ping."""
+    heard = np.isfinite(navigation_variance) & (navigation_variance > 0)
+    information = np.where(heard, 1.0 / np.where(heard, navigation_variance, 1.0), 0.0).sum(axis=1)
+    return np.where(information > 0, 1.0 / np.where(information > 0, information, 1.0), 0.0)
+
+
 @dataclass(frozen=True)
 class Estimates:
     """Position estimates ``(S, 2)`` and covariances ``(S, 2, 2)`` by estimator name, per slave
@@ -122,6 +137,7 @@ class SlavePipeline:
         self.backend = make_backend(config.estimator.backend)
         self.filters: dict[str, DeadReckoning | ExtendedKalmanFilter | MovingHorizonEstimator] = {}
         self.previous: Ranges | None = None
+        self.navigation_variance = np.zeros((0, config.n_masters))  #: last broadcast m^2 per master
 
     def reset(self, mean: np.ndarray, cov: np.ndarray) -> Estimates:
         """Start every estimator from the same prior (the GPS fix before diving)."""
@@ -143,10 +159,15 @@ class SlavePipeline:
             ),
         }
         self.previous = Ranges.empty(len(mean), self.config.n_masters)
+        self.navigation_variance = np.full((len(mean), self.config.n_masters), np.nan)
         return self.estimates()
 
-    def step(self, motion: Motion, ranges: Ranges) -> Estimates:
-        """Feed one step's motion and the ranges heard in it to every estimator."""
+    def step(self, motion: Motion, ranges: Ranges, navigation_sigma: np.ndarray | None = None) -> Estimates:
+        """Feed one step's motion and the ranges heard in it to every estimator;
+        ``navigation_sigma`` ``(S, M)`` m: what each heard ping's master broadcast of its own
+        navigation uncertainty (ignored where nothing was heard)."""
+        if navigation_sigma is not None:
+            self.navigation_variance = np.where(ranges.mask, np.square(navigation_sigma), self.navigation_variance)
         if self.config.estimator.paired:
             ranges, self.previous = paired_ranges(ranges, self.previous, motion), ranges
         self.filters["dr"].step(unmodelled_motion(motion, self.every, NO_BIASES))
@@ -158,9 +179,10 @@ class SlavePipeline:
     def estimates(self) -> Estimates:
         mhe, ekf = self.filters["mhe"], self.filters["ekf"]
         augmented = {"ekf": ekf, "mhe": mhe}
+        consider = consider_variance(self.navigation_variance)[:, None, None] * np.eye(2)
         return Estimates(
             mean={name: f.mean.copy() for name, f in self.filters.items()},
-            cov={name: f.cov.copy() for name, f in self.filters.items()},
+            cov={name: f.cov + consider if name in augmented else f.cov.copy() for name, f in self.filters.items()},
             status=mhe.status.copy(),
             used=mhe.used.copy(),
             parameters={name: f.parameters.copy() for name, f in augmented.items()},

@@ -19,8 +19,10 @@ from pettingzoo.test import (
 
 import coop_auv_env
 from coop_auv_env import coop_auv_v0
+from coop_auv_env.config import make_config
+from coop_auv_env.core import EnvCore
 from coop_auv_env.logs import measurements_from_infos
-from coop_auv_env.pipeline import SlavePipeline
+from coop_auv_env.pipeline import SlavePipeline, consider_variance
 from estimators import SolveStatus, chi2_band
 
 SHORT = {"max_cycles": 25}
@@ -141,6 +143,28 @@ def test_infos_nis_covers_the_heard_pings_and_is_chi_square_in_a_white_noise_wor
     for name, values in samples.items():
         lo, hi = chi2_band(len(values), 1)
         assert len(values) > 150 and lo < np.mean(values) < hi, name
+
+
+def test_consider_variance_combines_the_masters_broadcasts_by_inverse_variance():
+    variance = np.array([[4.0, np.nan], [4.0, 12.0], [np.nan, np.nan], [0.0, 9.0]])
+    np.testing.assert_allclose(consider_variance(variance), [4.0, 1 / (1 / 4 + 1 / 12), 0.0, 9.0])
+
+
+def test_the_masters_drift_is_in_the_reported_covariance_and_keeps_the_mhe_consistent():
+    """Master navigation drift alone (2 episodes, second half of 160 steps): the MHE's mean NEES
+    lies in [1, 3], where without the consider term it is about 10 (the drift is common to every
+    ping and does not average out as the white range variance assumes)."""
+    off = dict(heading_bias_sigma=0.0, dvl_scale_bias_sigma=0.0, sound_speed_error=0.0, max_cycles=160)
+    config = make_config(**off)
+    core = EnvCore(config, 2)
+    core.reset([np.random.default_rng(e) for e in range(2)])
+    actions, nees = np.random.default_rng(0), []
+    for k in range(config.max_cycles):
+        step = core.step(actions.uniform(-1, 1, (2, 1, 2)), np.zeros((2, config.n_slaves, 2)))
+        nees += list(step.nees["mhe"].ravel()) if k >= config.max_cycles // 2 else []
+    log = step.result.ping_log
+    assert log.navigation_sigma[log.heard].min() > 1.0 and (log.navigation_sigma[~log.heard] == 0).all()
+    assert 1.0 < np.mean(nees) < 3.0
 
 
 def test_noise_free_dead_reckoning_equals_truth():
