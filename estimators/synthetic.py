@@ -11,9 +11,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from estimators.biases import NO_BIASES, BiasModel
 from estimators.constraints import Constraints
 from estimators.dead_reckoning import DeadReckoning
-from estimators.ekf import ExtendedKalmanFilter
+from estimators.ekf import ExtendedKalmanFilter, augmented_prior
 from estimators.measurements import Motion, Ranges
 from estimators.mhe import MovingHorizonEstimator
 from estimators.models import dvl_motion
@@ -90,19 +91,27 @@ def simulate(
 
 
 def window_problems(
-    seed: int, batch: int, nodes: int, constraints: Constraints, sigma_range: float = 2.0
+    seed: int,
+    batch: int,
+    nodes: int,
+    constraints: Constraints,
+    sigma_range: float = 2.0,
+    biases: BiasModel = NO_BIASES,
 ) -> tuple[WindowProblem, np.ndarray, np.ndarray, np.ndarray]:
-    """Random MHE windows of ``nodes`` nodes: a 30 m prior, curved paths, one master 250 m off.
+    """Random MHE windows of ``nodes`` nodes: a 30 m prior, curved paths, one master 250 m off;
+    with ``biases``, their parameters estimated too (prior ``N(0, biases.prior_cov())``, true 0).
 
-    Returns ``(problem, guess (B, 2n), params (B, n_p), truth (B, n, 2))``; the guess is dead
-    reckoning from the prior mean.
+    Returns ``(problem, guess (B, 2n + P), params (B, n_p), truth (B, n, 2))``; the guess is dead
+    reckoning from the prior mean, the parameters at 0.
     """
     sc = simulate(np.random.default_rng(seed), batch, nodes - 1, sigma_range=sigma_range, master_radius=250.0)
     empty = sc.ranges[0].with_mask(np.zeros((batch, 1), bool))
-    data = WindowData(sc.prior_mean, sc.prior_cov, sc.motions, [empty] + sc.ranges)
-    problem = WindowProblem(nodes, 1, False, "range", constraints.kinds)
+    arrival = augmented_prior(sc.prior_mean, sc.prior_cov, biases)
+    data = WindowData(*arrival, sc.motions, [empty] + sc.ranges)
+    problem = WindowProblem(nodes, 1, False, "range", constraints.kinds, biases.names)
     steps = np.stack([np.zeros((batch, 2))] + [m.displacement for m in sc.motions], 1)
     guess = (sc.prior_mean[:, None] + np.cumsum(steps, 1)).reshape(batch, -1)
+    guess = np.concatenate([guess, np.zeros((batch, biases.size))], 1)
     return problem, guess, problem.pack(data, constraints, 1e-6), sc.truth
 
 
