@@ -369,8 +369,9 @@ class ExtendedKalmanFilter(AugmentedState):
 
     Attributes:
         state, state_cov, mean, cov, parameters, parameter_cov: see :class:`AugmentedState`.
-        used: ``(B, J)`` mask of the range slots the last update accepted.
-        nis: ``(B, J)`` their normalized innovations squared (NaN where nothing was heard).
+        used: ``(B, J)`` mask of the range slots the last step accepted (``None`` if it had no ranges).
+        nis: ``(B, J)`` their normalized innovations squared (NaN where nothing was heard; ``None``
+            if the step had no ranges).
     """
 
     def __init__(
@@ -388,7 +389,7 @@ class ExtendedKalmanFilter(AugmentedState):
         for name, data in (("ranges", ranges), ("fixes", fixes)):
             if data is not None:
                 check_batch(name, data.batch, self.batch)
-        used, nis = self.used, self.nis
+        used = nis = None  # no ranges at this node: nothing used, no innovations
         if ranges is None:
             mean, cov = predict(self.state, self.state_cov, motion, self.biases)
         else:
