@@ -45,7 +45,7 @@ PPO_OPTIONS = {"batch_size": 256, "n_epochs": 10, "gamma": 0.99, "gae_lambda": 0
 class DeadReckoningOnly(SlavePipeline):
     """The slaves' pipeline with the EKF and MHE switched off: only dead reckoning runs."""
 
-    def step(self, motion, ranges):
+    def step(self, motion, ranges, navigation_sigma=None):
         self.filters["dr"].step(motion)
         return self.estimates()
 
