@@ -333,8 +333,11 @@ class MovingHorizonEstimator(ekf.AugmentedState):
         mean, cov = self._arrival
         predicted, predicted_cov = ekf.predict(mean, cov, motion, self.spec.biases)
         gap = current - predicted
-        distance = np.einsum("bi,bi->b", gap, np.linalg.solve(predicted_cov, gap[..., None])[..., 0])
-        trusted = (distance <= chi2.isf(1e-3, gap.shape[1]))[:, None]
+        finite = np.isfinite(gap).all(axis=1) & np.isfinite(predicted_cov).all(axis=(1, 2))
+        gap = np.where(finite[:, None], gap, 0.0)  # a broken row is not trusted and must not raise
+        information = np.linalg.pinv(np.where(finite[:, None, None], predicted_cov, np.eye(gap.shape[1])))
+        distance = np.einsum("bi,bij,bj->b", gap, information, gap)
+        trusted = (finite & (distance <= chi2.isf(1e-3, gap.shape[1])))[:, None]
         return np.where(trusted, previous, mean[:, :2]), np.where(trusted, current, predicted)
 
     def _second_start(self, data: WindowArrays, z: np.ndarray, cost: np.ndarray) -> None:
@@ -342,10 +345,10 @@ class MovingHorizonEstimator(ekf.AugmentedState):
         or whose cost fails its chi-square test (:func:`plausible_cost`), and keep the better
         solution (in ``z``, ``cost`` and ``status``, in place). Range-only windows have mirror
         minima, and a warm start from the last window can stay in one of them."""
-        rows = [(data.first + i) % len(data.ranges) for i in range(data.nodes)]
-        counts = data.ranges[rows, ..., RANGE_FIELDS.index("mask")].sum(axis=(0, 2))
+        nodes = [(data.first + i) % len(data.ranges) for i in range(data.nodes)]
+        counts = data.ranges[nodes, ..., RANGE_FIELDS.index("mask")].sum(axis=(0, 2))
         if len(data.fix_mask):
-            counts = counts + 2 * data.fix_mask[rows].sum(axis=0)
+            counts = counts + 2 * data.fix_mask[nodes].sum(axis=0)
         rows = np.flatnonzero((self.status != int(SolveStatus.OK)) | ~(cost <= plausible_cost(counts)))
         if not len(rows):
             return

@@ -301,3 +301,21 @@ def test_a_vehicle_whose_filter_covariance_lost_definiteness_stays_alone_and_its
         for name in ("status", "trajectory", "mean", "cov"):
             assert np.array_equal(getattr(poisoned, name)[others], getattr(clean, name)[others]), name
         np.testing.assert_allclose(poisoned.trajectory[1], clean.trajectory[1], atol=1e-6)
+
+
+def test_a_vehicle_whose_arrival_covariance_is_broken_falls_back_alone():
+    """Fault injection into the lagging arrival filter (NaN covariance of vehicle 1): no step
+    raises, vehicle 1's windows fail and it gets the newest node's filter's estimate, and the
+    other vehicles' results are bit-identical to a clean run's."""
+    sc = simulate(np.random.default_rng(9), 4, 8, sigma_range=1.0)
+    clean, poisoned = (MovingHorizonEstimator(sc.prior_mean, sc.prior_cov, window=3) for _ in range(2))
+    others = [0, 2, 3]
+    for k, (motion, ranges) in enumerate(zip(sc.motions, sc.ranges)):
+        if k == 4:
+            poisoned._arrival[1][1] = np.nan
+        clean.step(motion, ranges)
+        poisoned.step(motion, ranges)
+        for name in ("status", "trajectory", "mean", "cov"):
+            assert np.array_equal(getattr(poisoned, name)[others], getattr(clean, name)[others]), name
+        if k >= 4:
+            assert poisoned.status[1] == SolveStatus.FAILED and np.isfinite(poisoned.mean[1]).all()
