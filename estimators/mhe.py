@@ -139,11 +139,16 @@ def _solve_rows(backend, problem: WindowProblem, z0: np.ndarray, params: np.ndar
         return tuple(np.concatenate([a, b]) for a, b in zip(*parts))
 
 
+_QUANTILES = chi2.isf(1e-3, np.arange(1, 1025))  #: chi-square 99.9 % quantiles for 1 ... 1024 dof
+_TRUST_QUANTILE = _QUANTILES[1]  #: 2 dof
+
+
 def plausible_cost(measurements: np.ndarray) -> np.ndarray:
     """Half the 99.9 % quantile of ``2 cost`` of windows with ``measurements`` scalar
     measurements: chi-square with that many degrees of freedom (the arrival and process residuals
     are as many as the unknowns, so the measurements are the redundancy)."""
-    return chi2.isf(1e-3, np.maximum(measurements, 1)) / 2.0
+    dof = np.maximum(np.asarray(measurements, dtype=int), 1)
+    return np.where(dof <= len(_QUANTILES), _QUANTILES[np.minimum(dof, len(_QUANTILES)) - 1], chi2.isf(1e-3, dof)) / 2
 
 
 class WindowRing:
@@ -327,17 +332,17 @@ class MovingHorizonEstimator(ekf.AugmentedState):
 
     def _trusted_point(self, previous: np.ndarray, current: np.ndarray, motion: Motion):
         """The lagging filter's linearization point: the window's estimates ``(previous (B, 2),
-        current (B, 2 + P))`` where ``current`` passes a chi-square test (99.9 %) against the
-        filter's own prediction, else the filter's own mean and prediction (a window that left
-        for a far minimum must not steer the filter there)."""
+        current (B, 2 + P))`` where ``current``'s position passes a chi-square test (99.9 %, 2
+        dof) against the filter's own prediction, else the filter's own mean and prediction (a
+        window that left for a far minimum must not steer the filter there)."""
         mean, cov = self._arrival
         predicted, predicted_cov = ekf.predict(mean, cov, motion, self.spec.biases)
-        gap = current - predicted
-        finite = np.isfinite(gap).all(axis=1) & np.isfinite(predicted_cov).all(axis=(1, 2))
-        gap = np.where(finite[:, None], gap, 0.0)  # a broken row is not trusted and must not raise
-        information = np.linalg.pinv(np.where(finite[:, None, None], predicted_cov, np.eye(gap.shape[1])))
-        distance = np.einsum("bi,bij,bj->b", gap, information, gap)
-        trusted = (finite & (distance <= chi2.isf(1e-3, gap.shape[1])))[:, None]
+        (a, b), (_, d) = np.moveaxis(predicted_cov[:, :2, :2], (1, 2), (0, 1))
+        x, y = np.moveaxis(current[:, :2] - predicted[:, :2], 1, 0)
+        det = a * d - b * b
+        with np.errstate(divide="ignore", invalid="ignore"):  # a broken row is untrusted, never raises
+            distance = (d * x * x - 2 * b * x * y + a * y * y) / det
+        trusted = ((det > 0) & (distance <= _TRUST_QUANTILE))[:, None]
         return np.where(trusted, previous, mean[:, :2]), np.where(trusted, current, predicted)
 
     def _second_start(self, data: WindowArrays, z: np.ndarray, cost: np.ndarray) -> None:
