@@ -2,11 +2,12 @@
 
     python benchmarks/bench_consistency.py [--episodes 8] [--masters random greedy]
 
-For each world (every constant error source alone, all of them, none) and each estimation model
-(``white``: the biases' covariance added as white noise and the EKF gate's mask in the window, as
-a textbook filter does; ``bias``: the default, bias parameters estimated and a Huber loss in the
-window), ``--episodes`` seeded episodes of the default configuration run side by side in one
-batched core, the master flown by a scripted policy (``random``: seeded uniform actions;
+For each world (every constant error source alone, all of them, none, and all of them with 10 cm
+ranges or an 11 degree compass bias) and each estimation model (``white``: the biases'
+covariance added as white noise, as a textbook filter does; ``bias``: the default, bias
+parameters estimated; both with the EKF gate's mask in the window), ``--episodes`` seeded
+episodes of the default configuration run side by side in one batched core, the master flown by
+a scripted policy (``random``: seeded uniform actions;
 ``greedy``: the information planner) and the slaves on their missions. Reported per estimator
 (DR, EKF, MHE): the position RMSE over the second half of the episodes (m) and the mean NEES of
 the reported position covariance (2 is consistent; the two-sided 95 % band of a mean of that
@@ -38,7 +39,9 @@ WHITE = {"estimate_heading_bias": False, "estimate_dvl_scale": False, "estimate_
 
 
 def worlds() -> dict[str, dict[str, float]]:
-    """Configuration overrides of each world: one source alone, all (the default), none."""
+    """Configuration overrides of each world: one source alone, all (the default), none; and all
+    sources with 10 cm ranges or an 11 degree compass bias (sigma), where linearizing once is
+    poorer and the window's relinearization should show."""
     config = make_config()
     default = {
         key: getattr(config.acoustic if key == "sound_speed_error" else config.sensors, key) for key in SOURCES.values()
@@ -46,6 +49,7 @@ def worlds() -> dict[str, dict[str, float]]:
     off = {key: 0.0 for key in SOURCES.values()}
     out = {"all sources": {}, "no biases": off}
     out.update({f"{name} alone": {**off, key: default[key]} for name, key in SOURCES.items()})
+    out.update({"all, 10 cm ranges": {"range_sigma": 0.1}, "all, compass 11 deg": {"heading_bias_sigma": 0.2}})
     return out
 
 
