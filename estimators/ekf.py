@@ -36,11 +36,16 @@ def predict(
     return new_mean, new_cov
 
 
-def _predict(mean, cov, motion: Motion, biases: BiasModel):
-    """:func:`predict` and its state transition Jacobian ``F`` ``(B, n, n)``."""
-    step, jac = corrected_motion(mean[:, 2:], motion.displacement, biases)
+def _predict(mean, cov, motion: Motion, biases: BiasModel, theta: np.ndarray | None = None):
+    """:func:`predict` and its state transition Jacobian ``F`` ``(B, n, n)``, the corrected
+    displacement linearized at ``theta`` ``(B, P)`` (default: the mean's):
+    ``g(theta) + dg/dtheta (theta_mean - theta)``."""
+    point = mean[:, 2:] if theta is None else theta
+    step, jac = corrected_motion(point, motion.displacement, biases)
     new_mean = mean.copy()
     new_mean[:, :2] += step
+    if theta is not None:
+        new_mean[:, :2] += np.einsum("bij,bj->bi", jac, mean[:, 2:] - theta)
     f = np.broadcast_to(np.eye(mean.shape[1]), cov.shape).copy()
     f[:, :2, 2:] = jac
     new_cov = f @ cov @ np.swapaxes(f, 1, 2)
@@ -220,10 +225,12 @@ def predict_update(
     A4). At ``alpha = 1`` that is the plain update at the node (:func:`update_ranges`).
 
     ``linearization``: ``(previous (B, 2), current (B, 2 + P))``, the points at which to linearize
-    the range model (default: the current mean, as an EKF does). Returns the updated mean and
+    the range model and, at ``current``'s parameters, the motion (default: the current mean, as
+    an EKF does). Returns the updated mean and
     covariance of ``(x_k, theta)``, the slots used and their NIS (see :func:`update_ranges`).
     """
-    prior_mean, prior_cov, f = _predict(mean, cov, motion, biases)
+    theta = None if linearization is None else linearization[1][:, 2:]
+    prior_mean, prior_cov, f = _predict(mean, cov, motion, biases, theta)
     prior_cov[:, :2, :2] += floor * np.eye(2)
     heard = ranges.mask & (ranges.fraction < 1.0)
     if not heard.any():

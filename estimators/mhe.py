@@ -230,8 +230,8 @@ class MovingHorizonEstimator(ekf.AugmentedState):
     window, so that each counts once. (Before the window is full its first node is node 0, which
     has no measurements: the prior is the arrival cost, and the window is the full-information
     problem.) That filter runs ``N - 1`` nodes behind the newest: when node ``T_N`` becomes the
-    window's first node, the filter steps from ``T_N - 1`` to it (eq. 9-17), its range model
-    linearized at the last window's estimates of both and of ``theta`` (unless they fail a
+    window's first node, the filter steps from ``T_N - 1`` to it (eq. 9-17), its range and motion
+    models linearized at the last window's estimates of both and of ``theta`` (unless they fail a
     chi-square test against the filter's own prediction). The window's estimate only chooses where the
     filter linearizes; it never becomes the filter's mean, so one poor window does not come back
     as a poor arrival cost ``N`` steps later. With a linear model the arrival cost is the Kalman
