@@ -101,8 +101,8 @@ def consider_variance(navigation_variance: np.ndarray) -> np.ndarray:
     between masters: their inverse-variance combination (Schmidt's consider covariance of an
     unobservable offset, in the limit of accurate ranges). 0 before any ping."""
     heard = np.isfinite(navigation_variance) & (navigation_variance > 0)
-    information = np.where(heard, 1.0 / np.where(heard, navigation_variance, 1.0), 0.0).sum(axis=1)
-    return np.where(information > 0, 1.0 / np.where(information > 0, information, 1.0), 0.0)
+    information = np.divide(1.0, navigation_variance, out=np.zeros(navigation_variance.shape), where=heard).sum(axis=1)
+    return np.divide(1.0, information, out=np.zeros(information.shape), where=information > 0)
 
 
 @dataclass(frozen=True)

@@ -180,7 +180,7 @@ class WindowRing:
             self.displacement[row], self.process_cov[row] = motion.displacement, motion.covariance
         if ranges is not None:
             self.ranges[row] = range_block(ranges, used)
-            ranges = replace(ranges, mask=used)
+            ranges = ranges.with_mask(used)
         if fixes is not None:
             self.fix_position[row], self.fix_cov[row], self.fix_mask[row] = fixes.position, fixes.covariance, fixes.mask
         self.measurements[row] = ranges, fixes
@@ -311,7 +311,9 @@ class MovingHorizonEstimator(ekf.AugmentedState):
         ranges, fixes = self.spec.node_inputs(self.batch, ranges, fixes)
         spec = self.spec
         # the newest node's filter steps from the MHE estimate, with the window's process covariance
-        post_mean, post_cov = self._filter_step(self.state, self.state_cov, motion, ranges, fixes, self.gate)
+        post_mean, post_cov, used, nis = self._filter_step(self.state, self.state_cov, motion, ranges, fixes, self.gate)
+        if ranges is not None:
+            self.used, self.nis = used, nis
         window_mask = self.used if spec.huber is None or ranges is None else ranges.mask
         self._ring.push(motion, ranges, window_mask, fixes)
         if self._ring.count > self.window:  # node T_N - 1 left the window
@@ -374,9 +376,10 @@ class MovingHorizonEstimator(ekf.AugmentedState):
         return np.concatenate(nodes + [theta], 1)
 
     def _filter_step(self, mean, cov, motion, ranges, fixes, gate, linearization=None):
-        """An arrival filter's step, :func:`estimators.ekf.predict_update` with the window's
-        process floor, then the fixes; sets ``used`` and ``nis`` for the newest node's filter."""
+        """A filter's step, :func:`estimators.ekf.predict_update` with the window's process floor,
+        then the fixes: ``(mean, cov, used, nis)`` (``used``, ``nis``: ``None`` without ranges)."""
         spec = self.spec
+        used = nis = None
         if ranges is None:
             mean, cov = ekf.predict(mean, cov, motion, spec.biases)
             cov[:, :2, :2] += spec.process_floor * np.eye(2)
@@ -384,11 +387,9 @@ class MovingHorizonEstimator(ekf.AugmentedState):
             mean, cov, used, nis = ekf.predict_update(
                 mean, cov, motion, ranges, spec.range_model, gate, spec.biases, spec.process_floor, linearization
             )
-            if linearization is None:
-                self.used, self.nis = used, nis
         if fixes is not None:
             mean, cov = ekf.update_fixes(mean, cov, fixes)
-        return mean, cov
+        return mean, cov, used, nis
 
     def _advance_arrival(self, newest: np.ndarray) -> None:
         """Step the lagging filter from node ``T_N - 1``, which just left the window, to the new
@@ -405,5 +406,5 @@ class MovingHorizonEstimator(ekf.AugmentedState):
         if ranges is not None and spec.huber is not None:  # the window's verdict: weight min(1, c / |r|)
             r = ekf.receiver_residuals(*point, motion, ranges, spec.range_model, spec.biases)
             ranges = replace(ranges, sigma=ranges.sigma * np.sqrt(np.fmax(1.0, np.abs(r) / spec.huber)))
-        self._arrival = self._filter_step(*self._arrival, motion, ranges, fixes, None, point)
+        self._arrival = self._filter_step(*self._arrival, motion, ranges, fixes, None, point)[:2]
         ring.absorb(first)
