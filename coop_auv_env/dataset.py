@@ -31,7 +31,8 @@ Format (``FORMAT_VERSION = 3``), ``numpy.savez_compressed`` arrays, SI units, ``
 | ``mhe_status`` | (E, K, S) | - | ``SolveStatus`` of each online MHE step |
 
 The ranges are one slot per master as heard (never paired): with ``paired`` configured, the
-pipeline pairs them itself (eq. 4-5), as online.
+pipeline pairs them itself (eq. 4-5), as online. :data:`SCHEMA` declares the shapes and dtypes
+above once; a :class:`Dataset` checks them when built, so a file is checked when loaded.
 """
 
 from __future__ import annotations
@@ -39,10 +40,13 @@ from __future__ import annotations
 import copy
 import json
 import warnings
+import zlib
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
+from zipfile import BadZipFile
 
 import numpy as np
 from tqdm import tqdm
@@ -55,6 +59,65 @@ from estimators import Motion, Ranges, SolveStatus, pcrlb_covariances
 
 FORMAT_VERSION = 3
 RANGE_FIELDS = ("range", "sigma", "anchor", "depth_difference", "offset", "mask", "fraction")
+
+_NODES, _STEPS, _SLOTS = ("E", "K+1", "S"), ("E", "K", "S"), ("E", "K", "S", "M")
+#: Every array of the format: its axes (``E`` episodes, ``K`` steps, ``K+1`` nodes, ``S`` slaves,
+#: ``M`` masters, or a fixed length) and the numpy dtype it must be a kind of.
+SCHEMA: dict[str, tuple[tuple[str | int, ...], type]] = {
+    "seeds": (("E",), np.integer),
+    "time": (("K+1",), np.floating),
+    "truth": ((*_NODES, 2), np.floating),
+    "master_truth": (("E", "K+1", "M", 2), np.floating),
+    "master_navigation": (("E", "K+1", "M", 2), np.floating),
+    "prior_mean": (("E", "S", 2), np.floating),
+    "prior_cov": (("E", "S", 2, 2), np.floating),
+    "displacement": ((*_STEPS, 2), np.floating),
+    "process_cov": ((*_STEPS, 2, 2), np.floating),
+    **{name: (_STEPS, np.floating) for name in ("speed", "heading", "depth")},
+    **{name: (_SLOTS, np.floating) for name in ("range", "sigma", "depth_difference")},
+    **{name: ((*_SLOTS, 2), np.floating) for name in ("anchor", "offset")},
+    "mask": (_SLOTS, np.bool_),
+    **{name: (_SLOTS, np.floating) for name in ("fraction", "send_time", "reception_time", "navigation_sigma")},
+    **{f"online_{name}": ((*_NODES, 2), np.floating) for name in ESTIMATORS},
+    **{f"online_{name}_cov": ((*_NODES, 2, 2), np.floating) for name in ESTIMATORS},
+    "mhe_status": (_STEPS, np.integer),
+}
+
+
+def _axis(axis: str | int) -> tuple[str | None, int]:
+    """``"K+1"`` -> ``("K", 1)``, ``2`` -> ``(None, 2)``: a named dimension and an offset."""
+    if isinstance(axis, int):
+        return None, axis
+    name, _, offset = axis.partition("+")
+    return name, int(offset or 0)
+
+
+def _free_lengths(arrays: dict[str, np.ndarray]) -> dict[str, int]:
+    """``E`` and ``K`` as most arrays have them (so that the odd one out is the one named)."""
+    votes: dict[str, Counter] = {"E": Counter(), "K": Counter()}
+    for name, (axes, _) in SCHEMA.items():
+        shape = arrays[name].shape
+        if len(shape) != len(axes):
+            continue
+        for axis, n in zip(axes, shape):
+            dim, offset = _axis(axis)
+            if dim in votes:
+                votes[dim][n - offset] += 1
+    return {dim: count.most_common(1)[0][0] if count else 0 for dim, count in votes.items()}
+
+
+def check_arrays(arrays: dict[str, np.ndarray], config: EnvConfig) -> None:
+    """Raise ``ValueError`` naming the first array of ``arrays`` whose shape or dtype is not its
+    :data:`SCHEMA` entry's (``S``, ``M`` from ``config``; ``E``, ``K`` as most arrays have them)."""
+    lengths = {"S": config.n_slaves, "M": config.n_masters, **_free_lengths(arrays)}
+    for name, (axes, kind) in SCHEMA.items():
+        array = arrays[name]
+        expected = tuple(lengths.get(dim, 0) + offset for dim, offset in map(_axis, axes))
+        if array.shape != expected:
+            symbols = ", ".join(map(str, axes))
+            raise ValueError(f"{name}: expected shape ({symbols}) = {expected}, got {array.shape}")
+        if not np.issubdtype(array.dtype, kind):
+            raise ValueError(f"{name}: expected dtype {kind.__name__}, got {array.dtype}")
 
 
 class MasterController(Protocol):
@@ -80,9 +143,29 @@ def config_to_json(config: EnvConfig) -> str:
 
 
 def config_from_json(text: str) -> EnvConfig:
-    values = json.loads(text)
-    sections = {name: SECTIONS[name](**values.pop(name)) for name in SECTIONS}
-    return EnvConfig(**values, **sections)
+    """The configuration :func:`config_to_json` wrote; ``ValueError`` naming the bad key."""
+    try:
+        values = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise ValueError(f"not JSON ({error})") from None
+    values = dict(_json_object("the configuration", values))
+    sections = {name: _section(f"{name}.", values.pop(name, None), kind) for name, kind in SECTIONS.items()}
+    return _section("", values, EnvConfig, **sections)
+
+
+def _json_object(name: str, value: Any) -> dict:
+    if not isinstance(value, dict):
+        raise ValueError(f"{name}: expected a JSON object, got {value!r}")
+    return value
+
+
+def _section(prefix: str, values: Any, kind: type, **parts: Any) -> Any:
+    """``kind(**values, **parts)`` of a JSON object, its unknown keys named (``prefix`` + key)."""
+    values = _json_object(prefix.rstrip("."), values)
+    unknown = sorted(set(values) - {f.name for f in fields(kind)})
+    if unknown:
+        raise ValueError(f"{prefix}{unknown[0]}: unknown configuration key")
+    return kind(**values, **parts)
 
 
 @dataclass(frozen=True)
@@ -120,6 +203,14 @@ class Dataset:
     online_mhe_cov: np.ndarray
     mhe_status: np.ndarray
 
+    def __post_init__(self) -> None:
+        if not isinstance(self.config, EnvConfig):
+            raise ValueError(f"config: expected an EnvConfig, got {type(self.config).__name__}")
+        arrays = {name: np.asarray(getattr(self, name)) for name in SCHEMA}
+        check_arrays(arrays, self.config)
+        for name, array in arrays.items():
+            object.__setattr__(self, name, array)
+
     @property
     def episodes(self) -> int:
         return self.truth.shape[0]
@@ -145,30 +236,58 @@ class Dataset:
         return getattr(self, f"online_{name}_cov")
 
     def save(self, path: str | Path) -> None:
-        arrays = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "config"}
+        arrays = {name: getattr(self, name) for name in SCHEMA}
         np.savez_compressed(path, format_version=FORMAT_VERSION, config=config_to_json(self.config), **arrays)
 
 
 def load(path: str | Path) -> Dataset:
-    """Read a file written by :meth:`Dataset.save`; errors name the file."""
+    """Read a file written by :meth:`Dataset.save`. Every fault (not an ``.npz``, another format
+    version, a field missing, unreadable or not as :data:`SCHEMA` declares, a bad configuration)
+    is a ``ValueError`` naming the file and the field."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such dataset file")
     try:
         data = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as error:
+    except (OSError, ValueError, EOFError, BadZipFile) as error:
         raise ValueError(f"{path}: not a coop-auv dataset (.npz): {error}") from None
-    with data:
-        if "format_version" not in data:
-            raise ValueError(f"{path}: not a coop-auv dataset (no format_version)")
-        version = int(data["format_version"])
-        if version != FORMAT_VERSION:
-            raise ValueError(f"{path}: format_version {version} is not supported (this version reads {FORMAT_VERSION})")
-        names = [f.name for f in fields(Dataset) if f.name != "config"]
-        missing = [name for name in names if name not in data]
-        if missing:
-            raise ValueError(f"{path}: format_version {version} file lacks {missing}")
-        return Dataset(config=config_from_json(str(data["config"])), **{name: data[name] for name in names})
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise ValueError(f"{path}: not a coop-auv dataset (.npz): one bare array")
+    try:
+        with data:
+            return _dataset(data)
+    except ValueError as error:
+        raise ValueError(f"{path}: {error}") from None
+
+
+def _dataset(data: np.lib.npyio.NpzFile) -> Dataset:
+    """The :class:`Dataset` of an open ``.npz`` file; errors name the field."""
+    if "format_version" not in data:
+        raise ValueError("not a coop-auv dataset (no format_version)")
+    version = _member(data, "format_version")
+    if version.shape != () or not np.issubdtype(version.dtype, np.integer):
+        raise ValueError(f"format_version: expected an integer, got {version!r}")
+    if version != FORMAT_VERSION:
+        raise ValueError(f"format_version {version} is not supported (this version reads {FORMAT_VERSION})")
+    missing = [name for name in ("config", *SCHEMA) if name not in data]
+    if missing:
+        raise ValueError(f"format_version {version} file lacks {missing}")
+    text = _member(data, "config")
+    if text.shape != () or not np.issubdtype(text.dtype, np.str_):
+        raise ValueError(f"config: expected a JSON string, got {text.dtype} {text.shape}")
+    try:
+        config = config_from_json(str(text))
+    except ValueError as error:
+        raise ValueError(f"config: {error}") from None
+    return Dataset(config=config, **{name: _member(data, name) for name in SCHEMA})
+
+
+def _member(data: np.lib.npyio.NpzFile, name: str) -> np.ndarray:
+    """One array of the file; a damaged one (bad CRC, truncated, pickled) is a ``ValueError`` naming it."""
+    try:
+        return data[name]
+    except (OSError, ValueError, EOFError, BadZipFile, zlib.error) as error:
+        raise ValueError(f"{name}: unreadable ({error})") from None
 
 
 def record_episode(env: CoopAUVEnv, policy: MasterController, seed: int) -> dict[str, np.ndarray]:

@@ -1,7 +1,11 @@
 """Recorded datasets: the replay equals the env's online estimates bit for bit, the file round
 trips, your own estimator runs on it, and bad files and arguments give errors naming them."""
 
+import dataclasses
+import json
+import re
 import warnings
+import zipfile
 
 import numpy as np
 import pytest
@@ -99,3 +103,102 @@ def test_record_command_writes_a_loadable_file(tmp_path, capsys):
         cli(["record", "--episodes", "0", "--out", str(out)])
     with pytest.raises(SystemExit, match="--out: must be a .npz file"):
         cli(["record", "--out", str(tmp_path / "x.csv")])
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    """A one-episode paper dataset of 4 steps (5 nodes) and 3 slaves, saved uncompressed."""
+    data = dataset.record(make_config("paper", max_cycles=4), make_policy("circle"), episodes=1, seed=2)
+    path = tmp_path_factory.mktemp("small") / "small.npz"
+    np.savez(path, **arrays_of(data))
+    return path, data
+
+
+def arrays_of(data):
+    return {"format_version": dataset.FORMAT_VERSION, "config": dataset.config_to_json(data.config)} | {
+        name: getattr(data, name) for name in dataset.SCHEMA
+    }
+
+
+def test_the_schema_covers_every_field_and_the_format_table_states_it():
+    assert set(dataset.SCHEMA) == {f.name for f in dataclasses.fields(dataset.Dataset)} - {"config"}
+    documented = {}
+    for row in re.findall(r"^\| (``.*?) \| (\(.*?\)) \|", dataset.__doc__, re.MULTILINE):
+        names, shapes = re.findall(r"``(\w+)``", row[0]), re.findall(r"\([^)]*\)", row[1])
+        documented |= dict(zip(names, shapes * len(names) if len(shapes) == 1 else shapes))
+    for name, (axes, _) in dataset.SCHEMA.items():
+        assert documented[name].replace(",)", ")") == "(" + ", ".join(map(str, axes)) + ")", name
+
+
+def _reconfigured(text, **changes):
+    values = json.loads(text)
+    for key, value in changes.items():
+        section, _, name = key.rpartition(".")
+        (values[section] if section else values)[name] = value
+    return json.dumps(values)
+
+
+CORRUPTIONS = {
+    "missing field": (lambda a: a.pop("mask"), r"format_version 3 file lacks \['mask'\]"),
+    "re-shaped field": (lambda a: a.update(truth=a["truth"][:, :3]), r"truth: expected shape \(E, K\+1, S, 2\)"),
+    "integer mask": (lambda a: a.update(mask=a["mask"].astype(int)), "mask: expected dtype bool, got int64"),
+    "float seeds": (lambda a: a.update(seeds=a["seeds"] + 0.5), "seeds: expected dtype integer"),
+    "pickled field": (lambda a: a.update(time=a["time"].astype(object)), "time: unreadable"),
+    "bad version": (lambda a: a.update(format_version="3"), "format_version: expected an integer"),
+    "bad JSON": (lambda a: a.update(config="{not json"), "config: not JSON"),
+    "config not a string": (lambda a: a.update(config=np.zeros(2)), "config: expected a JSON string"),
+    "bad config value": (lambda a: a.update(config=_reconfigured(a["config"], n_slaves=0)), "config: n_slaves"),
+    "unknown config key": (
+        lambda a: a.update(config=_reconfigured(a["config"], **{"mission.depth": 3})),
+        "config: mission.depth: unknown configuration key",
+    ),
+    "section not an object": (
+        lambda a: a.update(config=_reconfigured(a["config"], mission=[1])),
+        "config: mission: expected a JSON object",
+    ),
+}
+
+
+@pytest.mark.parametrize("corruption", sorted(CORRUPTIONS))
+def test_a_corrupt_file_raises_a_value_error_naming_the_file_and_the_field(small, tmp_path, corruption):
+    corrupt, message = CORRUPTIONS[corruption]
+    arrays = arrays_of(small[1])
+    corrupt(arrays)
+    path = tmp_path / "bad.npz"
+    np.savez(path, **arrays)
+    with pytest.raises(ValueError, match=f"bad.npz: {message}"):
+        dataset.load(path)
+
+
+def test_a_truncated_or_damaged_zip_raises_a_value_error_naming_the_file(small, tmp_path):
+    good = small[0].read_bytes()
+    truncated = tmp_path / "truncated.npz"
+    truncated.write_bytes(good[: len(good) // 2])
+    with pytest.raises(ValueError, match=r"truncated.npz: not a coop-auv dataset \(.npz\)"):
+        dataset.load(truncated)
+    with zipfile.ZipFile(small[0]) as archive:  # one byte of truth's data flipped: its CRC fails
+        member = archive.getinfo("truth.npy")
+        at = member.header_offset + 30 + len(member.filename) + len(member.extra) + member.file_size // 2
+    damaged = tmp_path / "damaged.npz"
+    damaged.write_bytes(good[:at] + bytes([good[at] ^ 0xFF]) + good[at + 1 :])
+    with pytest.raises(ValueError, match="damaged.npz: truth: unreadable"):
+        dataset.load(damaged)
+    bare = tmp_path / "bare.npz"
+    with bare.open("wb") as file:
+        np.save(file, np.zeros(3))
+    with pytest.raises(ValueError, match="bare.npz: not a coop-auv dataset"):
+        dataset.load(bare)
+
+
+def test_a_dataset_is_checked_when_built(small):
+    data = small[1]
+    assert dataset.load(small[0]).truth.shape == (1, 5, 3, 2)
+    cut = r"truth: expected shape \(E, K\+1, S, 2\) = \(1, 5, 3, 2\), got \(1, 3, 3, 2\)"
+    with pytest.raises(ValueError, match=cut):
+        dataclasses.replace(data, truth=data.truth[:, :3])
+    with pytest.raises(ValueError, match="mask: expected dtype bool"):
+        dataclasses.replace(data, mask=data.mask.astype(np.int8))
+    with pytest.raises(ValueError, match=r"truth: expected shape \(E, K\+1, S, 2\) = \(1, 5, 2, 2\)"):
+        dataclasses.replace(data, config=make_config("paper", max_cycles=4, n_slaves=2))
+    with pytest.raises(ValueError, match="config: expected an EnvConfig, got dict"):
+        dataclasses.replace(data, config={})
