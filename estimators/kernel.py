@@ -7,6 +7,15 @@ compiler has it, for batches of at least ``PARALLEL_BATCH`` problems), and the s
 cached under ``$COOP_AUV_CACHE`` (default ``~/.cache/coop_auv``) by the hash of its source.
 Without a compiler the same functions run on CasADi's virtual machine, mapped over the batch:
 slower, same results.
+
+Loading a shared library runs its code, so the cache is trusted only as far as it is private:
+the directory is created ``0700``, and one that is another user's or writable by group or others
+is not used (the kernel is built in a private temporary directory instead). Next to each library
+``kernel_<hash>.sha256`` records the sha256 of its bytes at build; a cached library is loaded only
+if it is the user's, not writable by group or others, and has the recorded hash, else it is
+rebuilt (with a warning, unless it merely had no record). A library that does not load is rebuilt
+once; if compiling or loading still fails, the kernel warns and runs on the virtual machine, so
+a solve never raises for it.
 """
 
 from __future__ import annotations
@@ -15,6 +24,7 @@ import ctypes
 import hashlib
 import os
 import shutil
+import stat
 import subprocess
 import tempfile
 import warnings
@@ -111,13 +121,62 @@ def _source(funcs: IterationFunctions, nz: int, n_p: int) -> str:
     return code + driver
 
 
-def _build(source: str, compiler: str) -> Path:
-    """Compile ``source`` into the cache (atomically, so parallel processes may race safely)."""
-    digest = hashlib.sha256(source.encode()).hexdigest()[:20]
-    target = _cache_dir() / f"kernel_{digest}.so"
-    if target.exists():
-        return target
-    target.parent.mkdir(parents=True, exist_ok=True)
+def _untrusted(path: Path, follow: bool = False) -> str | None:
+    """Why ``path`` may hold someone else's code (a link unless ``follow``, another user's,
+    writable by group or others), or ``None``."""
+    info = path.stat() if follow else path.lstat()
+    if stat.S_ISLNK(info.st_mode):
+        return "a symbolic link"
+    if info.st_uid != os.getuid():
+        return f"owned by uid {info.st_uid}, not {os.getuid()}"
+    if info.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        return f"writable by group or others (mode {stat.filemode(info.st_mode)})"
+    return None
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _record(library: Path) -> Path:
+    """Where the sha256 of ``library``'s bytes is recorded."""
+    return library.with_suffix(".sha256")
+
+
+def _refusal(library: Path) -> str | None:
+    """Why the cached ``library`` must not be loaded, or ``None`` if it may."""
+    record = _record(library)
+    try:
+        for path in (library, record):
+            fault = _untrusted(path)
+            if fault:
+                return f"{path.name} is {fault}"
+        if _sha256(library).encode() != record.read_bytes().strip():
+            return "its content is not the recorded build's (sha256)"
+    except OSError as error:
+        return f"unreadable: {error}"
+    return None
+
+
+def _private_cache() -> Path | None:
+    """The cache directory, created ``0700``; ``None`` (warned) where it cannot be made or trusted."""
+    directory = _cache_dir()
+    try:
+        directory.mkdir(mode=0o700, parents=True, exist_ok=True)
+        fault = _untrusted(directory, follow=True)
+    except OSError as error:
+        fault = f"not usable: {error}"
+    if fault is None:
+        return directory
+    warnings.warn(f"fast backend: not using the kernel cache {directory} ({fault}); building privately", stacklevel=4)
+    return None
+
+
+def _build(source: str, compiler: str, target: Path) -> ctypes.CDLL:
+    """Compile ``source`` into a fresh file, load it, then publish it as ``target`` with its hash
+    recorded (atomically, so that parallel processes may race safely: a record and a library of
+    two builds do not match, and the next load rebuilds). A fresh file, because a process that
+    has loaded a path gets that library again for it."""
     with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
         src = Path(tmp, "kernel.c")
         src.write_text(source)
@@ -126,8 +185,44 @@ def _build(source: str, compiler: str) -> Path:
         # OpenMP when the compiler has it; a plain serial build otherwise
         if subprocess.run(base + ["-fopenmp"], capture_output=True).returncode:
             subprocess.run(base, check=True, capture_output=True)
-        os.replace(lib, target)
-    return target
+        loaded = _load(lib)
+        record = Path(tmp, "kernel.sha256")
+        record.write_text(_sha256(lib))
+        os.replace(record, _record(target))
+        os.replace(lib, target)  # a loaded library stays mapped when its file moves or goes
+    return loaded
+
+
+def _load(library: Path) -> ctypes.CDLL:
+    """The kernel's entry point of ``library``, typed; ``OSError`` if it does not load."""
+    lib = ctypes.CDLL(str(library))
+    try:
+        run = lib.coop_auv_run
+    except AttributeError as error:
+        raise OSError(f"{library.name}: no coop_auv_run ({error})") from None
+    run.restype = ctypes.c_int
+    ptr = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
+    run.argtypes = [ctypes.c_longlong, ctypes.c_longlong, ptr, ptr, ptr]
+    return lib
+
+
+def _library(source: str, compiler: str) -> ctypes.CDLL:
+    """The compiled ``source``: the trusted cached library, or a new build (in the cache, or in a
+    private temporary directory if the cache is not private); raises if building or loading fails."""
+    cache = _private_cache()
+    if cache is None:
+        with tempfile.TemporaryDirectory() as tmp:
+            return _build(source, compiler, Path(tmp, "kernel.so"))
+    target = cache / f"kernel_{hashlib.sha256(source.encode()).hexdigest()[:20]}.so"
+    if os.path.lexists(_record(target)):  # a library without a record (an older cache's) is rebuilt silently
+        refusal = _refusal(target)
+        if refusal is None:
+            try:
+                return _load(target)
+            except OSError as error:
+                refusal = f"it does not load: {error}"
+        warnings.warn(f"fast backend: refusing the cached kernel {target} ({refusal}); rebuilding it", stacklevel=4)
+    return _build(source, compiler, target)
 
 
 class Kernel:
@@ -135,8 +230,8 @@ class Kernel:
 
     ``run(z0, p, max_iter)`` takes ``(B, n_z)`` guesses and ``(B, n_p)`` parameters and returns
     ``(z, max_g, cost, iterations)``; ``iterations == max_iter`` means not converged, and a problem
-    whose evaluation failed has NaN in ``z``. If compiling fails the kernel warns and runs on
-    CasADi's virtual machine.
+    whose evaluation failed has NaN in ``z``. If compiling or loading fails the kernel warns and
+    runs on CasADi's virtual machine.
     """
 
     def __init__(self, funcs: IterationFunctions, compile: bool = True) -> None:
@@ -147,14 +242,9 @@ class Kernel:
         self._lib = None
         if compiler is not None:
             try:
-                library = _build(_source(funcs, self.nz, self.n_p), compiler)
+                self._lib = _library(_source(funcs, self.nz, self.n_p), compiler)
             except (subprocess.CalledProcessError, OSError) as error:
-                warnings.warn(f"fast backend: compiling the kernel failed ({error}); using CasADi's VM", stacklevel=2)
-                return
-            self._lib = ctypes.CDLL(str(library))
-            self._lib.coop_auv_run.restype = ctypes.c_int
-            ptr = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
-            self._lib.coop_auv_run.argtypes = [ctypes.c_longlong, ctypes.c_longlong, ptr, ptr, ptr]
+                warnings.warn(f"fast backend: the compiled kernel failed ({error}); using CasADi's VM", stacklevel=2)
 
     @property
     def compiled(self) -> bool:

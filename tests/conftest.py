@@ -2,7 +2,11 @@ import numpy as np
 import pytest
 
 from estimators import FastBackend, SolveResult
+from estimators.kernel import _compiler
 from estimators.measurements import Motion, Ranges
+
+#: the fast backend compiles its kernels only where a C compiler is (else it runs on CasADi's VM)
+requires_compiler = pytest.mark.skipif(_compiler() is None, reason="no C compiler on this machine")
 
 
 def subset(obj, index):

@@ -3,6 +3,7 @@
 import casadi as ca
 import numpy as np
 import pytest
+from conftest import requires_compiler
 
 from estimators import Constraints, FastBackend, IpoptBackend
 from estimators.interior_point import solve_block_tridiagonal
@@ -55,6 +56,7 @@ def test_all_bounds_together_fast_and_ipopt_agree_on_what_is_feasible():
     assert np.abs(fast.z[ok] - ref.z[ok]).max() < 1e-4
 
 
+@requires_compiler
 @pytest.mark.parametrize("constrained", [False, True])
 def test_compiled_kernel_equals_casadi_virtual_machine(constrained):
     problem, guess, p, _ = window_problems(3, 8, 5, Constraints(area=(-1e4, 1e4, -1e4, 1e4), noise_bound=3.0))
