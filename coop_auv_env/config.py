@@ -150,12 +150,20 @@ class AcousticConfig(Section):
 
 @dataclass(frozen=True)
 class MissionConfig(Section):
-    """Slave missions, autopilot and start/depth geometry."""
+    """Slave missions, autopilot and start/depth geometry.
+
+    Every mission lies in ``area``, to which the MHE constrains every estimate (``constrain_area``):
+    a ``waypoints`` vertex outside it is an error naming the slave and the point (to fly there,
+    give an ``area`` that holds it). The generated patterns fit in it for any number of slaves:
+    ``lawnmower`` lanes in one horizontal strip of the area per slave, ``curved`` concentric
+    ellipses ``lane_spacing`` apart, closer where that many would reach the area's edge
+    (:func:`coop_auv_env.world.curved_paths`).
+    """
 
     area: tuple[float, float, float, float] = knob((0.0, 2000.0, 0.0, 2000.0), parse=parse_area)  #: m
     pattern: str = knob("lawnmower", choices=PATTERNS)
     waypoints: tuple | None = knob(None, parse=parse_waypoints, optional=True)  #: m, overrides pattern
-    lane_spacing: float = knob(100.0, 1.0, 1e4)  #: m, between lanes (and between slaves' curves)
+    lane_spacing: float = knob(100.0, 1.0, 1e4)  #: m, between lanes (and slaves' curves, closer if they must)
     cruise_speed: float = knob(1.5, 0.0, 10.0, open_lo=True)  #: m/s, slave mission speed
     lookahead: float = knob(50.0, 1.0, 1e4)  #: m, line-of-sight guidance
     heading_time_constant: float = knob(5.0, 0.0, 1e4)  #: s, autopilot heading loop
@@ -165,6 +173,17 @@ class MissionConfig(Section):
     master_depth: float = knob(20.0, 0.0, 1e4)  #: m
     master_start: tuple[float, float] | None = knob(None, pair=True, optional=True)  #: m (None: slaves' mean)
     master_start_heading: float | None = knob(None, -math.pi, math.pi, optional=True)  #: rad (None: slaves')
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        x_min, x_max, y_min, y_max = self.area
+        for slave, path in enumerate(self.waypoints or ()):
+            for x, y in path:
+                if not (x_min <= x <= x_max and y_min <= y <= y_max):
+                    raise ValueError(
+                        f"waypoints: slave {slave}'s point ({x:g}, {y:g}) m lies outside the area {self.area}; "
+                        "move it, or give an area that holds it"
+                    )
 
 
 @dataclass(frozen=True)

@@ -213,15 +213,24 @@ def lawnmower_paths(mission: MissionConfig, n_slaves: int) -> list[np.ndarray]:
     return paths
 
 
+#: the curved paths' outermost semi-axes at most this fraction of the area's width and height
+CURVED_EXTENT = 0.45
+
+
 def curved_paths(mission: MissionConfig, n_slaves: int, vertices: int = 72) -> list[np.ndarray]:
-    """Gently curving closed tracks (the paper's curved path): concentric ellipses, one per slave."""
+    """Gently curving closed tracks (the paper's curved path): concentric ellipses, one per slave,
+    the innermost of semi-axes 0.3 and 0.2 of the area's width and height, each next one
+    ``lane_spacing`` further out, or closer where the outermost would otherwise reach beyond
+    :data:`CURVED_EXTENT` of the area's size from its centre (so that they all lie in the area)."""
     x_min, x_max, y_min, y_max = mission.area
+    width, height = x_max - x_min, y_max - y_min
     centre = np.array([(x_min + x_max) / 2, (y_min + y_max) / 2])
+    room = min((CURVED_EXTENT - 0.3) * width, (CURVED_EXTENT - 0.2) * height)
+    spacing = min(mission.lane_spacing, room / max(n_slaves - 1, 1))
     theta = 2.0 * np.pi * np.arange(vertices) / vertices
     paths = []
     for i in range(n_slaves):
-        a = 0.3 * (x_max - x_min) + i * mission.lane_spacing
-        b = 0.2 * (y_max - y_min) + i * mission.lane_spacing
+        a, b = 0.3 * width + i * spacing, 0.2 * height + i * spacing
         paths.append(centre + np.stack([a * np.cos(theta), b * np.sin(theta)], -1))
     return paths
 

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from coop_auv_env import sensors
-from coop_auv_env.config import EnvConfig, make_config
+from coop_auv_env.config import PATTERNS, EnvConfig, make_config
 from coop_auv_env.simulator import Simulator, StepResult
-from coop_auv_env.world import wrap_angle
+from coop_auv_env.world import MissionPaths, wrap_angle
 from estimators import DeadReckoning, ExtendedKalmanFilter, compose_motions, dvl_motion
 
 NOISE_OFF = {
@@ -285,6 +285,37 @@ def test_config_errors_name_the_key(overrides, key):
     with pytest.raises(ValueError, match=key):
         make_config("realistic", **overrides)
     assert make_config("realistic") == before
+
+
+def test_waypoints_outside_the_area_name_the_slave_and_the_point():
+    inside, out = [(100.0, 100.0), (500.0, 100.0)], [(100.0, 100.0), (2500.0, 100.0)]
+    area = r"\(0.0, 2000.0, 0.0, 2000.0\)"
+    with pytest.raises(ValueError, match=rf"waypoints: slave 1's point \(2500, 100\) m lies outside the area {area}"):
+        make_config(n_slaves=2, waypoints=[inside, out])
+    grown = make_config(n_slaves=2, waypoints=[inside, out], area=(0.0, 3000.0, 0.0, 2000.0))
+    assert grown.mission.waypoints[1][1] == (2500.0, 100.0)
+
+
+MAX_SLAVES = {f.name: f for f in dataclasses.fields(EnvConfig)}["n_slaves"].metadata["hi"]
+
+
+@pytest.mark.parametrize("preset", ["realistic", "paper"])
+@pytest.mark.parametrize("pattern", PATTERNS)
+@pytest.mark.parametrize("n_slaves", [1, 3, 12, MAX_SLAVES])
+def test_generated_missions_lie_in_the_area_for_any_number_of_slaves(preset, pattern, n_slaves):
+    config = make_config(preset, pattern=pattern, n_slaves=n_slaves)
+    paths = MissionPaths.from_config(config)
+    vertices = paths.start[np.arange(paths.start.shape[1]) < paths.count[:, None]]
+    x_min, x_max, y_min, y_max = config.mission.area
+    assert (vertices[:, 0] >= x_min).all() and (vertices[:, 0] <= x_max).all()
+    assert (vertices[:, 1] >= y_min).all() and (vertices[:, 1] <= y_max).all()
+
+
+def test_curved_paths_keep_the_lane_spacing_where_they_fit_and_close_up_where_not():
+    for n_slaves, spacing in ((3, 150.0), (40, 0.15 * 3000.0 / 39)):  # the paper's area, 3 km square
+        config = make_config("paper", n_slaves=n_slaves)
+        semi_axes = MissionPaths.from_config(config).start[:, 0, 0] - 1500.0  # vertex 0: the centre + (a, 0)
+        np.testing.assert_allclose(np.diff(semi_axes), spacing)
 
 
 def test_presets_and_overrides():
