@@ -42,6 +42,24 @@ def test_replay_of_a_recorded_file_equals_the_online_pipeline_bit_for_bit(record
         np.testing.assert_array_equal(cov[:, 0], data.prior_cov)  # every estimator starts from the prior
 
 
+@pytest.mark.parametrize("recorded", ["realistic"], indirect=True)  # two slaves: one drops out
+def test_a_slave_whose_ranges_drop_out_goes_on_alone(recorded):
+    """Fault injection into a sensor stream: slave 0 hears nothing in steps 5 to 14. Its estimates
+    stay finite and come back near the truth, and slave 1's replay is bit-identical to the clean one."""
+    data = dataset.load(recorded[0])
+    mask = data.mask.copy()
+    mask[:, 5:15, 0] = False
+    assert data.mask[:, 5:15, 0].any()  # something was heard there
+    clean, dropped = dataset.run_estimators(data), dataset.run_estimators(dataclasses.replace(data, mask=mask))
+    for name in ("dr", "ekf", "mhe"):
+        np.testing.assert_array_equal(dropped[name].estimates[:, :, 1], clean[name].estimates[:, :, 1])
+        assert np.isfinite(dropped[name].estimates).all()
+    np.testing.assert_array_equal(dropped["dr"].estimates, clean["dr"].estimates)
+    assert not np.array_equal(dropped["mhe"].estimates[:, :, 0], clean["mhe"].estimates[:, :, 0])
+    errors = dropped["mhe"].errors[:, :, 0]
+    assert (errors[:, -1] < errors[:, 6:16].max(axis=1)).all()  # nodes 6-15 end the deaf steps
+
+
 class MyEKF:
     """A researcher's estimator: an EKF that pairs the ranges itself when the paper's model is on,
     estimates the configured biases and treats the others as white noise."""

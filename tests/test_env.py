@@ -1,6 +1,7 @@
 """The PettingZoo environment: PettingZoo's own test suite, reproducibility, the offline rerun
 of the estimators on logged measurements, and behaviour under bad input."""
 
+import ctypes
 import subprocess
 import sys
 
@@ -210,6 +211,85 @@ def test_solver_failure_falls_back_and_shows_in_infos():
         assert infos["slave_0"]["solver_status"] == SolveStatus.OK.name
         assert np.isfinite(infos["slave_1"]["estimates"]["mhe"]).all()
         assert infos["master_0"]["solver_fallbacks"] == 1
+
+
+def same(a, b) -> bool:
+    """Whether two infos (nested dicts, lists, arrays, numbers, ``None``) are equal, bit for bit."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+    if isinstance(a, list | tuple) or a is None:
+        return type(a) is type(b) and (a is None or len(a) == len(b) and all(map(same, a, b)))
+    if isinstance(a, str):
+        return a == b
+    return np.array_equal(a, b, equal_nan=True)
+
+
+def poison_arrival(env, slave):
+    """NaN in ``slave``'s arrival mean: an input of every window problem the batched MHE solves
+    (the lagging filter then stays NaN, so the fault persists)."""
+    mhe = env.core.pipeline.filters["mhe"]
+    mean, cov = mhe._arrival
+    mean = mean.copy()
+    mean[slave] = np.nan
+    mhe._arrival = mean, cov
+
+
+def test_a_slave_whose_window_fails_inside_the_solver_falls_back_alone_and_infos_say_so():
+    """Fault injection from step 8 on: slave 1's windows fail inside the compiled solver (NaN
+    in). Its MHE falls back to the newest node's filter, infos say so, and the other slaves'
+    infos and observations are bit-identical to a clean run's."""
+    clean, faulty = coop_auv_v0.parallel_env(max_cycles=14), coop_auv_v0.parallel_env(max_cycles=14)
+    clean.reset(seed=3), faulty.reset(seed=3)
+    rng = np.random.default_rng(3)
+    for k in range(14):
+        if k == 8:
+            poison_arrival(faulty, 1)
+        actions = {a: rng.uniform(-1, 1, 2) for a in clean.agents}
+        (obs, _, _, _, infos), (obs_f, _, _, _, infos_f) = clean.step(actions), faulty.step(actions)
+        for agent in ("slave_0", "slave_2"):
+            assert same(infos_f[agent], infos[agent]) and same(obs_f[agent], obs[agent]), (k, agent)
+        fault = infos_f["slave_1"]
+        assert fault["solver_status"] == (SolveStatus.FAILED.name if k >= 8 else infos["slave_1"]["solver_status"])
+        assert infos_f["master_0"]["solver_fallbacks"] == infos["master_0"]["solver_fallbacks"] + (k >= 8)
+        assert np.isfinite(fault["estimates"]["mhe"]).all() and np.isfinite(fault["covariances"]["mhe"]).all()
+        assert np.isfinite(obs_f["slave_1"]).all() and np.isfinite(obs_f["master_0"]).all()
+        for name in ("dr", "ekf"):  # the slave's other estimators never see the fault
+            np.testing.assert_array_equal(fault["estimates"][name], infos["slave_1"]["estimates"][name])
+    assert fault["errors"]["mhe"] < 50.0  # the fallback still localizes the slave
+
+
+def test_an_acoustic_blackout_leaves_the_estimators_dead_reckoning_and_infos_say_so():
+    env = coop_auv_v0.parallel_env(max_cycles=8, loss_near=1.0, loss_far=1.0)
+    for obs, _, infos in rollout(env, 4, 8)[1:]:
+        for agent in env.slaves:
+            info = infos[agent]
+            assert info["measurements"]["ranges"] == [None] and not info["ranges_used"].any()
+            assert info["solver_status"] == SolveStatus.OK.name and np.isfinite(obs[agent]).all()
+            assert info["nis"] == {"ekf": {}, "mhe": {}}
+            for name in ("ekf", "mhe"):  # nothing heard: nothing but the motion to go on
+                np.testing.assert_allclose(info["estimates"][name], info["estimates"]["dr"], atol=1e-9)
+
+
+def refuse_to_load(path, *args, **kwargs):
+    raise OSError(f"{path}: invalid ELF header")
+
+
+@pytest.mark.parametrize("fault", ["compile", "load"])
+def test_a_kernel_that_will_not_compile_or_load_leaves_the_episode_on_the_vm(monkeypatch, tmp_path, fault):
+    reference = rollout(coop_auv_v0.parallel_env(max_cycles=6), 2, 6)
+    monkeypatch.setenv("COOP_AUV_CACHE", str(tmp_path))
+    if fault == "compile":
+        monkeypatch.setenv("CC", "false")
+    else:
+        monkeypatch.setattr(ctypes, "CDLL", refuse_to_load)
+    env = coop_auv_v0.parallel_env(max_cycles=6)
+    with pytest.warns(UserWarning, match="the compiled kernel failed.*using CasADi's VM"):
+        log = rollout(env, 2, 6)
+    assert all(not k.compiled for k in env.core.pipeline.backend._kernels.values())
+    for (_, _, infos), (_, _, expected) in zip(log[1:], reference[1:]):
+        for agent in env.slaves:
+            assert infos[agent]["solver_status"] == expected[agent]["solver_status"]
+            np.testing.assert_allclose(infos[agent]["estimates"]["mhe"], expected[agent]["estimates"]["mhe"], atol=1e-6)
 
 
 @pytest.mark.parametrize(
