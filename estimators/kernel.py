@@ -188,6 +188,8 @@ def _build(source: str, compiler: str, target: Path) -> ctypes.CDLL:
         loaded = _load(lib)
         record = Path(tmp, "kernel.sha256")
         record.write_text(_sha256(lib))
+        lib.chmod(0o755)  # whatever the umask: a group-writable build would be refused next time
+        record.chmod(0o644)
         os.replace(record, _record(target))
         os.replace(lib, target)  # a loaded library stays mapped when its file moves or goes
     return loaded
@@ -221,7 +223,7 @@ def _library(source: str, compiler: str) -> ctypes.CDLL:
                 return _load(target)
             except OSError as error:
                 refusal = f"it does not load: {error}"
-        warnings.warn(f"fast backend: refusing the cached kernel {target} ({refusal}); rebuilding it", stacklevel=4)
+        warnings.warn(f"fast backend: refusing the cached kernel {target} ({refusal}); rebuilding it", stacklevel=3)
     return _build(source, compiler, target)
 
 

@@ -86,6 +86,20 @@ def test_a_build_is_private_records_its_hash_and_is_loaded_from_the_cache(cache,
     assert_solves(again, problem, reference)
 
 
+@requires_compiler
+def test_a_build_under_a_permissive_umask_is_trusted_next_time(cache, problem):
+    previous = os.umask(0o002)
+    try:
+        assert kernel(problem).compiled
+    finally:
+        os.umask(previous)
+    lib = library(cache)
+    assert not lib.stat().st_mode & 0o022 and not lib.with_suffix(".sha256").stat().st_mode & 0o022
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert kernel(problem).compiled
+
+
 # Every tampering writes a new file: rewriting the one this process has loaded would change its
 # mapped code under it.
 
