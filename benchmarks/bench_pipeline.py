@@ -27,15 +27,15 @@ from coop_auv_env.pipeline import Estimates, SlavePipeline
 
 
 def record(config: EnvConfig, n_envs: int, steps: int):
-    """The prior and ``steps`` (motion, ranges) pairs the core feeds its pipeline."""
+    """The prior and ``steps`` (motion, ranges, navigation sigma) inputs the core feeds its pipeline."""
     core = EnvCore(config, n_envs)
     core.reset([np.random.default_rng(seed) for seed in range(n_envs)])
     prior = core.pipeline.filters["dr"].mean.copy(), core.pipeline.filters["dr"].cov.copy()
     inputs, feed = [], core.pipeline.step
 
-    def recording(motion, ranges):
-        inputs.append((motion, ranges))
-        return feed(motion, ranges)
+    def recording(*step_inputs):
+        inputs.append(step_inputs)
+        return feed(*step_inputs)
 
     core.pipeline.step = recording
     rng = np.random.default_rng(0)
@@ -48,9 +48,9 @@ def replay(pipeline: SlavePipeline, prior, inputs) -> tuple[np.ndarray, list[Est
     """Seconds per step call, and the estimates."""
     pipeline.reset(*prior)
     out, seconds = [], []
-    for motion, ranges in inputs:
+    for step_inputs in inputs:
         start = time.perf_counter()
-        out.append(pipeline.step(motion, ranges))
+        out.append(pipeline.step(*step_inputs))
         seconds.append(time.perf_counter() - start)
     return np.array(seconds), out
 
