@@ -37,7 +37,8 @@ def predict(
 
 
 def _predict(mean, cov, motion: Motion, biases: BiasModel, theta: np.ndarray | None = None):
-    """:func:`predict` and its state transition Jacobian ``F`` ``(B, n, n)``, the corrected
+    """:func:`predict` and ``F P[:, :2]`` ``(B, n, 2)``, the covariance of the predicted state
+    with the previous position (``F`` the state transition Jacobian), with the corrected
     displacement linearized at ``theta`` ``(B, P)`` (default: the mean's):
     ``g(theta) + dg/dtheta (theta_mean - theta)``."""
     point = mean[:, 2:] if theta is None else theta
@@ -46,12 +47,38 @@ def _predict(mean, cov, motion: Motion, biases: BiasModel, theta: np.ndarray | N
     new_mean[:, :2] += step
     if theta is not None:
         new_mean[:, :2] += np.einsum("bij,bj->bi", jac, mean[:, 2:] - theta)
-    f = np.broadcast_to(np.eye(mean.shape[1]), cov.shape).copy()
-    f[:, :2, 2:] = jac
-    new_cov = f @ cov @ np.swapaxes(f, 1, 2)
-    new_cov[:, :2, :2] += motion.covariance
-    new_cov[:, 2:, 2:] += biases.walk_cov()
-    return new_mean, new_cov, f
+    new_cov, cross = np.empty_like(cov), np.empty(cov.shape[:2] + (2,))
+    _propagate_rows(np.ascontiguousarray(cov, float), jac, motion.covariance, biases.walk_cov(), new_cov, cross)
+    return new_mean, new_cov, cross
+
+
+@njit(cache=True)
+def _propagate_rows(cov, jac, motion_cov, walk_cov, new_cov, cross):
+    """Eq. (10) per row, ``F P F^T + diag(F_u Q F_u^T, W)`` with ``F = [[I, J], [0, I]]`` (``J``
+    ``(B, 2, P)``, the displacement's Jacobian in ``theta``), into ``new_cov``; and ``F P[:, :2]``
+    into ``cross``."""
+    batch, n = cov.shape[:2]
+    fp = np.empty((n, n))
+    for b in range(batch):
+        for i in range(n):
+            for k in range(n):
+                v = cov[b, i, k]
+                if i < 2:
+                    for j in range(n - 2):
+                        v += jac[b, i, j] * cov[b, 2 + j, k]
+                fp[i, k] = v
+        for i in range(n):
+            for k in range(n):
+                v = fp[i, k]
+                if k < 2:
+                    cross[b, i, k] = v
+                    for j in range(n - 2):
+                        v += fp[i, 2 + j] * jac[b, k, j]
+                    if i < 2:
+                        v += motion_cov[b, i, k]
+                elif i >= 2:
+                    v += walk_cov[i - 2, k - 2]
+                new_cov[b, i, k] = v
 
 
 def corrected_motion(theta: np.ndarray, displacement: np.ndarray, biases: BiasModel) -> tuple[np.ndarray, np.ndarray]:
@@ -230,7 +257,7 @@ def predict_update(
     covariance of ``(x_k, theta)``, the slots used and their NIS (see :func:`update_ranges`).
     """
     theta = None if linearization is None else linearization[1][:, 2:]
-    prior_mean, prior_cov, f = _predict(mean, cov, motion, biases, theta)
+    prior_mean, prior_cov, cross = _predict(mean, cov, motion, biases, theta)
     prior_cov[:, :2, :2] += floor * np.eye(2)
     heard = ranges.mask & (ranges.fraction < 1.0)
     if not heard.any():
@@ -240,7 +267,7 @@ def predict_update(
     joint_mean = np.concatenate([prior_mean, mean[:, :2]], 1)  # (x_k, theta, x_{k-1})
     joint_cov = np.empty((len(mean), n + 2, n + 2))
     joint_cov[:, :n, :n], joint_cov[:, n:, n:] = prior_cov, cov[:, :2, :2]
-    joint_cov[:, :n, n:] = f @ cov[:, :, :2]
+    joint_cov[:, :n, n:] = cross
     joint_cov[:, n:, :n] = np.swapaxes(joint_cov[:, :n, n:], 1, 2)
     point = np.empty((0, n + 2)) if linearization is None else np.concatenate(linearization[::-1], 1)
     gate = np.inf if gate is None else float(gate)

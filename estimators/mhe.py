@@ -148,7 +148,10 @@ def plausible_cost(measurements: np.ndarray) -> np.ndarray:
     measurements: chi-square with that many degrees of freedom (the arrival and process residuals
     are as many as the unknowns, so the measurements are the redundancy)."""
     dof = np.maximum(np.asarray(measurements, dtype=int), 1)
-    return np.where(dof <= len(_QUANTILES), _QUANTILES[np.minimum(dof, len(_QUANTILES)) - 1], chi2.isf(1e-3, dof)) / 2
+    tabulated = dof <= len(_QUANTILES)
+    if tabulated.all():
+        return _QUANTILES[dof - 1] / 2
+    return np.where(tabulated, _QUANTILES[np.minimum(dof, len(_QUANTILES)) - 1], chi2.isf(1e-3, dof)) / 2
 
 
 class WindowRing:
