@@ -11,10 +11,14 @@ here is block tridiagonal in the nodes (2 x 2 blocks) with a dense border for th
 every node shares, and the linear system is solved with a block Thomas sweep and the border's
 Schur complement, so the cost is linear in the window length.
 
-The iteration state is one vector ``v = (z, s, lam, mu, nu, delta, sum(log s))``; a problem is
-done when its Newton step is shorter than ``step_tol`` and, with constraints, the slacks are
-feasible and complementary within ``tol``; after that the step returns ``v``
-unchanged, so iterating further is harmless.
+The iteration state is one vector ``v = (z, s, lam, mu, nu, delta, sum(log s), last)``, ``last``
+the length of the last step taken (0 before the first); a problem is done when its Newton step is
+shorter than ``step_tol`` and, with constraints, the slacks are feasible and complementary within
+``tol``. Without constraints it is also done once a step converging at least linearly predicts
+the next one shorter than ``step_tol`` (``step^2 / last <= step_tol``): Newton's convergence is
+quadratic there, so that saves the last iteration of most solves. After that the step returns
+``v`` unchanged, so iterating further is harmless. Every function's output is dense: the
+compiled driver reads them as plain arrays.
 """
 
 from __future__ import annotations
@@ -71,6 +75,7 @@ class IterationFunctions:
 
 
 _DAMPING_MIN, _DAMPING_MAX, _SLACK_MIN = 1e-12, 1e12, 1e-1
+_CSE = {"cse": True}  #: common subexpressions computed once (about 15 % fewer operations)
 _STATIONARITY_FLOOR = 1e-7  # round-off level of the gradient; below it the barrier counts as solved
 
 
@@ -166,18 +171,18 @@ def build_iteration(problem: WindowProblem, constrained: bool, settings: SolverS
 
     def unpack(v):
         z, s, lam = v[:nz], v[nz : nz + m], v[nz + m : nz + 2 * m]
-        mu, nu, delta, logsum = (v[nz + 2 * m + k] for k in range(4))
-        return z, s, lam, mu, nu, delta, logsum
+        mu, nu, delta, logsum, last = (v[nz + 2 * m + k] for k in range(5))
+        return z, s, lam, mu, nu, delta, logsum, last
 
     # init: slacks from the constraint values at the guess (feasible or not), lam = mu / s
     z0 = ca.SX.sym("z0", nz)
     s0 = ca.fmax(-con(z0, p), _SLACK_MIN)
     mu0 = ca.SX(settings.mu_init)
-    v0 = ca.vertcat(z0, s0, mu0 / s0, mu0, 1.0, settings.damping_init, ca.sum1(ca.log(s0)))
-    init = ca.Function("coop_auv_init", [z0, p], [v0])
+    v0 = ca.vertcat(z0, s0, mu0 / s0, mu0, 1.0, settings.damping_init, ca.sum1(ca.log(s0)), 0.0)
+    init = ca.Function("coop_auv_init", [z0, p], [ca.densify(v0)], _CSE)
 
-    v = ca.SX.sym("v", nz + 2 * m + 4)
-    z, s, lam, mu, nu, delta, logsum = unpack(v)
+    v = ca.SX.sym("v", nz + 2 * m + 5)
+    z, s, lam, mu, nu, delta, logsum, last = unpack(v)
     r, jr, hess = res_jac(z, p)
     f, grad = 0.5 * ca.dot(r, r), jr.T @ r
     converged_duals = ca.SX(1)
@@ -230,14 +235,20 @@ def build_iteration(problem: WindowProblem, constrained: bool, settings: SolverS
     # Only a positive definite damped Hessian gives a descent step; else damp more (as IPOPT's
     # inertia correction), which keeps Newton away from saddles and far basins.
     accept = ca.logic_and(ca.logic_and(decrease, merit_t == merit_t), definite)
+    taken = alpha * ca.norm_inf(dz)
     stepped = ca.if_else(
         accept,
-        ca.vertcat(z_t, s_t, lam_t, mu, nu_t, ca.fmax(delta / 3, _DAMPING_MIN), logsum_t),
-        ca.vertcat(z, s, lam, mu, nu_t, ca.fmin(delta * 4, _DAMPING_MAX), logsum),
+        ca.vertcat(z_t, s_t, lam_t, mu, nu_t, ca.fmax(delta / 3, _DAMPING_MIN), logsum_t, taken),
+        ca.vertcat(z, s, lam, mu, nu_t, ca.fmin(delta * 4, _DAMPING_MAX), logsum, last),
     )
-    step = ca.Function("coop_auv_step", [v, p], [ca.if_else(done, v, stepped), done])
+    stepped = ca.if_else(done, v, stepped)
+    if not m:  # or done after this step, which predicts the next one shorter than step_tol
+        predicted_short = taken * taken <= settings.step_tol * last
+        done = ca.logic_or(done, ca.logic_and(ca.logic_and(accept, delta <= 1e-2), predicted_short))
+    step = ca.Function("coop_auv_step", [v, p], [ca.densify(stepped), done], _CSE)
 
-    vf = ca.SX.sym("v", nz + 2 * m + 4)
+    vf = ca.SX.sym("v", nz + 2 * m + 5)
     r_f = res(vf[:nz], p)
-    finish = ca.Function("coop_auv_finish", [vf, p], [vf[:nz], max_g(vf[:nz], p), 0.5 * ca.dot(r_f, r_f)])
+    outputs = [vf[:nz], max_g(vf[:nz], p), 0.5 * ca.dot(r_f, r_f)]
+    finish = ca.Function("coop_auv_finish", [vf, p], [ca.densify(e) for e in outputs], _CSE)
     return IterationFunctions(init, step, finish)

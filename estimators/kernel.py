@@ -181,7 +181,7 @@ def _build(source: str, compiler: str, target: Path) -> ctypes.CDLL:
         src = Path(tmp, "kernel.c")
         src.write_text(source)
         lib = Path(tmp, "kernel.so")
-        base = [compiler, "-O2", "-fPIC", "-shared", "-Wl,-Bsymbolic", str(src), "-o", str(lib), "-lm"]
+        base = [compiler, "-O3", "-fPIC", "-shared", "-Wl,-Bsymbolic", str(src), "-o", str(lib), "-lm"]
         # OpenMP when the compiler has it; a plain serial build otherwise
         if subprocess.run(base + ["-fopenmp"], capture_output=True).returncode:
             subprocess.run(base, check=True, capture_output=True)
