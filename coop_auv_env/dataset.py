@@ -6,18 +6,19 @@ back. ``run_estimators`` replays the measurements through the pipeline's DR, EKF
 same numbers the env produced online, bit for bit) or through any estimator you bring;
 ``pcrlb`` gives the posterior Cramér-Rao bound along the recorded truths.
 
-Format (``FORMAT_VERSION = 3``), ``numpy.savez_compressed`` arrays, SI units, ``E`` episodes of
+Format (``FORMAT_VERSION = 4``), ``numpy.savez_compressed`` arrays, SI units, ``E`` episodes of
 ``K`` steps, ``S`` slaves, ``M`` masters; node ``k`` is the end of step ``k`` (node 0: the start):
 
 | key | shape | units | meaning |
 |---|---|---|---|
-| ``format_version`` | () | - | 3 (2 lacked ``fraction`` and ``navigation_sigma``, 1 the covariances) |
+| ``format_version`` | () | - | 4 (3 lacked ``true_parameters``, 2 also ``fraction``, ``navigation_sigma``, ...) |
 | ``config`` | () | - | JSON of the ``EnvConfig`` (``Dataset.config`` rebuilds it) |
 | ``seeds`` | (E,) | - | ``env.reset(seed=...)`` of each episode |
 | ``time`` | (K+1,) | s | node times |
 | ``truth`` | (E, K+1, S, 2) | m | true slave positions at the nodes |
 | ``master_truth``, ``master_navigation`` | (E, K+1, M, 2) | m | true and navigated master positions |
 | ``prior_mean``, ``prior_cov`` | (E, S, 2), (E, S, 2, 2) | m, m^2 | prior every estimator starts from |
+| ``true_parameters`` | (E, S, 3) | rad, -, - | bias parameters ``(beta, kappa, rho)`` undoing the episode's biases |
 | ``displacement``, ``process_cov`` | (E, K, S, 2), (E, K, S, 2, 2) | m, m^2 | dead-reckoned step (``Motion``) |
 | ``speed``, ``heading``, ``depth`` | (E, K, S) | m/s, rad, m | last DVL speed, compass heading, depth |
 | ``range``, ``sigma``, ``depth_difference`` | (E, K, S, M) | m | ranges heard in step ``k`` (``Ranges``) |
@@ -54,10 +55,12 @@ from tqdm import tqdm
 from coop_auv_env.config import SECTIONS, EnvConfig
 from coop_auv_env.env import CoopAUVEnv
 from coop_auv_env.logs import measurements_from_infos
-from coop_auv_env.pipeline import ESTIMATORS, SlavePipeline
+from coop_auv_env.pipeline import ESTIMATORS, SlavePipeline, sensor_biases
 from estimators import Motion, Ranges, SolveStatus, pcrlb_covariances
+from estimators.biases import PARAMETERS
+from estimators.pcrlb import BiasParameters
 
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 RANGE_FIELDS = ("range", "sigma", "anchor", "depth_difference", "offset", "mask", "fraction")
 
 _NODES, _STEPS, _SLOTS = ("E", "K+1", "S"), ("E", "K", "S"), ("E", "K", "S", "M")
@@ -71,6 +74,7 @@ SCHEMA: dict[str, tuple[tuple[str | int, ...], type]] = {
     "master_navigation": (("E", "K+1", "M", 2), np.floating),
     "prior_mean": (("E", "S", 2), np.floating),
     "prior_cov": (("E", "S", 2, 2), np.floating),
+    "true_parameters": (("E", "S", len(PARAMETERS)), np.floating),
     "displacement": ((*_STEPS, 2), np.floating),
     "process_cov": ((*_STEPS, 2, 2), np.floating),
     **{name: (_STEPS, np.floating) for name in ("speed", "heading", "depth")},
@@ -180,6 +184,7 @@ class Dataset:
     master_navigation: np.ndarray
     prior_mean: np.ndarray
     prior_cov: np.ndarray
+    true_parameters: np.ndarray
     displacement: np.ndarray
     process_cov: np.ndarray
     speed: np.ndarray
@@ -310,7 +315,11 @@ def record_episode(env: CoopAUVEnv, policy: MasterController, seed: int) -> dict
         return out
 
     nodes, steps = [node(infos)], []
-    prior = {"prior_mean": nodes[0]["online_dr"], "prior_cov": [infos[a]["covariances"]["dr"] for a in slaves]}
+    prior = {
+        "prior_mean": nodes[0]["online_dr"],
+        "prior_cov": [infos[a]["covariances"]["dr"] for a in slaves],
+        "true_parameters": [[infos[a]["true_parameters"][name] for name in PARAMETERS] for a in slaves],
+    }
     while env.agents:
         observations, _, _, _, infos = env.step({a: pilot.act(observations[a]) for a, pilot in pilots.items()})
         motion, ranges = measurements_from_infos(infos, slaves)
@@ -419,9 +428,8 @@ def bound_assumptions_broken(config: EnvConfig) -> list[str]:
     sensors, acoustic = config.sensors, config.acoustic
     settings = {
         "physics sub-steps": config.substeps > 1,
-        "sensor biases": sensors.dvl_scale_bias_sigma > 0 or sensors.heading_bias_sigma > 0,
         "master navigation drift": sensors.master_nav_drift > 0,
-        "sound-speed error": acoustic.sound_speed_error > 0,
+        "sound-speed error (its uniform prior taken as Gaussian)": acoustic.sound_speed_error > 0,
         "range outliers": acoustic.multipath_rate > 0 or acoustic.burst_rate > 0,
     }
     return [name for name, broken in settings.items() if broken]
@@ -432,9 +440,15 @@ def pcrlb(dataset: Dataset) -> np.ndarray:
     along its recorded truth, each heard range counted once, as a measurement of the slave where
     it was received between two nodes (:mod:`estimators.pcrlb`).
 
+    The episode's compass bias, DVL scale error and sound-speed error are unknown constants of
+    the bound's state (:class:`estimators.pcrlb.BiasParameters` with the configured prior
+    sigmas, its Jacobians at the recorded ``true_parameters``), whether or not the estimators
+    estimate them: the bound of the world, not of one estimator's model. A bias whose sigma is 0
+    is known, so the paper preset's bound is the white-noise one.
+
     It is a strict bound only for data that meet its assumptions: one physics sub-step per step,
-    no per-episode biases, sound-speed error, master navigation drift or outliers (the paper
-    preset). Otherwise it warns: the filters' models, which the bound uses, are then approximate.
+    no master navigation drift or outliers, and a Gaussian prior (the sound-speed error's is
+    uniform). Otherwise it warns: the models, which the bound uses, are then approximate.
     """
     d = dataset
     approximate = bound_assumptions_broken(d.config)
@@ -450,6 +464,10 @@ def pcrlb(dataset: Dataset) -> np.ndarray:
     motions = [Motion(batch(d.displacement, k), batch(d.process_cov, k)) for k in range(n - 1)]
     ranges = [Ranges(**{f: batch(getattr(d, f), k) for f in RANGE_FIELDS}) for k in range(n - 1)]
     truth = np.swapaxes(d.truth, 1, 2).reshape(e * s, n, 2)
-    cov = pcrlb_covariances(d.prior_cov.reshape(e * s, 2, 2), motions, truth, ranges)
+    sigmas = sensor_biases(d.config)
+    parameters = BiasParameters(
+        PARAMETERS, tuple(getattr(sigmas, name) for name in PARAMETERS), d.true_parameters.reshape(e * s, -1)
+    )
+    cov = pcrlb_covariances(d.prior_cov.reshape(e * s, 2, 2), motions, truth, ranges, parameters)[..., :2, :2]
     bound = np.sqrt(np.trace(cov, axis1=2, axis2=3)).reshape(e, s, n)
     return np.swapaxes(bound, 1, 2)

@@ -12,6 +12,7 @@ from coop_auv_env.core import EnvCore, Transition
 from coop_auv_env.logs import slave_measurements
 from coop_auv_env.pipeline import ESTIMATORS
 from estimators import SolveStatus
+from estimators.biases import PARAMETERS
 
 RENDER_MODES = ("human", "rgb_array")
 
@@ -96,6 +97,10 @@ class CoopAUVEnv(ParallelEnv):
     :mod:`estimators.consistency`), ``nis`` (``ekf``/``mhe``: by master name, the normalized
     innovation squared ``nu^2 / S`` of the ping heard from it this step, chi-square with 1 dof when
     consistent; masters not heard are absent; the MHE's is its newest node's filter),
+    ``parameters`` (``ekf``/``mhe``: the estimated bias parameters by name, see
+    :class:`estimators.BiasModel`), ``true_parameters`` (every parameter of
+    :data:`estimators.biases.PARAMETERS` by name: the values that undo this episode's compass bias,
+    DVL scale error and sound-speed error),
     ``measurements`` (speed, heading, depth, the step's ``motion``, each master's ping or
     ``None``: see :mod:`coop_auv_env.logs`), ``solver_status`` (``SolveStatus`` name;
     not ``OK`` means the MHE fell back to its EKF), ``ranges_used`` (after outlier gating).
@@ -209,17 +214,21 @@ class CoopAUVEnv(ParallelEnv):
             agent: {"true_position": state.masters.position[0, j].copy(), "navigation": nav[j].copy()}
             for j, agent in enumerate(self.masters)
         }
+        truth = self.core.sim.true_parameters()[0]
         for i, agent in enumerate(self.slaves):
-            infos[agent] = self._slave_info(i, state.slaves.position[0, i])
+            infos[agent] = self._slave_info(i, state.slaves.position[0, i], truth)
         return infos
 
-    def _slave_info(self, i: int, true_position: np.ndarray) -> dict:
-        """Slave ``i``'s truth and its DR, EKF and MHE estimates and covariances."""
-        est = self.core.estimates
+    def _slave_info(self, i: int, true_position: np.ndarray, true_parameters: np.ndarray) -> dict:
+        """Slave ``i``'s truth and its DR, EKF and MHE estimates and covariances, and its bias
+        parameters, estimated and true."""
+        est, names = self.core.estimates, self.core.pipeline.biases.names
         return {
             "true_position": true_position.copy(),
             "estimates": {k: est.mean[k][i].copy() for k in ESTIMATORS},
             "covariances": {k: est.cov[k][i].copy() for k in ESTIMATORS},
+            "parameters": {k: dict(zip(names, v[i].tolist())) for k, v in est.parameters.items()},
+            "true_parameters": dict(zip(PARAMETERS, true_parameters[i].tolist())),
         }
 
     def _infos(self, step: Transition) -> dict:
@@ -238,8 +247,9 @@ class CoopAUVEnv(ParallelEnv):
                 "reward_terms": {k: float(v[0, j]) for k, v in step.reward_terms.items()},
                 "solver_fallbacks": int(team.fallbacks[0]),
             }
+        truth = self.core.sim.true_parameters()[0]
         for i, agent in enumerate(self.slaves):
-            infos[agent] = self._slave_info(i, result.slaves.position[0, i]) | {
+            infos[agent] = self._slave_info(i, result.slaves.position[0, i], truth) | {
                 "errors": {k: errors[k][i] for k in ESTIMATORS},
                 "nees": {k: nees[k][i] for k in ESTIMATORS},
                 "nis": {k: self._heard_nis(v[i]) for k, v in est.nis.items()},

@@ -17,7 +17,8 @@ from coop_auv_env import acoustic, sensors
 from coop_auv_env.config import EnvConfig
 from coop_auv_env.noise import StepNoise
 from coop_auv_env.world import KinematicLimits, MissionPaths, VehicleState, fly
-from estimators import Motion, Ranges
+from estimators import BiasModel, Motion, Ranges
+from estimators.biases import PARAMETERS
 
 MASTER_SPACING = 100.0  # m, between masters at the start
 
@@ -166,6 +167,17 @@ class Simulator:
             biases=sensors.SensorBiases.draw(cfg.sensors, self.n_slaves, self.n_masters, rngs),
             channel=acoustic.ChannelState.initial(cfg.acoustic, self.n_slaves, self.n_masters, rngs),
         )
+
+    def true_parameters(self) -> np.ndarray:
+        """``(E, S, 3)`` the bias parameters, in :data:`estimators.biases.PARAMETERS` order, that
+        undo this episode's compass bias, DVL scale error and sound-speed error
+        (:meth:`estimators.BiasModel.true_values`): what the slaves' EKF and MHE estimate."""
+        biases, channel = self.state.biases, self.state.channel
+        range_scale = channel.assumed_sound_speed / self.config.acoustic.sound_speed - 1.0
+        truth = BiasModel.true_values(
+            biases.heading, biases.dvl_scale, np.broadcast_to(range_scale[:, None], biases.heading.shape)
+        )
+        return np.stack([truth[name] for name in PARAMETERS], -1)
 
     def commands(self, master_actions: np.ndarray, slave_actions: np.ndarray) -> tuple[np.ndarray, ...]:
         """Actions in ``[-1, 1]^2`` -> speed commands ``(E, V)``, master turn rates ``(E, M)``, slave

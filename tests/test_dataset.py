@@ -12,8 +12,10 @@ import pytest
 
 from agents.cli import main as cli
 from agents.policies import make_policy
-from coop_auv_env import dataset, make_config, pipeline
-from estimators import ExtendedKalmanFilter, Ranges, paired_ranges
+from coop_auv_env import coop_auv_v0, dataset, make_config, pipeline
+from estimators import ExtendedKalmanFilter, Motion, Ranges, paired_ranges, pcrlb_covariances
+from estimators.biases import PARAMETERS
+from estimators.pcrlb import BiasParameters
 
 CASES = {
     "realistic": {"n_slaves": 2, "n_masters": 2, "max_cycles": 25},  # losses, outliers, gating
@@ -96,6 +98,45 @@ def test_pcrlb_of_a_dataset_is_per_episode_node_and_slave(recorded):
     assert np.all(bound[:, -1] < bound[:, 0])
 
 
+def _bound_with(data: dataset.Dataset, sigmas: tuple[float, ...]) -> np.ndarray:
+    """``(E * S, K + 1)`` the bound of ``data`` with the three bias parameters' prior ``sigmas``
+    (0: known at their recorded true values), straight from :mod:`estimators.pcrlb`."""
+    e, n, s = data.truth.shape[:3]
+    rows = lambda a, k: a[:, k].reshape(e * s, *a.shape[3:])  # noqa: E731
+    motions = [Motion(rows(data.displacement, k), rows(data.process_cov, k)) for k in range(n - 1)]
+    ranges = [Ranges(**{f: rows(getattr(data, f), k) for f in dataset.RANGE_FIELDS}) for k in range(n - 1)]
+    truth = np.swapaxes(data.truth, 1, 2).reshape(e * s, n, 2)
+    theta = BiasParameters(PARAMETERS, sigmas, data.true_parameters.reshape(e * s, 3))
+    cov = pcrlb_covariances(data.prior_cov.reshape(e * s, 2, 2), motions, truth, ranges, theta)
+    return np.sqrt(np.trace(cov[..., :2, :2], axis1=2, axis2=3))
+
+
+def test_the_bound_of_a_biased_world_has_the_biases_unknown(recorded):
+    path, config = recorded
+    data = dataset.load(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        bound = np.swapaxes(dataset.pcrlb(data), 1, 2).reshape(-1, data.truth.shape[1])
+    known = _bound_with(data, (0.0, 0.0, 0.0))
+    if not np.any(data.true_parameters):  # the paper preset: no biases, the white-noise bound
+        np.testing.assert_allclose(bound, known, rtol=1e-12)
+        return
+    sigmas = pipeline.sensor_biases(config)
+    np.testing.assert_allclose(bound, _bound_with(data, (sigmas.heading, sigmas.dvl_scale, sigmas.range_scale)))
+    assert np.all(bound >= known * (1 - 1e-9)) and np.any(bound > known * 1.01)  # never below theta known
+
+
+def test_the_recorded_true_parameters_are_the_episodes(recorded):
+    path, config = recorded
+    data = dataset.load(path)
+    env = coop_auv_v0.parallel_env(config=config)
+    for e, seed in enumerate(data.seeds):
+        _, infos = env.reset(seed=int(seed))
+        truth = [[infos[a]["true_parameters"][name] for name in PARAMETERS] for a in env.slaves]
+        np.testing.assert_array_equal(data.true_parameters[e], truth)
+    assert np.any(data.true_parameters) == (config.sensors.heading_bias_sigma > 0)
+
+
 def test_bad_files_and_arguments_name_them(tmp_path, recorded):
     missing = tmp_path / "missing.npz"
     with pytest.raises(FileNotFoundError, match="missing.npz: no such dataset file"):
@@ -157,7 +198,7 @@ def _reconfigured(text, **changes):
 
 
 CORRUPTIONS = {
-    "missing field": (lambda a: a.pop("mask"), r"format_version 3 file lacks \['mask'\]"),
+    "missing field": (lambda a: a.pop("mask"), rf"format_version {dataset.FORMAT_VERSION} file lacks \['mask'\]"),
     "re-shaped field": (lambda a: a.update(truth=a["truth"][:, :3]), r"truth: expected shape \(E, K\+1, S, 2\)"),
     "integer mask": (lambda a: a.update(mask=a["mask"].astype(int)), "mask: expected dtype bool, got int64"),
     "float seeds": (lambda a: a.update(seeds=a["seeds"] + 0.5), "seeds: expected dtype integer"),

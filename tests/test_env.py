@@ -19,6 +19,7 @@ from pettingzoo.test import (
 )
 
 import coop_auv_env
+from agents.policies import make_policy
 from coop_auv_env import coop_auv_v0
 from coop_auv_env.config import make_config
 from coop_auv_env.core import EnvCore
@@ -363,3 +364,19 @@ def test_rgb_array_frames_of_an_episode():
     assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
     assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 8
     env.close()
+
+
+def test_true_parameters_in_infos_are_what_the_slaves_estimate():
+    """The infos' true bias parameters have the estimators' sign conventions: over a long episode
+    the bias-aware EKF's and MHE's heading estimates go to them, from a prior of zero."""
+    env = coop_auv_v0.parallel_env(n_slaves=1, max_cycles=300)
+    policy = make_policy("circle")
+    observations, infos = env.reset(seed=3)
+    policy.reset(env.config, 3)
+    truth = infos["slave_0"]["true_parameters"]["heading"]
+    sigma = env.config.sensors.heading_bias_sigma
+    assert abs(truth) > 0.5 * sigma  # a bias large enough that a wrong sign would show
+    while env.agents:
+        observations, _, _, _, infos = env.step({"master_0": policy.act(observations["master_0"])})
+    for name in ("ekf", "mhe"):
+        assert abs(infos["slave_0"]["parameters"][name]["heading"] - truth) < 0.2 * sigma
