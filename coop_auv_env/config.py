@@ -8,6 +8,7 @@ with :func:`make_config`, which takes flat keyword overrides; the dataclass defa
 from __future__ import annotations
 
 import math
+import reprlib
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
@@ -24,6 +25,7 @@ PATTERNS = ("lawnmower", "curved")
 def knob(default: Any, lo: float | None = None, hi: float | None = None, *, open_lo: bool = False, **meta: Any):
     """A dataclass field whose number must lie in ``[lo, hi]`` (``(lo, hi]`` with ``open_lo``).
 
+    A bound ``None`` is open and the number finite on that side; ``hi=math.inf`` allows ``inf``.
     Other metadata: ``choices`` (allowed values), ``integer``, ``optional`` (``None`` allowed),
     ``pair`` (a 2-tuple of finite numbers), ``boolean``.
     """
@@ -37,7 +39,7 @@ def check_value(name: str, value: Any, meta: dict) -> Any:
             return None
         raise ValueError(f"{name}: must not be None")
     if "choices" in meta:
-        if value not in meta["choices"]:
+        if not isinstance(value, str) or value not in meta["choices"]:
             raise ValueError(f"{name}: must be one of {meta['choices']}, got {value!r}")
         return value
     if meta.get("boolean"):
@@ -45,37 +47,57 @@ def check_value(name: str, value: Any, meta: dict) -> Any:
             raise ValueError(f"{name}: must be True or False, got {value!r}")
         return value
     if meta.get("pair"):
-        try:
-            pair = tuple(float(v) for v in value)
-        except (TypeError, ValueError):
-            raise ValueError(f"{name}: must be a pair of finite numbers, got {value!r}") from None
-        if len(pair) != 2 or not all(math.isfinite(v) for v in pair):
+        pair = finite_numbers(name, value, "a pair of finite numbers")
+        if len(pair) != 2:
             raise ValueError(f"{name}: must be a pair of finite numbers, got {value!r}")
         return pair
     if "parse" in meta:
         return meta["parse"](name, value)
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ValueError(f"{name}: must be a number, got {value!r}")
-    if meta.get("integer"):
-        if int(value) != value:
-            raise ValueError(f"{name}: must be an integer, got {value!r}")
-        value = int(value)
-    else:
-        value = float(value)
+    return check_number(name, value, meta)
+
+
+def interval(meta: dict) -> str:
+    """The allowed range of a numeric :func:`knob`, e.g. ``"an integer in [1, 256]"``, ``"a number in (0.0, inf]"``."""
     lo, hi = meta.get("lo"), meta.get("hi")
-    lo_ok = lo is None or (value > lo if meta.get("open_lo") else value >= lo)
-    if math.isnan(value) or not lo_ok or (hi is not None and value > hi):
-        left = "(" if meta.get("open_lo") else "["
-        raise ValueError(f"{name}: must be in {left}{lo}, {hi}], got {value!r}")
-    return value
+    left = "(-inf" if lo is None else f"{'(' if meta.get('open_lo') else '['}{lo}"
+    right = "inf)" if hi is None else f"{hi}]"
+    kind = "an integer" if meta.get("integer") else "a number"
+    return f"{kind} in {left}, {right}" + (" or None" if meta.get("optional") else "")
+
+
+def check_number(name: str, value: Any, meta: dict) -> int | float:
+    """``value`` as the int or float a numeric :func:`knob` allows; ``ValueError`` naming ``name`` and the range."""
+    error = ValueError(f"{name}: must be {interval(meta)}, got {reprlib.repr(value)}")
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise error
+    try:
+        number = float(value)
+    except OverflowError:  # an int beyond float's range
+        raise error from None
+    if meta.get("integer") and not number.is_integer():  # NaN and inf included
+        raise error
+    lo, hi = meta.get("lo"), meta.get("hi")
+    above_lo = (number > lo if meta.get("open_lo") else number >= lo) if lo is not None else number > -math.inf
+    below_hi = number <= hi if hi is not None else number < math.inf
+    if not (above_lo and below_hi):  # NaN fails both
+        raise error
+    return int(value) if meta.get("integer") else number
+
+
+def finite_numbers(name: str, value: Any, what: str) -> tuple[float, ...]:
+    """``value`` as a tuple of finite floats; ``ValueError`` naming ``name`` and ``what`` it must be otherwise."""
+    try:
+        numbers = tuple(float(v) for v in value)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"{name}: must be {what}, got {reprlib.repr(value)}") from None
+    if not all(math.isfinite(v) for v in numbers):
+        raise ValueError(f"{name}: must be {what}, got {reprlib.repr(value)}")
+    return numbers
 
 
 def parse_area(name: str, value: Any) -> tuple[float, float, float, float]:
-    try:
-        area = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: must be (x_min, x_max, y_min, y_max) in m, got {value!r}") from None
-    if len(area) != 4 or not all(math.isfinite(v) for v in area) or not (area[0] < area[1] and area[2] < area[3]):
+    area = finite_numbers(name, value, "finite (x_min, x_max, y_min, y_max) in m")
+    if len(area) != 4 or not (area[0] < area[1] and area[2] < area[3]):
         raise ValueError(f"{name}: must be finite (x_min, x_max, y_min, y_max) with min < max, got {value!r}")
     return area
 
@@ -84,7 +106,7 @@ def parse_waypoints(name: str, value: Any) -> tuple[tuple[tuple[float, float], .
     """One closed polyline per slave: at least 2 finite ``(x, y)`` vertices, consecutive ones distinct."""
     try:
         paths = tuple(tuple((float(x), float(y)) for x, y in path) for path in value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ValueError(f"{name}: must be one sequence of (x, y) m per slave, got {value!r}") from None
     for path in paths:
         closed = path + path[:1]
@@ -196,14 +218,14 @@ class EstimatorConfig(Section):
     paired: bool = knob(False, boolean=True)  #: eq. (4)-(5): each node also reuses the previous ping
     gate: float | None = knob(9.0, 0.0, math.inf, open_lo=True, optional=True)  #: chi2 (1 dof) gate
     constrain_area: bool = knob(True, boolean=True)  #: eq. (8): estimates stay in the area
-    noise_bound: float | None = knob(None, 0.0, math.inf, open_lo=True, optional=True)  #: sigma
+    noise_bound: float | None = knob(None, 0.0, None, open_lo=True, optional=True)  #: sigma
     constrain_max_range: bool = knob(True, boolean=True)  #: eq. (8): heard ranges within max_range
     initial_sigma: float = knob(5.0, 0.0, 1e5, open_lo=True)  #: m, initial position std
     estimate_heading_bias: bool = knob(True, boolean=True)  #: EKF/MHE estimate the compass bias
     estimate_dvl_scale: bool = knob(True, boolean=True)  #: ... the DVL scale factor
     estimate_range_scale: bool = knob(True, boolean=True)  #: ... the sound-speed (range scale) error
     bias_random_walk: float = knob(0.0, 0.0, 1.0)  #: per step, fraction of each parameter's prior variance
-    huber: float | None = knob(None, 0.0, math.inf, open_lo=True, optional=True)  #: MHE Huber loss (None: gate)
+    huber: float | None = knob(None, 0.0, None, open_lo=True, optional=True)  #: MHE Huber loss (None: gate)
 
 
 @dataclass(frozen=True)
