@@ -34,3 +34,21 @@ class FailingBackend:
         row = 1 if len(z) > 1 else 0
         z[row], cost[row] = np.nan, np.nan
         return SolveResult(z, result.converged, result.iterations, cost)
+
+
+@pytest.fixture
+def cli_error(capsys):
+    """``cli_error(argv)``: runs ``coop-auv ARGV``, checks it exits with status 2 after one line on
+    stderr and no traceback, and returns that line."""
+    from agents.cli import main
+
+    def run(argv):
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as exit_info:
+            main(argv)
+        err = capsys.readouterr().err
+        assert exit_info.value.code == 2, err
+        assert err.count("\n") == 1 and "Traceback" not in err, err
+        return err.strip()
+
+    return run
