@@ -14,9 +14,13 @@ writes ``results.json``, ``episodes.csv`` (one row per policy and episode, its N
 the episode's samples) and PNG plots: trajectories with estimates, error vs time, NEES vs time
 with its band, a bar chart.
 
-``--policies`` takes scripted names, SB3 ``.zip`` models and RLlib checkpoint folders.
-``--engine ray`` runs the episodes on ``--workers`` Ray actors (local Ray, or the cluster at
-``--address``) with the same seeds and the same outputs (:mod:`agents.ray_eval`).
+``--policies`` takes ``scripted:NAME``, ``sb3:MODEL.zip`` and ``rllib:CHECKPOINT`` (bare names,
+``.zip`` paths and other paths too: :mod:`agents.policy_spec`), all checked and loaded, once each,
+before the first episode. ``--engine ray`` runs the episodes on ``--workers`` Ray actors (local
+Ray, or the cluster at ``--address``) with the same seeds and the same outputs
+(:mod:`agents.ray_eval`). With ``--out``, every finished episode is kept in ``episodes.jsonl``
+as it ends (:mod:`agents.journal`); ``--resume`` skips those, and gives the numbers of an
+uninterrupted run.
 """
 
 from __future__ import annotations
@@ -25,33 +29,26 @@ import argparse
 import copy
 import csv
 import json
-import os
+from collections.abc import Callable, Generator, Mapping, Sequence
+from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from agents.config_args import add_config_arguments, config_from_args
+from agents import journal
+from agents.config_args import CommandParser, UsageError, add_config_arguments, blame, config_from_args
 from agents.consistency import BAND_NOTE, band_text, nees_fields
-from agents.policies import MasterPolicy, make_policy
-from agents.sb3_policy import SB3Policy
+from agents.policies import MasterPolicy
+from agents.policy_spec import load_policies, parse_specs
 from coop_auv_env.config import EnvConfig
 from coop_auv_env.env import CoopAUVEnv
 from coop_auv_env.pipeline import ESTIMATORS
 
 Z95 = 1.96
 
-
-def load_policy(spec: str) -> MasterPolicy:
-    """A scripted policy by name, a saved SB3 model by its ``.zip`` path, or an RLlib checkpoint
-    folder (``coop-auv train --engine rllib``'s ``OUT/checkpoint``: any other path)."""
-    if spec.endswith(".zip"):
-        return SB3Policy(spec)
-    if "/" in spec or os.sep in spec or Path(spec).is_dir():
-        from agents.rllib_policy import RLlibPolicy  # Ray only for RLlib checkpoints
-
-        return RLlibPolicy(spec)
-    return make_policy(spec)
+Job = tuple[str, int]  #: an episode to run: (policy label, seed)
+Runner = Callable[[Sequence[Job]], Generator["Episode", None, None]]  #: the jobs' episodes, in order
 
 
 @dataclass
@@ -76,6 +73,21 @@ class Episode:
         out["distance_travelled"] = float(np.linalg.norm(np.diff(self.masters, axis=0), axis=-1).sum(0).mean())
         out["master_return"] = self.master_return
         return out
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The episode as flat named arrays (:mod:`agents.journal`), inverse of :meth:`from_arrays`."""
+        out = {f"errors.{k}": v for k, v in self.errors.items()} | {f"nees.{k}": v for k, v in self.nees.items()}
+        out |= {"contact": self.contact, "masters": self.masters, "slaves": self.slaves, "mhe": self.mhe}
+        return out | {"master_return": np.array(self.master_return)}
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> Episode:
+        by = {
+            group: {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith(f"{group}.")}
+            for group in ("errors", "nees")
+        }
+        rest = {k: arrays[k] for k in ("contact", "masters", "slaves", "mhe")}
+        return cls(by["errors"], by["nees"], **rest, master_return=float(arrays["master_return"]))
 
 
 def own_copies(policy: MasterPolicy, masters: list[str]) -> dict[str, MasterPolicy]:
@@ -146,9 +158,37 @@ def summarize_all(results: dict[str, list[Episode]]) -> dict[str, dict[str, floa
     return summary
 
 
-def evaluate(config: EnvConfig, specs: list[str], episodes: int, seed: int) -> dict[str, list[Episode]]:
-    env = CoopAUVEnv(config=config)
-    return {spec: [run_episode(env, load_policy(spec), seed + k) for k in range(episodes)] for spec in specs}
+def serial_runner(config: EnvConfig, policies: Mapping[str, MasterPolicy]) -> Runner:
+    """Runs jobs in this process, with the ``policies`` loaded (by label)."""
+
+    def run(jobs: Sequence[Job]) -> Generator[Episode, None, None]:
+        env = CoopAUVEnv(config=config)
+        for label, seed in jobs:
+            yield run_episode(env, policies[label], seed)
+
+    return run
+
+
+def evaluate(
+    config: EnvConfig,
+    specs: Sequence[str],
+    episodes: int,
+    seed: int,
+    kept: journal.Journal | None = None,
+    runner: Runner | None = None,
+) -> dict[str, list[Episode]]:
+    """Each policy of ``specs`` (:func:`agents.policy_spec.parse_specs`) over the seeds ``seed``,
+    ``seed + 1``, ...: its episodes by label. Episodes already ``kept`` are taken from there, the
+    others run by ``runner`` (default: here, each policy loaded once first) and kept as each ends."""
+    parsed = parse_specs(specs)
+    kept = kept or journal.Journal(None, {})
+    runner = runner or serial_runner(config, load_policies(parsed, config))
+    jobs = [(spec.label, seed + k) for spec in parsed for k in range(episodes)]
+    todo = [job for job in jobs if job not in kept]
+    with closing(runner(todo)) as stream:  # closed at once: a Ray runner shuts its workers down
+        for job, episode in zip(todo, stream):
+            kept.write(job, episode.arrays())
+    return {s.label: [Episode.from_arrays(kept.done[(s.label, seed + k)]) for k in range(episodes)] for s in parsed}
 
 
 def print_table(summary: dict[str, dict[str, float]]) -> None:
@@ -187,11 +227,11 @@ def write_outputs(out: Path, config: EnvConfig, results: dict[str, list[Episode]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="coop-auv evaluate", description=__doc__.splitlines()[0], epilog=BAND_NOTE)
+    parser = CommandParser(prog="coop-auv evaluate", description=__doc__.splitlines()[0], epilog=BAND_NOTE)
     parser.add_argument(
         "--policies",
         default="stationary,greedy",
-        help="comma-separated names, SB3 model .zip paths or RLlib checkpoint folders",
+        help="comma-separated NAME, scripted:NAME, sb3:MODEL.zip or rllib:CHECKPOINT (a bare .zip: SB3)",
     )
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0, help="seed of the first episode")
@@ -201,24 +241,43 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--workers", type=int, default=None, help="ray: worker actors (default: one per CPU)")
     parser.add_argument("--address", default=None, help="ray: a running Ray cluster (default: start Ray locally)")
+    parser.add_argument("--resume", action="store_true", help="skip the episodes already kept in OUT/episodes.jsonl")
     add_config_arguments(parser)
     return parser
 
 
+def check_arguments(args: argparse.Namespace) -> None:
+    """A :class:`UsageError` naming the first bad option."""
+    if args.episodes < 1:
+        raise UsageError(f"--episodes: must be >= 1, got {args.episodes}")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers: must be >= 1, got {args.workers}")
+    if args.resume and args.out is None:
+        raise UsageError("--resume: needs --out, the folder of the run to resume")
+
+
+def prepared_runner(args: argparse.Namespace, config: EnvConfig) -> Runner:
+    """The ``--engine``'s runner, every ``--policies`` spec checked and loaded (once) first."""
+    with blame("--policies"):
+        specs = parse_specs(args.policies.split(","))
+        policies = load_policies(specs, config)
+    if args.engine == "serial":
+        return serial_runner(config, policies)
+    from agents.ray_eval import ray_runner  # the workers load their own copies
+
+    return ray_runner(config, specs, args.workers, args.address)
+
+
 def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     args = build_parser().parse_args(argv)
-    if args.episodes < 1:
-        raise SystemExit("--episodes: must be >= 1")
-    if args.workers is not None and args.workers < 1:
-        raise SystemExit("--workers: must be >= 1")
+    check_arguments(args)
     config, _ = config_from_args(args)
-    specs = [s.strip() for s in args.policies.split(",") if s.strip()]
-    if args.engine == "ray":
-        from agents.ray_eval import evaluate_on_ray
-
-        results = evaluate_on_ray(config, specs, args.episodes, args.seed, args.workers, args.address)
-    else:
-        results = evaluate(config, specs, args.episodes, args.seed)
+    runner = prepared_runner(args, config)
+    path = None if args.out is None else args.out / journal.FILENAME
+    with blame("--out"):
+        kept = journal.Journal(path, journal.run_description("evaluate", config), args.resume)
+    with kept:
+        results = evaluate(config, args.policies.split(","), args.episodes, args.seed, kept, runner)
     summary = summarize_all(results)
     print_table(summary)
     if args.out is not None:
@@ -229,4 +288,6 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
 
 
 if __name__ == "__main__":
-    main()
+    from agents.cli import run
+
+    run("evaluate")

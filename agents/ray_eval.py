@@ -9,13 +9,14 @@ made absolute for the workers; on a remote cluster they must exist on every node
 
 from __future__ import annotations
 
-from pathlib import Path
+from collections.abc import Generator, Sequence
 
 import ray
 from ray.util import ActorPool
 
-from agents.evaluate import Episode, load_policy, run_episode
+from agents.evaluate import Episode, Job, Runner, evaluate, run_episode
 from agents.policies import MasterPolicy
+from agents.policy_spec import PolicySpec, parse_specs
 from agents.rllib import init_ray
 from coop_auv_env.config import EnvConfig
 from coop_auv_env.env import CoopAUVEnv
@@ -25,45 +26,51 @@ from coop_auv_env.env import CoopAUVEnv
 class EpisodeWorker:
     """Runs seeded episodes of ``config``, loading each policy once."""
 
-    def __init__(self, config: EnvConfig) -> None:
+    def __init__(self, config: EnvConfig, specs: Sequence[PolicySpec]) -> None:
         self.env = CoopAUVEnv(config=config)
+        self.specs = {spec.label: spec for spec in specs}
         self.policies: dict[str, MasterPolicy] = {}
 
-    def run(self, spec: str, seed: int) -> Episode:
-        if spec not in self.policies:
-            self.policies[spec] = load_policy(spec)
-        return run_episode(self.env, self.policies[spec], seed)
+    def run(self, label: str, seed: int) -> Episode:
+        if label not in self.policies:
+            self.policies[label] = self.specs[label].load()
+        return run_episode(self.env, self.policies[label], seed)
 
 
-def located(spec: str) -> str:
-    """An existing path made absolute (workers may run elsewhere); a policy name as it is."""
-    return str(Path(spec).resolve()) if Path(spec).exists() else spec
+def ray_runner(
+    config: EnvConfig, specs: Sequence[PolicySpec], workers: int | None = None, address: str | None = None
+) -> Runner:
+    """Runs jobs on ``workers`` Ray actors (default: one per CPU of the cluster), started locally
+    or on the cluster at ``address``; the episodes come back in the jobs' order. Policy paths are
+    made absolute for the workers (on a remote cluster they must exist on every node)."""
+    located = [spec.resolved() for spec in specs]
+
+    def run(jobs: Sequence[Job]) -> Generator[Episode, None, None]:
+        started = init_ray(address, num_cpus=workers)
+        try:
+            cpus = max(int(ray.cluster_resources().get("CPU", 1)), 1)
+            if workers is not None and workers > cpus:  # an actor beyond the CPUs would wait forever
+                raise ValueError(f"--workers: at most the cluster's {cpus} CPUs, got {workers}")
+            actors = [EpisodeWorker.remote(config, located) for _ in range(min(workers or cpus, len(jobs)))]
+            try:
+                yield from ActorPool(actors).map(lambda actor, job: actor.run.remote(*job), jobs)
+            finally:  # free their CPUs on a cluster that outlives this call (a worker's error is raised as it is)
+                for actor in actors:
+                    ray.kill(actor)
+        finally:
+            if started:
+                ray.shutdown()
+
+    return run
 
 
 def evaluate_on_ray(
     config: EnvConfig,
-    specs: list[str],
+    specs: Sequence[str],
     episodes: int,
     seed: int,
     workers: int | None = None,
     address: str | None = None,
 ) -> dict[str, list[Episode]]:
-    """:func:`agents.evaluate.evaluate` on ``workers`` Ray actors (default: one per CPU of the
-    cluster), started locally or on the cluster at ``address``; the same episodes in the same order."""
-    started = init_ray(address, num_cpus=workers)
-    try:
-        jobs = [(located(spec), seed + k) for spec in specs for k in range(episodes)]
-        cpus = max(int(ray.cluster_resources().get("CPU", 1)), 1)
-        if workers is not None and workers > cpus:  # an actor beyond the CPUs would wait forever
-            raise ValueError(f"--workers: at most the cluster's {cpus} CPUs, got {workers}")
-        count = workers or cpus
-        actors = [EpisodeWorker.remote(config) for _ in range(min(count, len(jobs)))]
-        try:
-            done = list(ActorPool(actors).map(lambda actor, job: actor.run.remote(*job), jobs))
-        finally:  # free their CPUs on a cluster that outlives this call (a worker's error is raised as it is)
-            for actor in actors:
-                ray.kill(actor)
-    finally:
-        if started:
-            ray.shutdown()
-    return {spec: done[i * episodes : (i + 1) * episodes] for i, spec in enumerate(specs)}
+    """:func:`agents.evaluate.evaluate` on Ray workers (:func:`ray_runner`): the same episodes in the same order."""
+    return evaluate(config, specs, episodes, seed, runner=ray_runner(config, parse_specs(specs), workers, address))

@@ -2,9 +2,11 @@
 
     coop-auv record --episodes 10 --out runs/paper.npz --preset paper --policy circle
 
-Flies ``--episodes`` episodes (seeds ``--seed``, ``--seed + 1``, ...) with a scripted master
-policy and writes the truths and every measurement to one ``.npz`` file, the versioned format of
-:mod:`coop_auv_env.dataset`. Replay it with ``coop_auv_env.dataset.run_estimators(FILE)``.
+Flies ``--episodes`` episodes (seeds ``--seed``, ``--seed + 1``, ...) with a master policy
+(``--policy``: a scripted name, or a spec of :mod:`agents.policy_spec`) and writes the truths and
+every measurement to one ``.npz`` file, the versioned format of :mod:`coop_auv_env.dataset`.
+Each finished episode is kept in ``OUT.episodes.jsonl`` as it ends (:mod:`agents.journal`);
+``--resume`` skips those. Replay the file with ``coop_auv_env.dataset.run_estimators(FILE)``.
 """
 
 from __future__ import annotations
@@ -12,17 +14,19 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from agents.config_args import add_config_arguments, config_from_args
-from agents.policies import SCRIPTED, make_policy
+from agents import journal
+from agents.config_args import CommandParser, UsageError, add_config_arguments, blame, config_from_args
+from agents.policy_spec import load_policy, parse_spec
 from coop_auv_env import dataset
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="coop-auv record", description=__doc__.splitlines()[0])
+    parser = CommandParser(prog="coop-auv record", description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--out", type=Path, required=True, help="the .npz file to write")
     parser.add_argument("--seed", type=int, default=0, help="seed of the first episode")
-    parser.add_argument("--policy", default="circle", choices=sorted(SCRIPTED), help="scripted master policy")
+    parser.add_argument("--policy", default="circle", help="the master policy: a scripted name, or sb3:/rllib:PATH")
+    parser.add_argument("--resume", action="store_true", help="skip the episodes already kept in OUT.episodes.jsonl")
     add_config_arguments(parser)
     return parser
 
@@ -30,12 +34,18 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> dataset.Dataset:
     args = build_parser().parse_args(argv)
     if args.episodes < 1:
-        raise SystemExit(f"--episodes: must be >= 1, got {args.episodes}")
+        raise UsageError(f"--episodes: must be >= 1, got {args.episodes}")
     if args.out.suffix != ".npz":
-        raise SystemExit(f"--out: must be a .npz file, got {args.out}")
+        raise UsageError(f"--out: must be a .npz file, got {args.out}")
     config, _ = config_from_args(args)
-    data = dataset.record(config, make_policy(args.policy), args.episodes, args.seed, progress="recording")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
+    with blame("--policy"):
+        spec = parse_spec(args.policy)
+        policy = load_policy(spec, config)
+    run = journal.run_description("record", config, policy=spec.label)
+    with blame("--out"):
+        kept = journal.Journal(args.out.with_suffix(".episodes.jsonl"), run, args.resume)
+    with kept:
+        data = journal.record(kept, config, policy, args.episodes, args.seed, progress="recording")
     data.save(args.out)
     print(
         f"wrote {args.out}: {data.episodes} episodes x {data.steps} steps, {config.n_slaves} slaves, "
@@ -45,4 +55,6 @@ def main(argv: list[str] | None = None) -> dataset.Dataset:
 
 
 if __name__ == "__main__":
-    main()
+    from agents.cli import run
+
+    run("record")

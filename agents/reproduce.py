@@ -9,7 +9,9 @@ curved (elliptical) mission and one master on a curved path of its own: a circle
 ``MASTER_RADIUS`` at ``MASTER_SPEED`` around the area's centre, inside the slave's ellipse.
 ``--runs`` Monte Carlo runs (seeds ``--seed ...``) of ``--steps`` steps each. ``--master NAME``
 flies a scripted policy of :mod:`agents.policies` instead (e.g. ``circle``: closed loop on the
-slave's reports, so the geometry, and the bound along it, depend on the noise).
+slave's reports, so the geometry, and the bound along it, depend on the noise), or any spec of
+:mod:`agents.policy_spec`. Each finished run is kept in ``OUT/episodes.jsonl`` as it ends
+(:mod:`agents.journal`); ``--resume`` skips those, and gives the numbers of an uninterrupted run.
 
 Writes to ``--out``: ``fig4_trajectories.png`` (true, DR, EKF and MHE tracks of the first run and
 the master's path), ``fig5_errors.png`` (each estimator's error vs time: RMS over the runs with
@@ -31,9 +33,11 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.config_args import parse_overrides
+from agents import journal
+from agents.config_args import CommandParser, UsageError, blame, parse_overrides
 from agents.consistency import BAND_NOTE, band_text, nees_fields
-from agents.policies import SCRIPTED, MasterPolicy, make_policy, speed_command
+from agents.policies import SCRIPTED, MasterPolicy, speed_command
+from agents.policy_spec import PolicySpec, load_policy, parse_spec
 from coop_auv_env import dataset
 from coop_auv_env.config import EnvConfig, make_config
 from coop_auv_env.pipeline import ESTIMATORS
@@ -58,12 +62,13 @@ class CurvedMaster:
         return self.action
 
 
-MASTERS = ("curved", *sorted(SCRIPTED))
+MASTERS = {"curved": CurvedMaster, **SCRIPTED}  #: the scripted masters ``--master`` names
 
 
-def master_policy(name: str) -> MasterPolicy:
-    """``"curved"`` (open loop, the default) or a scripted policy of :mod:`agents.policies`."""
-    return CurvedMaster() if name == "curved" else make_policy(name)
+def master_policy(spec: str) -> MasterPolicy:
+    """``"curved"`` (open loop, the default), a scripted policy of :mod:`agents.policies`, or any
+    other spec of :mod:`agents.policy_spec`."""
+    return parse_spec(spec, MASTERS).load()
 
 
 def paper_config(steps: int, master: str = "curved", **overrides) -> EnvConfig:
@@ -144,38 +149,52 @@ def fig5_errors(path: Path, data: dataset.Dataset) -> None:
 
 
 def add_run_arguments(parser: argparse.ArgumentParser, runs: int, steps: int) -> None:
-    """``--runs``, ``--steps``, ``--seed`` and ``--set``, shared with ``coop-auv sweep``."""
+    """``--runs``, ``--steps``, ``--seed``, ``--master``, ``--set`` and ``--resume``, shared with ``coop-auv sweep``."""
     parser.add_argument("--runs", type=int, default=runs, help="Monte Carlo runs")
     parser.add_argument("--steps", type=int, default=steps, help="steps of 10 s per run")
     parser.add_argument("--seed", type=int, default=0, help="seed of the first run")
-    parser.add_argument("--master", default="curved", choices=MASTERS, help="the master's path or policy")
+    names = ", ".join(MASTERS)
+    parser.add_argument("--master", default="curved", help=f"the master's path or policy: {names}, or a policy spec")
     parser.add_argument(
         "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="a paper-preset override"
     )
+    parser.add_argument("--resume", action="store_true", help="skip the runs already kept in OUT/episodes.jsonl")
 
 
-def check_run_arguments(args: argparse.Namespace) -> dict:
-    """Validated ``--runs`` and ``--steps``; the ``--set`` overrides as a dict."""
+def check_run_arguments(args: argparse.Namespace) -> tuple[dict, PolicySpec]:
+    """Validated ``--runs``, ``--steps`` and ``--master``; the ``--set`` overrides as a dict and the master's spec."""
     if args.runs < 1:
-        raise SystemExit(f"--runs: must be >= 1, got {args.runs}")
+        raise UsageError(f"--runs: must be >= 1, got {args.runs}")
     if not 1 <= args.steps <= 10**6:
-        raise SystemExit(f"--steps: must be in [1, 1000000], got {args.steps}")
+        raise UsageError(f"--steps: must be in [1, 1000000], got {args.steps}")
+    with blame("--master"):
+        master = parse_spec(args.master, MASTERS)
+    overrides = parse_overrides(args.overrides)
+    if "max_cycles" in overrides:
+        raise UsageError("--set max_cycles: set by --steps")
     try:
-        overrides = parse_overrides(args.overrides)
-        if "max_cycles" in overrides:
-            raise ValueError("max_cycles: set by --steps")
-        window = paper_config(args.steps, args.master, **overrides).estimator.window
+        window = paper_config(args.steps, master.target, **overrides).estimator.window
     except ValueError as error:
-        raise SystemExit(f"--set {error}") from None
+        raise UsageError(f"--set {error}") from error
     if args.steps <= window:
-        raise SystemExit(f"--steps: must be > the MHE window ({window}) to measure after it, got {args.steps}")
-    return overrides
+        raise UsageError(f"--steps: must be > the MHE window ({window}) to measure after it, got {args.steps}")
+    return overrides, master
+
+
+def kept_runs(args: argparse.Namespace, command: str, config: EnvConfig, master: PolicySpec) -> journal.Journal:
+    """The journal of ``OUT/episodes.jsonl`` for a run of ``command`` on ``config`` (``--resume``: continued)."""
+    run = journal.run_description(command, config, master=master.label)
+    with blame("--out"):
+        return journal.Journal(args.out / journal.FILENAME, run, args.resume)
+
+
+def loaded_master(master: PolicySpec, config: EnvConfig) -> MasterPolicy:
+    with blame("--master"):
+        return load_policy(master, config)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="coop-auv reproduce-paper", description=__doc__.splitlines()[0], epilog=BAND_NOTE
-    )
+    parser = CommandParser(prog="coop-auv reproduce-paper", description=__doc__.splitlines()[0], epilog=BAND_NOTE)
     add_run_arguments(parser, runs=100, steps=300)
     parser.add_argument("--out", type=Path, default=Path("runs/paper"), help="folder for the figures and results")
     return parser
@@ -183,9 +202,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
     args = build_parser().parse_args(argv)
-    overrides = check_run_arguments(args)
-    config = paper_config(args.steps, args.master, **overrides)
-    data = dataset.record(config, master_policy(args.master), args.runs, args.seed, progress="reproduce-paper")
+    overrides, master = check_run_arguments(args)
+    config = paper_config(args.steps, master.target, **overrides)
+    policy = loaded_master(master, config)
+    with kept_runs(args, "reproduce-paper", config, master) as kept:
+        data = journal.record(kept, config, policy, args.runs, args.seed, progress="reproduce-paper")
     summary = summarize(data)
     args.out.mkdir(parents=True, exist_ok=True)
     meta = {"runs": args.runs, "steps": args.steps, "seed": args.seed, "master": args.master, "overrides": overrides}
@@ -207,4 +228,6 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
 
 
 if __name__ == "__main__":
-    main()
+    from agents.cli import run
+
+    run("reproduce-paper")

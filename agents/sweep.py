@@ -10,7 +10,8 @@ the bound, with the issue's targets: well initialized MHE <= 1.1 x bound; 30 m p
 bound and <= 0.25 x EKF; and each estimator's mean NEES over the same nodes with the 95 %
 chi-square band of the mean of as many independent samples, a reference since they are correlated
 in time: :mod:`agents.consistency`) and writes ``sweep.json``, ``sweep.md`` and ``sweep.png`` to
-``--out``.
+``--out``. Each finished run is kept in ``OUT/episodes.jsonl`` as it ends (:mod:`agents.journal`);
+``--resume`` skips those.
 """
 
 from __future__ import annotations
@@ -22,9 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
+from agents import journal
+from agents.config_args import CommandParser, UsageError
 from agents.consistency import BAND_NOTE, band_text
-from agents.reproduce import add_run_arguments, check_run_arguments, master_policy, paper_config, summarize
-from coop_auv_env import dataset
+from agents.reproduce import add_run_arguments, check_run_arguments, kept_runs, loaded_master, paper_config, summarize
 
 PRIORS = (5.0, 30.0)  #: m, initial_sigma
 RANGE_SIGMAS = (1.0, 10.0)  #: m
@@ -93,7 +95,7 @@ def plot(path: Path, cells: list[dict]) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="coop-auv sweep", description=__doc__.splitlines()[0], epilog=BAND_NOTE)
+    parser = CommandParser(prog="coop-auv sweep", description=__doc__.splitlines()[0], epilog=BAND_NOTE)
     add_run_arguments(parser, runs=20, steps=300)
     parser.add_argument("--out", type=Path, default=Path("runs/sweep"), help="folder for sweep.json/.md/.png")
     return parser
@@ -101,17 +103,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> list[dict]:
     args = build_parser().parse_args(argv)
-    overrides = check_run_arguments(args)
+    overrides, master = check_run_arguments(args)
     swept = sorted(set(overrides) & set(cell_overrides(0.0, 0.0, 0.0, 0.0)))
     if swept:
-        raise SystemExit(f"--set {swept[0]}: the sweep sets it in every cell")
+        raise UsageError(f"--set {swept[0]}: the sweep sets it in every cell")
+    base = paper_config(args.steps, master.target, **overrides)
+    policy = loaded_master(master, base)
     cells = []
     grid = list(itertools.product(PRIORS, RANGE_SIGMAS, PING_INTERVALS, LOSSES))
-    for k, (prior, range_sigma, ping, loss) in enumerate(grid):
-        config = paper_config(args.steps, args.master, **overrides, **cell_overrides(prior, range_sigma, ping, loss))
-        data = dataset.record(config, master_policy(args.master), args.runs, args.seed, f"cell {k + 1}/{len(grid)}")
-        cell = {"prior": prior, "range_sigma": range_sigma, "ping": ping, "loss": loss} | summarize(data)
-        cells.append(cell | {"targets": targets(cell)})
+    with kept_runs(args, "sweep", base, master) as kept:
+        for k, values in enumerate(grid):
+            config = paper_config(args.steps, master.target, **overrides, **cell_overrides(*values))
+            progress = f"cell {k + 1}/{len(grid)}"
+            data = journal.record(kept, config, policy, args.runs, args.seed, progress, key=values)
+            cell = dict(zip(("prior", "range_sigma", "ping", "loss"), values)) | summarize(data)
+            cells.append(cell | {"targets": targets(cell)})
     table = markdown(cells)
     print(table)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -124,4 +130,6 @@ def main(argv: list[str] | None = None) -> list[dict]:
 
 
 if __name__ == "__main__":
-    main()
+    from agents.cli import run
+
+    run("sweep")

@@ -150,10 +150,10 @@ def test_console_script_dispatches_subcommands(command, capsys):
 def test_sac_option_trains_and_its_model_is_loaded_as_sac(tmp_path):
     from stable_baselines3 import SAC
 
-    from agents.evaluate import load_policy
+    from agents.policy_spec import parse_spec
 
     path = train(["--algo", "sac", "--timesteps", "120", "--out", str(tmp_path / "sac"), *TINY])
-    policy = load_policy(str(path))
+    policy = parse_spec(str(path)).load()
     assert isinstance(policy.model, SAC)
     policy.reset(make_config(max_cycles=20))
     assert policy.act(np.zeros(6 + 8 * 3, np.float32)).shape == (2,)

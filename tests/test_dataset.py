@@ -112,15 +112,13 @@ def test_bad_files_and_arguments_name_them(tmp_path, recorded):
         dataset.run_estimators(recorded[0], estimators=("ukf",))
 
 
-def test_record_command_writes_a_loadable_file(tmp_path, capsys):
+def test_record_command_writes_a_loadable_file(tmp_path, capsys, cli_error):
     out = tmp_path / "runs" / "two.npz"
     cli(["record", "--episodes", "2", "--out", str(out), "--preset", "paper", "--set", "max_cycles=4"])
     assert f"format_version {dataset.FORMAT_VERSION}" in capsys.readouterr().out
     assert dataset.load(out).truth.shape == (2, 5, 3, 2)
-    with pytest.raises(SystemExit, match="--episodes: must be >= 1, got 0"):
-        cli(["record", "--episodes", "0", "--out", str(out)])
-    with pytest.raises(SystemExit, match="--out: must be a .npz file"):
-        cli(["record", "--out", str(tmp_path / "x.csv")])
+    assert "--episodes: must be >= 1, got 0" in cli_error(["record", "--episodes", "0", "--out", str(out)])
+    assert "--out: must be a .npz file" in cli_error(["record", "--out", str(tmp_path / "x.csv")])
 
 
 @pytest.fixture(scope="module")

@@ -1,12 +1,12 @@
 """``coop-auv reproduce-paper`` and ``coop-auv sweep`` end to end on tiny runs, and their bad input."""
 
 import json
+import re
 
 import numpy as np
 import pytest
 
 from agents import reproduce, sweep
-from agents.cli import main as cli
 from agents.reproduce import MASTER_RADIUS, MASTER_SPEED, CurvedMaster, paper_config
 from coop_auv_env import dataset
 from coop_auv_env.pipeline import SlavePipeline
@@ -106,16 +106,17 @@ def test_sweep_targets_are_the_issues(cell, verdict):
         (["--runs", "0"], "--runs: must be >= 1, got 0"),
         (["--steps", "0"], r"--steps: must be in \[1, 1000000\], got 0"),
         (["--steps", "6"], r"--steps: must be > the MHE window \(6\)"),
-        (["--set", "range_sigma=-1"], r"--set range_sigma: must be in \[0.0, 10000.0\]"),
+        (["--set", "range_sigma=-1"], r"--set range_sigma: must be a number in \[0.0, 10000.0\]"),
         (["--set", "max_cycles=50"], "--set max_cycles: set by --steps"),
+        (["--master", "greedy.zip"], "--master: 'greedy.zip': no SB3 model file"),
     ],
 )
-def test_bad_arguments_name_the_argument_and_the_allowed_range(argv, message, tmp_path):
+def test_bad_arguments_name_the_argument_and_the_allowed_range(argv, message, tmp_path, cli_error):
     for command in ("reproduce-paper", "sweep"):
-        with pytest.raises(SystemExit, match=message):
-            cli([command, "--out", str(tmp_path), *argv])
+        assert re.search(message, cli_error([command, "--out", str(tmp_path), *argv]))
 
 
-def test_sweep_refuses_to_override_what_it_sweeps(tmp_path):
-    with pytest.raises(SystemExit, match="--set range_sigma: the sweep sets it"):
-        cli(["sweep", "--out", str(tmp_path), "--set", "range_sigma=2"])
+def test_sweep_refuses_to_override_what_it_sweeps(tmp_path, cli_error):
+    assert "--set range_sigma: the sweep sets it" in cli_error(
+        ["sweep", "--out", str(tmp_path), "--set", "range_sigma=2"]
+    )

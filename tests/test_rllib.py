@@ -12,8 +12,8 @@ pytest.importorskip("ray.rllib", reason="the rllib extra is not installed: pip i
 
 from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv  # noqa: E402
 
-from agents.evaluate import load_policy  # noqa: E402
 from agents.evaluate import main as evaluate_main  # noqa: E402
+from agents.policy_spec import parse_spec  # noqa: E402
 from agents.rllib.env import CoopAUVMultiAgentEnv, role  # noqa: E402
 from agents.rllib.train import build_config, build_parser, train  # noqa: E402
 from coop_auv_env import make_config  # noqa: E402
@@ -85,10 +85,10 @@ def test_checkpoint_evaluates_and_ray_gives_the_serial_results(checkpoint, tmp_p
 
 def test_clear_errors_for_a_missing_checkpoint_mismatched_spaces_and_a_bad_policy_on_ray(checkpoint, tmp_path):
     with pytest.raises(ValueError, match="no RLlib checkpoint folder at .*missing"):
-        load_policy(str(tmp_path / "missing"))
+        parse_spec(str(tmp_path / "missing"))
     with pytest.raises(ValueError, match="not an RLlib checkpoint with a 'master' module"):
-        load_policy(str(tmp_path))
-    policy = load_policy(str(checkpoint))
+        parse_spec(str(tmp_path)).load()
+    policy = parse_spec(f"rllib:{checkpoint}").load()
     trained, given = MASTER_OWN + MASTER_PER_SLAVE * 3, MASTER_OWN + MASTER_PER_SLAVE * 2
     mismatch = rf"shape \({trained},\), this env's master observation has shape \({given},\)"
     with pytest.raises(ValueError, match=mismatch):
