@@ -5,7 +5,11 @@
 Writes to ``--out``: ``model.zip`` and ``run.json`` (algorithm, seed, budget and the environment
 configuration, so evaluation rebuilds the same env), ``checkpoints/`` every ``--checkpoint-freq``
 steps, ``eval/`` (the evaluation callback's log and ``best_model.zip``), and TensorBoard logs in
-``tb/``. ``--resume CHECKPOINT.zip`` continues a run from a checkpoint.
+``tb/``. ``--resume CHECKPOINT.zip`` trains ``--timesteps`` more from a checkpoint.
+
+Ctrl-C saves a checkpoint (``checkpoints/model_<steps>_steps.zip``) and ``run.json``
+(``"finished": false``); the same command with a bare ``--resume`` continues it from its latest
+checkpoint up to the ``--timesteps`` it set out to train (its learning-rate schedule too).
 
 ``--engine rllib`` trains master and slave policies on Ray RLlib instead (the ``rllib`` extra;
 options: ``coop-auv train --engine rllib --help``, code: :mod:`agents.rllib.train`).
@@ -15,15 +19,24 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
+import sys
 from pathlib import Path
+from typing import Any
 
 import torch
-from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 from stable_baselines3.common.vec_env import VecEnv, VecFrameStack, VecMonitor
 
-from agents.config_args import add_config_arguments, config_from_args
+from agents.config_args import CommandParser, UsageError, add_config_arguments, config_from_args
+from agents.journal import plain
 from agents.sb3_policy import ALGORITHMS
 from agents.vec_env import MasterVecEnv
+
+CONTINUE = "continue"  #: ``--resume`` without a path (or this word): continue the interrupted run in ``--out``
+CHECKPOINT = re.compile(r"model_(\d+)_steps\.zip")  #: CheckpointCallback's file names
+POSITIVE = ("timesteps", "n_envs", "n_steps", "batch_size", "frame_stack", "torch_threads", "eval_episodes")
 
 
 def add_engine_argument(parser: argparse.ArgumentParser) -> None:
@@ -36,7 +49,7 @@ def add_engine_argument(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="coop-auv train", description=__doc__.splitlines()[0])
+    parser = CommandParser(prog="coop-auv train", description=__doc__.splitlines()[0])
     add_engine_argument(parser)
     parser.add_argument("--algo", default="ppo", choices=sorted(ALGORITHMS))
     parser.add_argument("--timesteps", type=int, default=1_000_000, help="environment steps (all envs together)")
@@ -52,7 +65,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("runs/ppo"))
-    parser.add_argument("--resume", type=Path, default=None, help="a checkpoint .zip to continue from")
+    parser.add_argument(
+        "--resume",
+        nargs="?",
+        const=CONTINUE,
+        default=None,
+        metavar="CHECKPOINT.zip",
+        help="train --timesteps more from a checkpoint; alone: continue the interrupted run in --out",
+    )
     parser.add_argument("--checkpoint-freq", type=int, default=25_000, help="steps between checkpoints")
     parser.add_argument("--eval-freq", type=int, default=25_000, help="steps between evaluations")
     parser.add_argument("--eval-episodes", type=int, default=4)
@@ -73,10 +93,10 @@ def master_envs(config, n_envs: int, frame_stack: int) -> VecEnv:
     return VecMonitor(VecFrameStack(env, frame_stack) if frame_stack > 1 else env)
 
 
-def make_model(args: argparse.Namespace, env: VecEnv):
+def make_model(args: argparse.Namespace, env: VecEnv, checkpoint: Path | None) -> BaseAlgorithm:
     algo = ALGORITHMS[args.algo]
-    if args.resume is not None:
-        model = algo.load(args.resume, env=env, tensorboard_log=str(args.out / "tb"))
+    if checkpoint is not None:
+        model = algo.load(checkpoint, env=env, tensorboard_log=str(args.out / "tb"))
         model.set_random_seed(args.seed)  # seeds torch, numpy and the envs' next episodes
         return model
     # SB3 calls a schedule with the fraction of training left, 1 -> 0
@@ -87,28 +107,10 @@ def make_model(args: argparse.Namespace, env: VecEnv):
     return algo("MlpPolicy", env, seed=args.seed, tensorboard_log=str(args.out / "tb"), verbose=0, **options)
 
 
-def train(argv: list[str] | None = None) -> Path:
-    """Run the training the arguments describe; returns the saved model's path (with
-    ``--engine rllib``: the checkpoint folder)."""
-    engine = argparse.ArgumentParser(add_help=False)
-    add_engine_argument(engine)
-    chosen, rest = engine.parse_known_args(argv)
-    if chosen.engine == "rllib":
-        from agents.rllib.train import train as train_rllib  # Ray only for this engine
-
-        return train_rllib(rest)
-    args = build_parser().parse_args(argv)
-    config, overrides = config_from_args(args)
-    for name in ("timesteps", "n_envs", "n_steps", "batch_size", "frame_stack", "torch_threads", "eval_episodes"):
-        if getattr(args, name) < 1:
-            raise ValueError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
-    torch.set_num_threads(args.torch_threads)
-    args.out.mkdir(parents=True, exist_ok=True)
-    env = master_envs(config, args.n_envs, args.frame_stack)
-    eval_env = master_envs(config, args.eval_episodes, args.frame_stack)  # one evaluation episode per env and master
-    eval_env.seed(10_000 + args.seed)  # evaluation episodes apart from the training seeds
+def make_callbacks(args: argparse.Namespace, env: VecEnv, eval_env: VecEnv) -> list[BaseCallback]:
+    """Checkpoints every ``--checkpoint-freq`` steps, evaluations every ``--eval-freq``."""
     per_env = max(env.num_envs, 1)
-    callbacks = [
+    return [
         CheckpointCallback(max(args.checkpoint_freq // per_env, 1), str(args.out / "checkpoints"), "model"),
         EvalCallback(
             eval_env,
@@ -119,29 +121,116 @@ def train(argv: list[str] | None = None) -> Path:
             deterministic=True,
         ),
     ]
-    model = make_model(args, env)
-    model.learn(
-        total_timesteps=args.timesteps,
-        callback=callbacks,
-        progress_bar=not args.no_progress,
-        reset_num_timesteps=args.resume is None,
-        tb_log_name=args.algo,
-    )
-    path = args.out / "model.zip"
-    model.save(path)
-    run = {
+
+
+def settings(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[str, Any]:
+    """What ``run.json`` records of the options (a continued run must give the same)."""
+    return {
         "algo": args.algo,
         "seed": args.seed,
-        "timesteps": int(model.num_timesteps),
         "n_envs": args.n_envs,
         "frame_stack": args.frame_stack,
         "hyperparameters": {k: getattr(args, k) for k in ("n_steps", "batch_size", "lr", "lr_schedule")},
         "preset": args.preset,
         "overrides": overrides,
     }
+
+
+def latest_checkpoint(folder: Path) -> Path:
+    """The checkpoint of ``folder`` with the most steps; :class:`UsageError` if there is none."""
+    found = {p: int(m.group(1)) for p in folder.glob("model_*_steps.zip") if (m := CHECKPOINT.fullmatch(p.name))}
+    if not found:
+        raise UsageError(f"--resume: no checkpoint (model_<steps>_steps.zip) in {folder}")
+    return max(found, key=found.get)
+
+
+def resume_point(args: argparse.Namespace, overrides: dict[str, Any]) -> tuple[Path | None, int | None]:
+    """The checkpoint to start from (``None``: a new model) and the run's total steps (``None``:
+    the checkpoint's plus ``--timesteps``)."""
+    if args.resume is None:
+        return None, args.timesteps
+    if args.resume != CONTINUE:
+        if not Path(args.resume).is_file():
+            raise UsageError(f"--resume: no checkpoint file at {args.resume}")
+        return Path(args.resume), None
+    record = args.out / "run.json"
+    if not record.is_file():
+        raise UsageError(f"--resume: no run to continue in {args.out} (no run.json); give a checkpoint .zip")
+    run = json.loads(record.read_text())
+    if run.get("finished", True):
+        raise UsageError(f"--resume: the run in {args.out} finished; --resume CHECKPOINT.zip trains on from one")
+    given = plain(settings(args, overrides))
+    changed = sorted(k for k in given if run.get(k) != given[k])
+    if changed:
+        raise UsageError(f"--resume: {record} was trained with other {', '.join(changed)}; give the run's options")
+    return latest_checkpoint(args.out / "checkpoints"), int(run["target_timesteps"])
+
+
+def save_run(args: argparse.Namespace, overrides: dict[str, Any], model: BaseAlgorithm, target: int) -> None:
+    """``run.json``: the settings, the steps trained and the total aimed at, and whether it is reached."""
+    done = int(model.num_timesteps)
+    run = settings(args, overrides) | {"timesteps": done, "target_timesteps": target, "finished": done >= target}
     (args.out / "run.json").write_text(json.dumps(run, indent=2, default=str))
-    env.close()
-    eval_env.close()
+
+
+def learn(
+    args: argparse.Namespace,
+    overrides: dict[str, Any],
+    model: BaseAlgorithm,
+    target: int,
+    callbacks: list[BaseCallback],
+) -> None:
+    """Train up to ``target`` steps; on Ctrl-C save a checkpoint and ``run.json`` first, then re-raise."""
+    try:
+        model.learn(
+            total_timesteps=target - model.num_timesteps,
+            callback=callbacks,
+            progress_bar=not args.no_progress,
+            reset_num_timesteps=args.resume is None,
+            tb_log_name=args.algo,
+        )
+    except KeyboardInterrupt:
+        checkpoint = args.out / "checkpoints" / f"model_{model.num_timesteps}_steps.zip"
+        model.save(checkpoint)
+        save_run(args, overrides, model, target)
+        print(f"interrupted at {model.num_timesteps} steps: saved {checkpoint} and run.json", file=sys.stderr)
+        print("the same command with --resume continues the run", file=sys.stderr)
+        raise
+
+
+def train(argv: list[str] | None = None) -> Path:
+    """Run the training the arguments describe; returns the saved model's path (with
+    ``--engine rllib``: the checkpoint folder)."""
+    engine = CommandParser(add_help=False)
+    add_engine_argument(engine)
+    chosen, rest = engine.parse_known_args(argv)
+    if chosen.engine == "rllib":
+        from agents.rllib.train import train as train_rllib  # Ray only for this engine
+
+        return train_rllib(rest)
+    args = build_parser().parse_args(argv)
+    config, overrides = config_from_args(args)
+    for name in POSITIVE:
+        if getattr(args, name) < 1:
+            raise UsageError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
+    checkpoint, target = resume_point(args, overrides)
+    torch.set_num_threads(args.torch_threads)
+    args.out.mkdir(parents=True, exist_ok=True)
+    env = master_envs(config, args.n_envs, args.frame_stack)
+    eval_env = master_envs(config, args.eval_episodes, args.frame_stack)  # one evaluation episode per env and master
+    eval_env.seed(10_000 + args.seed)  # evaluation episodes apart from the training seeds
+    try:
+        model = make_model(args, env, checkpoint)
+        target = model.num_timesteps + args.timesteps if target is None else target
+        if target <= model.num_timesteps:
+            raise UsageError(f"--resume: {checkpoint} has {model.num_timesteps} >= the run's {target} steps")
+        learn(args, overrides, model, target, make_callbacks(args, env, eval_env))
+    finally:
+        env.close()
+        eval_env.close()
+    path = args.out / "model.zip"
+    model.save(path)
+    save_run(args, overrides, model, target)
     return path
 
 
@@ -150,4 +239,6 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from agents.cli import run
+
+    run("train")

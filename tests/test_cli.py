@@ -42,6 +42,9 @@ def test_help_exits_0_and_a_bare_command_line_2():
         (["evaluate", "--resume"], "--resume: needs --out"),
         (["record", "--out", "x.npz", "--policy", "sb3:"], "--policy: 'sb3:': no SB3 model file at ''"),
         (["reproduce-paper", "--master", "teleport"], "allowed names: abeam, circle, curved, greedy"),
+        (["train", "--timesteps", "0"], "--timesteps: must be >= 1, got 0"),
+        (["train", "--resume", "missing.zip"], "--resume: no checkpoint file at missing.zip"),
+        (["train", "--algo", "dqn"], "argument --algo: invalid choice: 'dqn'"),
     ],
 )
 def test_a_user_error_is_one_line_naming_the_argument_with_status_2(argv, message, cli_error):

@@ -1,14 +1,19 @@
 """Nothing lost: every command keeps each finished episode as it ends, Ctrl-C keeps them, and
 ``--resume`` skips them and ends with the numbers of an uninterrupted run, bit for bit."""
 
+import json
+
 import numpy as np
 import pytest
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
 
-from agents import evaluate, journal
+from agents import evaluate, journal, train
 from agents.cli import INTERRUPTED, main
 from coop_auv_env import dataset
 
 TINY_EVAL = ["--policies", "stationary,transit", "--episodes", "3", "--set", "max_cycles=4"]
+TINY_TRAIN = ["--set", "max_cycles=10", "--no-progress", "--n-envs", "2", "--n-steps", "16", "--batch-size", "16"]
 
 
 def interrupt_after(monkeypatch, module, name: str, calls: int) -> list:
@@ -110,3 +115,45 @@ def test_record_resumed_after_ctrl_c_writes_the_uninterrupted_file(tmp_path, mon
     for name in ("seeds", "truth", "range", "mask", "online_mhe", "online_mhe_cov", "mhe_status"):
         np.testing.assert_array_equal(getattr(resumed, name), getattr(whole, name), err_msg=name)
     assert resumed.truth.shape[0] == 3
+
+
+class StopAt(BaseCallback):
+    """Ctrl-C once training has reached ``steps``."""
+
+    def __init__(self, steps: int) -> None:
+        super().__init__()
+        self.steps = steps
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self.steps:
+            raise KeyboardInterrupt
+        return True
+
+
+def test_train_interrupted_saves_a_checkpoint_and_run_json_and_resume_finishes_it(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "run"
+    argv = ["train", "--timesteps", "128", "--out", str(out), *TINY_TRAIN]
+    with monkeypatch.context() as patch:
+        made = train.make_callbacks
+        patch.setattr(train, "make_callbacks", lambda *a: [*made(*a), StopAt(40)])
+        assert "interrupted at 40 steps" in interrupted(argv, capsys)
+    run = json.loads((out / "run.json").read_text())
+    assert run["finished"] is False and run["timesteps"] == 40 and run["target_timesteps"] == 128
+    assert PPO.load(out / "checkpoints" / "model_40_steps.zip").num_timesteps == 40
+    assert not (out / "model.zip").exists()
+    main([*argv, "--resume"])
+    run = json.loads((out / "run.json").read_text())
+    assert run["finished"] is True and run["timesteps"] >= 128 and run["target_timesteps"] == 128
+    model = PPO.load(out / "model.zip")
+    assert 128 <= model.num_timesteps < 128 + 32  # one rollout (16 steps x 2 envs) past the total at most
+    assert model._total_timesteps == 128  # the learning-rate schedule ends where the uninterrupted run's does
+
+
+def test_train_resume_refuses_a_finished_run_and_other_options(tmp_path, cli_error):
+    out = str(tmp_path / "run")
+    main(["train", "--timesteps", "32", "--out", out, *TINY_TRAIN])
+    assert "finished; --resume CHECKPOINT.zip trains on" in cli_error(["train", "--resume", "--out", out, *TINY_TRAIN])
+    run = tmp_path / "run" / "run.json"
+    run.write_text(json.dumps(json.loads(run.read_text()) | {"finished": False}))
+    line = cli_error(["train", "--resume", "--out", out, *TINY_TRAIN, "--n-envs", "4"])
+    assert "was trained with other n_envs; give the run's options" in line

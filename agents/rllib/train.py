@@ -12,7 +12,8 @@ Ray starts locally, or joins the cluster at ``--address``.
 
 Writes to ``--out``: ``checkpoint/`` (``Algorithm.save_to_path``; ``coop-auv evaluate
 --policies OUT/checkpoint`` flies its master module) and ``run.json`` (engine, seed, budget,
-the environment configuration and each iteration's mean returns per module).
+the environment configuration and each iteration's mean returns per module). Ctrl-C saves both
+after the last finished iteration (``"finished": false``).
 """
 
 from __future__ import annotations
@@ -24,12 +25,13 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from ray.rllib.algorithms.algorithm import Algorithm
 from ray.rllib.algorithms.ppo import PPOConfig
 from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
 from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
-from agents.config_args import add_config_arguments, config_from_args
+from agents.config_args import CommandParser, add_config_arguments, config_from_args
 from agents.rllib import init_ray
 from agents.rllib.env import ROLES, CoopAUVMultiAgentEnv, policy_mapping_fn
 
@@ -44,7 +46,7 @@ POSITIVE = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="coop-auv train --engine rllib", description=__doc__.splitlines()[0])
+    parser = CommandParser(prog="coop-auv train --engine rllib", description=__doc__.splitlines()[0])
     parser.add_argument("--iterations", type=int, default=25, help="training iterations (one batch each)")
     parser.add_argument("--train-batch-size", type=int, default=4000, help="env steps per iteration and learner")
     parser.add_argument("--minibatch-size", type=int, default=256)
@@ -102,8 +104,31 @@ def module_returns(result: dict) -> dict[str, float]:
     return {k: float(v) for k, v in returns.items()}
 
 
+def save(algo: Algorithm, args: argparse.Namespace, overrides: dict[str, Any], history: list[dict], steps: int) -> Path:
+    """The checkpoint and ``run.json`` of the iterations in ``history``; returns the checkpoint folder."""
+    checkpoint = Path(algo.save_to_path((args.out / "checkpoint").resolve()))
+    run = {
+        "engine": "rllib",
+        "algo": "ppo",
+        "seed": args.seed,
+        "iterations": args.iterations,
+        "finished": len(history) == args.iterations,
+        "env_steps": steps,
+        "train_batch_size": args.train_batch_size,
+        "num_env_runners": args.num_env_runners,
+        "num_learners": args.num_learners,
+        "modules": list(ROLES),
+        "preset": args.preset,
+        "overrides": overrides,
+        "history": history,
+    }
+    (args.out / "run.json").write_text(json.dumps(run, indent=2, default=str))
+    return checkpoint
+
+
 def train(argv: list[str] | None = None) -> Path:
-    """Run the training the arguments describe; returns the checkpoint folder."""
+    """Run the training the arguments describe; returns the checkpoint folder. On Ctrl-C, the
+    checkpoint and ``run.json`` of the finished iterations are saved before re-raising."""
     args = build_parser().parse_args(argv)
     check_arguments(args)
     config, overrides = config_from_args(args)
@@ -113,30 +138,20 @@ def train(argv: list[str] | None = None) -> Path:
     started = init_ray(args.address)
     try:
         algo = build_config(args, env_config).build_algo()
-        history = []
-        for i in range(args.iterations):
-            start = time.perf_counter()
-            result = algo.train()
-            seconds = time.perf_counter() - start
-            history.append({"iteration": i + 1, "seconds": seconds, "returns": module_returns(result)})
-            returns = ", ".join(f"{k} {v:.2f}" for k, v in history[-1]["returns"].items())
-            print(f"iteration {i + 1}/{args.iterations}: {seconds:.1f} s, mean episode return: {returns or '-'}")
-        checkpoint = Path(algo.save_to_path((args.out / "checkpoint").resolve()))
-        run = {
-            "engine": "rllib",
-            "algo": "ppo",
-            "seed": args.seed,
-            "iterations": args.iterations,
-            "env_steps": int(result.get("num_env_steps_sampled_lifetime", 0)),
-            "train_batch_size": args.train_batch_size,
-            "num_env_runners": args.num_env_runners,
-            "num_learners": args.num_learners,
-            "modules": list(ROLES),
-            "preset": args.preset,
-            "overrides": overrides,
-            "history": history,
-        }
-        (args.out / "run.json").write_text(json.dumps(run, indent=2, default=str))
+        history, steps = [], 0
+        try:
+            for i in range(args.iterations):
+                start = time.perf_counter()
+                result = algo.train()
+                seconds = time.perf_counter() - start
+                steps = int(result.get("num_env_steps_sampled_lifetime", 0))
+                history.append({"iteration": i + 1, "seconds": seconds, "returns": module_returns(result)})
+                returns = ", ".join(f"{k} {v:.2f}" for k, v in history[-1]["returns"].items())
+                print(f"iteration {i + 1}/{args.iterations}: {seconds:.1f} s, mean episode return: {returns or '-'}")
+        except KeyboardInterrupt:
+            print(f"interrupted: saved {save(algo, args, overrides, history, steps)} after {len(history)} iterations")
+            raise
+        checkpoint = save(algo, args, overrides, history, steps)
         algo.stop()
     finally:
         if started:
