@@ -18,6 +18,7 @@ MODULE = "master"
 class RLlibPolicy:
     """Acts with the ``master`` RLModule of an RLlib checkpoint: deterministic actions (the mean
     of its Gaussian, clipped to ``[-1, 1]``) from the master observation scaled as in training.
+    A checkpoint holds pickles: loading it runs their code, so load only checkpoints you trust.
 
     Parameters:
         path: the checkpoint folder (``Algorithm.save_to_path``), e.g. ``runs/rllib/checkpoint``.

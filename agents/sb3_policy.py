@@ -27,6 +27,7 @@ def run_record(path: Path) -> dict:
 
 class SB3Policy:
     """Acts with a saved SB3 model (deterministic), scaling observations as :class:`MasterEnv` does.
+    The ``.zip`` holds pickles: loading it runs their code, so load only files you trust.
 
     Parameters:
         path: the ``.zip`` saved by ``coop-auv train`` (or any SB3 PPO/SAC master model).
