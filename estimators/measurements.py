@@ -13,15 +13,39 @@ import numpy as np
 from numba import njit
 
 
+def real_array(name: str, value) -> np.ndarray:
+    """``value`` as a float array if it holds real numbers (bool, int, float, or objects that are
+    such numbers); otherwise (strings, containers, ragged lists, complex, an int beyond float)
+    ``ValueError`` naming ``name``."""
+    try:
+        array = np.asarray(value)
+        if array.dtype.kind in "biufO":
+            return array.astype(float, copy=False)
+    except (TypeError, ValueError, OverflowError):
+        pass
+    raise ValueError(f"{name}: expected real numbers, got {value!r:.80}")
+
+
 def finite_array(name: str, value, shape: tuple[int | None, ...]) -> np.ndarray:
     """``value`` as a float array of ``shape`` (``None`` matches any length), all finite."""
-    array = np.asarray(value, dtype=float)
+    array = real_array(name, value)
     if array.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, array.shape)):
         want = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ")"
         raise ValueError(f"{name}: expected shape {want}, got {array.shape}")
     if not _all_finite(array.ravel()):
         raise ValueError(f"{name}: must be finite (use the mask for missing data), found NaN/inf")
     return array
+
+
+def bool_array(value, shape: tuple[int, ...]) -> np.ndarray:
+    """The ``mask`` ``value``, a bool array of ``shape``; ``ValueError`` naming it otherwise."""
+    try:
+        mask = np.asarray(value)
+    except ValueError:  # ragged
+        mask = np.asarray(None)
+    if mask.shape != shape or mask.dtype != bool:
+        raise ValueError(f"mask: expected a bool array of shape {shape}, got {mask.dtype} {mask.shape}")
+    return mask
 
 
 @njit(cache=True)
@@ -135,9 +159,7 @@ class Ranges:
             object.__setattr__(self, name, finite_array(name, getattr(self, name), shape))
         if np.any(self.sigma <= 0):
             raise ValueError("sigma: range standard deviations must be > 0")
-        mask = np.asarray(self.mask)
-        if mask.shape != (b, j) or mask.dtype != bool:
-            raise ValueError(f"mask: expected a bool array of shape ({b}, {j}), got {mask.dtype} {mask.shape}")
+        mask = bool_array(self.mask, (b, j))
         if np.any(r <= 0):
             raise ValueError("range: must be > 0 everywhere (masked slots too: Ranges.empty fills 1)")
         object.__setattr__(self, "mask", mask)
@@ -217,9 +239,7 @@ class Fixes:
         p = finite_array("position", self.position, (None, 2))
         c = finite_array("covariance", self.covariance, (p.shape[0], 2, 2))
         check_covariance("covariance", c, definite=True)
-        mask = np.asarray(self.mask)
-        if mask.shape != (p.shape[0],) or mask.dtype != bool:
-            raise ValueError(f"mask: expected a bool array of shape ({p.shape[0]},)")
+        mask = bool_array(self.mask, (p.shape[0],))
         object.__setattr__(self, "position", p)
         object.__setattr__(self, "covariance", c)
         object.__setattr__(self, "mask", mask)
