@@ -22,7 +22,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from agents.master_env import normalize_observation, normalized_space
 from coop_auv_env.config import EnvConfig, make_config
-from coop_auv_env.core import EnvCore, Transition
+from coop_auv_env.core import EnvCore, Transition, checked_actions
 
 MASTER_ACTION = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)  #: a master's action, as in coop_auv_v0
 
@@ -56,9 +56,7 @@ class MasterBatch:
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, Transition]:
         """``(E * learners, 2)`` actions -> scaled observations, ``(E * learners,)`` rewards, the step."""
-        actions = np.asarray(actions, dtype=float)
-        if actions.shape != (self.n_envs * self.learners, 2):
-            raise ValueError(f"actions: expected shape {(self.n_envs * self.learners, 2)}, got {actions.shape}")
+        actions = checked_actions("actions", actions, (self.n_envs * self.learners, 2))
         self.master_actions[:, : self.learners] = actions.reshape(self.n_envs, self.learners, 2)
         step = self.core.step(self.master_actions, self.slave_actions)
         rewards = step.master_rewards[:, : self.learners].reshape(-1)

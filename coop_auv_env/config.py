@@ -8,8 +8,11 @@ with :func:`make_config`, which takes flat keyword overrides; the dataclass defa
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
+
+import numpy as np
 
 from estimators import BACKENDS
 from estimators.ekf import RANGE_MODELS
@@ -37,45 +40,51 @@ def check_value(name: str, value: Any, meta: dict) -> Any:
             return None
         raise ValueError(f"{name}: must not be None")
     if "choices" in meta:
-        if value not in meta["choices"]:
+        matches = [c for c in meta["choices"] if isinstance(value, type(c)) and value == c]
+        if not matches:
             raise ValueError(f"{name}: must be one of {meta['choices']}, got {value!r}")
-        return value
+        return matches[0]
     if meta.get("boolean"):
-        if not isinstance(value, bool):
+        if not isinstance(value, bool | np.bool_):
             raise ValueError(f"{name}: must be True or False, got {value!r}")
-        return value
+        return bool(value)
     if meta.get("pair"):
-        try:
-            pair = tuple(float(v) for v in value)
-        except (TypeError, ValueError):
-            raise ValueError(f"{name}: must be a pair of finite numbers, got {value!r}") from None
-        if len(pair) != 2 or not all(math.isfinite(v) for v in pair):
-            raise ValueError(f"{name}: must be a pair of finite numbers, got {value!r}")
-        return pair
+        return finite_numbers(name, value, 2, "a pair of finite numbers")
     if "parse" in meta:
         return meta["parse"](name, value)
-    if isinstance(value, bool) or not isinstance(value, int | float):
+    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
         raise ValueError(f"{name}: must be a number, got {value!r}")
     if meta.get("integer"):
-        if int(value) != value:
+        if not isinstance(value, numbers.Integral) and not (math.isfinite(value) and int(value) == value):
             raise ValueError(f"{name}: must be an integer, got {value!r}")
         value = int(value)
     else:
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # an int beyond float: beyond every finite bound
+            value = math.inf if value > 0 else -math.inf
     lo, hi = meta.get("lo"), meta.get("hi")
     lo_ok = lo is None or (value > lo if meta.get("open_lo") else value >= lo)
-    if math.isnan(value) or not lo_ok or (hi is not None and value > hi):
+    if value != value or not lo_ok or (hi is not None and value > hi):  # NaN
         left = "(" if meta.get("open_lo") else "["
         raise ValueError(f"{name}: must be in {left}{lo}, {hi}], got {value!r}")
     return value
 
 
-def parse_area(name: str, value: Any) -> tuple[float, float, float, float]:
+def finite_numbers(name: str, value: Any, count: int, what: str) -> tuple[float, ...]:
+    """``value`` as ``count`` finite floats; ``ValueError`` naming ``name`` (must be ``what``) otherwise."""
     try:
-        area = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: must be (x_min, x_max, y_min, y_max) in m, got {value!r}") from None
-    if len(area) != 4 or not all(math.isfinite(v) for v in area) or not (area[0] < area[1] and area[2] < area[3]):
+        values = tuple(float(v) for v in value)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"{name}: must be {what}, got {value!r}") from None
+    if len(values) != count or not all(math.isfinite(v) for v in values):
+        raise ValueError(f"{name}: must be {what}, got {value!r}")
+    return values
+
+
+def parse_area(name: str, value: Any) -> tuple[float, float, float, float]:
+    area = finite_numbers(name, value, 4, "finite (x_min, x_max, y_min, y_max) in m with min < max")
+    if not (area[0] < area[1] and area[2] < area[3]):
         raise ValueError(f"{name}: must be finite (x_min, x_max, y_min, y_max) with min < max, got {value!r}")
     return area
 
@@ -84,7 +93,7 @@ def parse_waypoints(name: str, value: Any) -> tuple[tuple[tuple[float, float], .
     """One closed polyline per slave: at least 2 finite ``(x, y)`` vertices, consecutive ones distinct."""
     try:
         paths = tuple(tuple((float(x), float(y)) for x, y in path) for path in value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ValueError(f"{name}: must be one sequence of (x, y) m per slave, got {value!r}") from None
     for path in paths:
         closed = path + path[:1]

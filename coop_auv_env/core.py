@@ -20,6 +20,7 @@ from coop_auv_env.pipeline import ESTIMATORS, SlavePipeline
 from coop_auv_env.rewards import master_rewards, slave_rewards
 from coop_auv_env.simulator import Simulator, StepResult
 from estimators import SolveStatus, consistency
+from estimators.measurements import real_array
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,17 @@ class Transition:
     errors: dict[str, np.ndarray]
     nees: dict[str, np.ndarray]
     truncated: bool
+
+
+def checked_actions(name: str, actions, shape: tuple[int, ...]) -> np.ndarray:
+    """``actions`` as floats of ``shape`` clipped to ``[-1, 1]``; ``ValueError`` naming ``name``
+    if they are not real numbers, have another shape, or hold NaN or inf."""
+    actions = real_array(name, actions)
+    if actions.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {actions.shape}")
+    if not np.isfinite(actions).all():
+        raise ValueError(f"{name}: must be finite, got NaN or inf")
+    return np.clip(actions, -1.0, 1.0)
 
 
 class TeamSummary(NamedTuple):
@@ -154,12 +166,7 @@ class EnvCore:
 
     def checked(self, name: str, actions: np.ndarray, agents: int) -> np.ndarray:
         """``actions`` as ``(E, agents, 2)`` floats clipped to ``[-1, 1]``; a clear error otherwise."""
-        actions = np.asarray(actions, dtype=float)
-        if actions.shape != (self.n_envs, agents, 2):
-            raise ValueError(f"{name}: expected shape {(self.n_envs, agents, 2)}, got {actions.shape}")
-        if not np.isfinite(actions).all():
-            raise ValueError(f"{name}: must be finite, got NaN or inf")
-        return np.clip(actions, -1.0, 1.0)
+        return checked_actions(name, actions, (self.n_envs, agents, 2))
 
     def estimate(self, field: str, name: str) -> np.ndarray:
         """``(E, S, ...)``: estimator ``name``'s ``"mean"`` or ``"cov"``."""

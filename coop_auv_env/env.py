@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from coop_auv_env import observations as obs
 from coop_auv_env.config import EnvConfig, make_config
-from coop_auv_env.core import EnvCore, Transition
+from coop_auv_env.core import EnvCore, Transition, checked_actions
 from coop_auv_env.logs import slave_measurements
 from coop_auv_env.pipeline import ESTIMATORS
 from estimators import SolveStatus
@@ -181,20 +183,18 @@ class CoopAUVEnv(ParallelEnv):
 
     # ------------------------------------------------------------------ parts
     def _actions(self, actions: dict) -> tuple[np.ndarray, np.ndarray]:
-        """Validated ``(M, 2)`` and ``(S, 2)`` actions (missing agents: zero; the core clips them)."""
+        """Validated ``(M, 2)`` and ``(S, 2)`` actions clipped to ``[-1, 1]`` (missing agents: zero)."""
+        if not isinstance(actions, Mapping):
+            raise ValueError(f"actions: expected a dict of agent name -> action, got {type(actions).__name__}")
         unknown = set(actions) - set(self.agents)
         if unknown:
-            raise ValueError(f"actions: unknown or finished agent {sorted(unknown)[0]!r}; live agents: {self.agents}")
+            first = sorted(unknown, key=repr)[0]
+            raise ValueError(f"actions: unknown or finished agent {first!r}; live agents: {self.agents}")
         out = np.zeros((len(self.possible_agents), 2))
         for k, agent in enumerate(self.possible_agents):
             if agent not in actions:
                 continue
-            a = np.asarray(actions[agent], dtype=float)
-            if a.shape != (2,):
-                raise ValueError(f"actions[{agent!r}]: expected shape (2,), got {a.shape}")
-            if not np.isfinite(a).all():
-                raise ValueError(f"actions[{agent!r}]: must be finite, got {a}")
-            out[k] = a  # the core clips finite values into [-1, 1]
+            out[k] = checked_actions(f"actions[{agent!r}]", actions[agent], (2,))
         m = self.config.n_masters
         return out[:m], out[m:]
 
