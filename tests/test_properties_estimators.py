@@ -237,7 +237,7 @@ def test_a_prior_is_valid_or_names_its_bad_field_and_every_estimator_steps_from_
     assert np.isfinite(estimator.mean).all() and is_symmetric_psd(estimator.cov, definite=name != "dr")
 
 
-@fast()
+@fast(25)
 @given(masks=arrays((6, 3), st.booleans()).map(lambda a: a.astype(bool)), seed=st.integers(0, 2**16))
 def test_any_mask_gives_finite_estimates_and_a_vehicle_that_hears_nothing_dead_reckons(masks, seed):
     """Oracle: with every range masked out a vehicle's EKF is dead reckoning (mean ``x_0 + sum d``,
