@@ -1,5 +1,5 @@
-"""MHE against its oracles: the Kalman filter (linear), full information (N >= history), and
-Monte Carlo accuracy; the EKF fallback when a solve fails."""
+"""MHE against its oracles: the batch least-squares posterior (linear), full information (N >=
+history), and Monte Carlo accuracy; the EKF fallback (a textbook EKF step) when a solve fails."""
 
 from dataclasses import replace
 
@@ -7,7 +7,7 @@ import casadi as ca
 import numpy as np
 import pytest
 from conftest import FailingBackend, subset
-from test_ekf import kalman_filter, linear_problem
+from test_ekf import linear_problem
 
 from estimators import (
     Constraints,
@@ -19,7 +19,6 @@ from estimators import (
     SolverSettings,
     SolveStatus,
 )
-from estimators import ekf as ekf_core
 from estimators.measurements import Ranges
 from estimators.mhe import EstimationProblemSpec, resolve_backend, solve_window
 from estimators.problem import WindowData, WindowProblem
@@ -28,18 +27,51 @@ from estimators.synthetic import position_errors, simulate
 FLOOR = 1e-6
 
 
+def whitened(cov: np.ndarray) -> np.ndarray:
+    """``W`` with ``W^T W = cov^-1``: weighs a residual of covariance ``cov`` to unit variance."""
+    return np.linalg.cholesky(np.linalg.inv(cov)).T
+
+
+def batch_least_squares(mean, cov, motions, fixes, b):
+    """Oracle for vehicle ``b`` of a linear-Gaussian problem, independent of any recursion: the
+    posterior of the newest node, from the whole history as one weighted least-squares problem in
+    the stacked nodes (prior on node 0, each motion between two nodes, each fix on its node).
+    Returns its mean ``(2,)`` and covariance ``(2, 2)``, the last block of the inverse information."""
+    n = 2 * (len(motions) + 1)
+    rows, rhs = [], []
+
+    def residual(weight, columns, target):
+        block = np.zeros((2, n))
+        for node, sign in columns:
+            block[:, 2 * node : 2 * node + 2] = sign * weight
+        rows.append(block)
+        rhs.append(weight @ target)
+
+    residual(whitened(cov[b]), [(0, 1.0)], mean[b])
+    for k, (motion, fix) in enumerate(zip(motions, fixes)):
+        residual(whitened(motion.covariance[b]), [(k + 1, 1.0), (k, -1.0)], motion.displacement[b])
+        if fix.mask[b]:
+            residual(whitened(fix.covariance[b]), [(k + 1, 1.0)], fix.position[b])
+    a, z = np.concatenate(rows), np.concatenate(rhs)
+    information = a.T @ a
+    return np.linalg.solve(information, a.T @ z)[-2:], np.linalg.inv(information)[-2:, -2:]
+
+
 @pytest.mark.parametrize(("backend", "window"), [("fast", 1), ("fast", 2), ("fast", 4), ("fast", 20), ("casadi", 4)])
-def test_linear_gaussian_newest_node_equals_the_kalman_filter(rng, backend, window):
-    """Any window, shorter or longer than the 14 steps: the arrival filter and the window count
-    every fix once."""
+def test_linear_gaussian_newest_node_is_the_batch_least_squares_posterior(rng, backend, window):
+    """Any window, shorter or longer than the 14 steps: the newest node's estimate and reported
+    covariance are the whole history's posterior (the arrival filter and the window count every
+    fix once), against :func:`batch_least_squares`, not against a filter recursion like the MHE's own."""
     mean, cov, motions, fixes = linear_problem(rng, 3, 14)
     floored = [Motion(m.displacement, m.covariance + FLOOR * np.eye(2)) for m in motions]
     mhe = MovingHorizonEstimator(mean, cov, window=window, slots=0, fixes=True, backend=backend, process_floor=FLOOR)
-    for (kf_mean, kf_cov), motion, fix in zip(kalman_filter(mean, cov, floored, fixes), motions, fixes):
+    for k, (motion, fix) in enumerate(zip(motions, fixes)):
         mhe.step(motion, fixes=fix)
         assert (mhe.status == SolveStatus.OK).all()
-        np.testing.assert_allclose(mhe.mean, kf_mean, atol=1e-8)
-        np.testing.assert_allclose(mhe.cov, kf_cov, atol=1e-8)
+        for b in range(3):
+            posterior_mean, posterior_cov = batch_least_squares(mean, cov, floored[: k + 1], fixes[: k + 1], b)
+            np.testing.assert_allclose(mhe.mean[b], posterior_mean, atol=1e-7)
+            np.testing.assert_allclose(mhe.cov[b], posterior_cov, atol=1e-7)
 
 
 @pytest.mark.parametrize("constraints", [Constraints(), Constraints(area=(-3000, 3000, -3000, 3000), max_range=5000)])
@@ -91,21 +123,29 @@ def test_monte_carlo_30m_prior_mhe_is_well_below_ekf():
     assert rmse(e["mhe"], 50) < 0.2 * rmse(e["ekf"], 50)
 
 
-def _arrival_filter_update(previous_mean, previous_cov, motion, ranges):
-    mean, cov = ekf_core.predict(previous_mean, previous_cov, motion)
-    mean, cov, _, _ = ekf_core.update_ranges(mean, cov + FLOOR * np.eye(2), ranges)
-    return mean, cov
+def textbook_range_update(mean, cov, motion, ranges):
+    """Oracle, written out: one EKF step of the slant-range model with one heard slot at the
+    node (fraction 1, no offset): predict ``x + d``, ``P + Q + floor I``; then ``r = sqrt(|x - a|^2
+    + dz^2)``, ``H = (x - a)^T / r``, ``S = H P H^T + sigma^2``, ``K = P H^T / S``, ``x + K (z - r)``."""
+    x = mean + motion.displacement
+    p = cov + motion.covariance + FLOOR * np.eye(2)
+    delta = x - ranges.anchor[:, 0]
+    predicted = np.sqrt((delta**2).sum(-1) + ranges.depth_difference[:, 0] ** 2)
+    h = delta / predicted[:, None]
+    s = np.einsum("bi,bij,bj->b", h, p, h) + ranges.sigma[:, 0] ** 2
+    gain = np.einsum("bij,bj->bi", p, h) / s[:, None]
+    return x + gain * (ranges.range[:, 0] - predicted)[:, None]
 
 
 def test_not_converged_falls_back_to_the_ekf_estimate_and_says_so():
     sc = simulate(np.random.default_rng(5), 3, 3, sigma_range=1.0)
+    assert np.all(sc.ranges[0].fraction == 1.0) and np.all(sc.ranges[0].offset == 0.0)  # as the oracle assumes
     backend = FastBackend(SolverSettings(max_iter=1, lm_max_iter=1))
     mhe = MovingHorizonEstimator(sc.prior_mean, sc.prior_cov, backend=backend)
     previous = (mhe.mean.copy(), mhe.cov.copy())
     mhe.step(sc.motions[0], sc.ranges[0])
     assert (mhe.status == SolveStatus.NOT_CONVERGED).all()
-    expected, _ = _arrival_filter_update(*previous, sc.motions[0], sc.ranges[0])
-    np.testing.assert_allclose(mhe.mean, expected)
+    np.testing.assert_allclose(mhe.mean, textbook_range_update(*previous, sc.motions[0], sc.ranges[0]), rtol=1e-10)
 
 
 def test_failed_solve_never_raises_and_only_that_vehicle_falls_back():
@@ -116,8 +156,7 @@ def test_failed_solve_never_raises_and_only_that_vehicle_falls_back():
         mhe.step(motion, ranges)
         np.testing.assert_array_equal(mhe.status, [SolveStatus.OK, SolveStatus.FAILED, SolveStatus.OK])
         assert np.isfinite(mhe.trajectory).all()
-        expected, _ = _arrival_filter_update(*previous, motion, ranges)
-        np.testing.assert_allclose(mhe.mean[1], expected[1])
+        np.testing.assert_allclose(mhe.mean[1], textbook_range_update(*previous, motion, ranges)[1], rtol=1e-10)
 
 
 def _random_window(rng, batch, nodes, slots):
