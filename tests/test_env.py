@@ -185,8 +185,10 @@ def test_noise_free_dead_reckoning_equals_truth():
 
 
 def test_no_range_is_heard_beyond_the_modem_range():
+    """Against the true distance each heard ping flew, the true sound speed times its travel time
+    (the measured range carries multipath, noise and the sound-speed error, so it cannot tell)."""
     env = coop_auv_v0.parallel_env(max_range=400.0, max_cycles=120, loss_near=0.0, loss_far=0.0)
-    heard = 0
+    sound_speed, heard = env.config.acoustic.sound_speed, 0
 
     def away(observations):  # fast, circling wide
         return {"master_0": np.array([1.0, 0.3], np.float32)}
@@ -197,7 +199,7 @@ def test_no_range_is_heard_beyond_the_modem_range():
             distance = np.linalg.norm(infos["master_0"]["true_position"] - infos[agent]["true_position"])
             if ping is not None:
                 heard += 1
-                assert ping["range"] < 400.0 * 1.03 + 5  # heard: within range (+ sound-speed error, noise)
+                assert sound_speed * (ping["reception_time"] - ping["send_time"]) <= 400.0 * (1 + 1e-12)
             elif distance < 250.0:
                 pytest.fail("a ping within range was lost with loss switched off")
     assert heard > 0
