@@ -20,9 +20,16 @@ def test_reproduce_paper_writes_figures_and_results(tmp_path, capsys):
     results = json.loads((tmp_path / "results.json").read_text())
     for key in KEYS:
         assert np.isfinite(results[key]) and results[key] > 0, key
-    assert results["mhe_over_pcrlb"] == pytest.approx(results["mhe_rmse"] / results["pcrlb_rmse"])
+    # the same runs recorded again, their RMSE over the nodes after the first window (6) taken here
+    data = dataset.record(paper_config(20), CurvedMaster(), episodes=3, seed=0)
+    expected = {
+        f"{k}_rmse": np.sqrt(((data.online(k) - data.truth)[:, 6:] ** 2).sum(-1).mean()) for k in ("dr", "ekf", "mhe")
+    }
+    expected["pcrlb_rmse"] = np.sqrt(np.mean(dataset.pcrlb(data)[:, 6:] ** 2))
+    expected["mhe_over_pcrlb"] = expected["mhe_rmse"] / expected["pcrlb_rmse"]
+    for key, value in expected.items():
+        assert results[key] == summary[key] == pytest.approx(value, rel=1e-12), key
     assert results["runs"] == 3 and results["config"]["estimator"]["range_model"] == "squared"
-    assert summary["dr_rmse"] == results["dr_rmse"]
     for figure in ("fig4_trajectories.png", "fig5_errors.png"):
         assert (tmp_path / figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     for name in ("dr", "ekf", "mhe"):
@@ -73,11 +80,16 @@ def test_the_curved_master_flies_its_circle():
 
 
 def test_sweep_reports_every_cell_against_the_targets(tmp_path, capsys):
-    cells = sweep.main(["--runs", "1", "--steps", "8", "--out", str(tmp_path)])
+    sweep.main(["--runs", "1", "--steps", "8", "--out", str(tmp_path)])
     saved = json.loads((tmp_path / "sweep.json").read_text())["cells"]
     assert len(saved) == 16 and {c["prior"] for c in saved} == {5.0, 30.0}
     assert all(c["targets"] == sweep.targets(c) for c in saved)
-    assert [c["mhe_rmse"] for c in cells] == [c["mhe_rmse"] for c in saved]
+    # the cell of a 30 m prior, 10 m ranges, a ping every 30 s and 30 % loss is reproduce-paper's run of it
+    lossy = {"initial_sigma": 30.0, "range_sigma": 10.0, "slot_duration": 30.0, "decision_interval": 10.0}
+    config = paper_config(8, **lossy, loss_near=0.3, loss_far=0.3)
+    single = reproduce.summarize(dataset.record(config, CurvedMaster(), episodes=1, seed=0))
+    grid = next(c for c in saved if (c["prior"], c["range_sigma"], c["ping"], c["loss"]) == (30.0, 10.0, 30.0, 0.3))
+    assert grid["mhe_rmse"] == single["mhe_rmse"] and grid["ekf_rmse"] == single["ekf_rmse"]
     assert (tmp_path / "sweep.png").exists() and "| prior |" in (tmp_path / "sweep.md").read_text()
     for cell in saved:
         for name in ("dr", "ekf", "mhe"):
