@@ -93,7 +93,13 @@ def test_evaluate_writes_results_and_is_reproducible(tmp_path, capsys):
     for name in ("stationary", "transit", str(model)):
         for key in ("mhe_rmse", "ekf_rmse", "dr_rmse", "mhe_rmse_ci", "ekf_rmse_ci", "dr_rmse_ci", "contact_fraction"):
             assert np.isfinite(results[name][key])
-    assert results["stationary"]["mhe_rmse_minus_first"] == 0.0
+    # paired over 2 episodes: the 95 % half-width 1.96 s / sqrt(2), with s = |d_0 - d_1| / sqrt(2), is 0.98 |d_0 - d_1|
+    episode_rmse = {
+        (r["policy"], r["episode"]): float(r["mhe_rmse"])
+        for r in csv.DictReader(open(tmp_path / "eval" / "episodes.csv"))
+    }
+    d = [episode_rmse["transit", e] - episode_rmse["stationary", e] for e in ("0", "1")]
+    assert results["transit"]["mhe_rmse_minus_first_ci"] == pytest.approx(0.98 * abs(d[0] - d[1]), rel=1e-12)
     expected = (
         np.mean(
             [
