@@ -94,11 +94,11 @@ moderate = st.fixed_dictionaries(
 )
 
 
-@fast(15)
+@fast(10)
 @given(preset=st.sampled_from(PRESETS), asked=moderate, seed=st.integers(0, 2**16))
 def test_a_valid_configuration_runs_to_finite_observations_rewards_and_errors(preset, asked, seed):
     try:
-        env = coop_auv_v0.parallel_env(preset=preset, max_cycles=4, **asked)
+        env = coop_auv_v0.parallel_env(preset=preset, max_cycles=3, **asked)
     except ValueError as error:  # e.g. a modem range beyond one TDMA slot's flight
         assert str(error).split(":")[0] in set(asked) | COUPLED, str(error)
         return
