@@ -51,6 +51,12 @@ def batch_of(value) -> int | None:
     return array.shape[0]
 
 
+def bad_mask(value, shape: tuple[int, ...]) -> bool:
+    """Whether ``value`` is not a bool array of ``shape``."""
+    array = np.asarray(value, dtype=object) if isinstance(value, list) else np.asarray(value)
+    return array.dtype != bool or array.shape != shape
+
+
 def named_field(error: ValueError) -> str:
     return str(error).split(":")[0]
 
@@ -82,17 +88,15 @@ COV = np.broadcast_to(25.0 * np.eye(2), (B, 2, 2)).copy()
 STEP = Motion(np.array([[3.0, 1.0], [-2.0, 0.5]]), np.broadcast_to(0.2 * np.eye(2), (B, 2, 2)).copy())
 
 
-def heard(batch: int = B, slots: int = 1) -> Ranges:
-    """A range to a master 400 m east of each vehicle's prior mean, 400 m long."""
-    anchor = MEAN[:batch, None] + np.array([400.0, 0.0])
-    return Ranges(
-        np.full((batch, slots), 400.0),
-        np.ones((batch, slots)),
-        np.repeat(anchor, slots, 1),
-        np.full((batch, slots), 10.0),
-        np.zeros((batch, slots, 2)),
-        np.ones((batch, slots), bool),
-    )
+#: a 400 m range to a master 400 m east of each vehicle's prior mean
+HEARD = Ranges(
+    np.full((B, 1), 400.0),
+    np.ones((B, 1)),
+    MEAN[:, None] + np.array([400.0, 0.0]),
+    np.full((B, 1), 10.0),
+    np.zeros((B, 1, 2)),
+    np.ones((B, 1), bool),
+)
 
 
 @fast()
@@ -156,10 +160,7 @@ def bad_ranges(fields: dict) -> set[str]:
     bad = {name for name, shape in shapes.items() if bad_array(fields[name], shape, DOMAIN.get(name))}
     if fields["fraction"] is not None and bad_array(fields["fraction"], (b, j), DOMAIN["fraction"]):
         bad.add("fraction")
-    mask = np.asarray(fields["mask"], dtype=object if isinstance(fields["mask"], list) else None)
-    if mask.dtype != bool or mask.shape != (b, j):
-        bad.add("mask")
-    return bad
+    return bad | ({"mask"} if bad_mask(fields["mask"], (b, j)) else set())
 
 
 @fast()
@@ -190,10 +191,9 @@ def test_fixes_are_valid_or_name_a_bad_field_and_the_filters_take_them(position,
     bad = {"position"} if rows is None else set()
     if not bad:
         bad = {"covariance"} if bad_array(covariance, (rows, 2, 2), psd(definite=True)) else set()
-        m = np.asarray(mask, dtype=object if isinstance(mask, list | dict) else None)
-        bad |= {"mask"} if m.dtype != bool or m.shape != (rows,) else set()
+        bad |= {"mask"} if bad_mask(mask, (rows,)) else set()
     fixes = assert_raises_naming_one_of(lambda: Fixes(position, covariance, mask), bad)
-    if fixes is None or fixes.batch != B:
+    if fixes is None:
         return
     for estimator in (
         ExtendedKalmanFilter(MEAN, COV),
@@ -223,13 +223,13 @@ def test_a_prior_is_valid_or_names_its_bad_field_and_every_estimator_steps_from_
     if not bad and bad_array(cov, (rows, 2, 2), psd(definite=True)):
         bad = {"cov"}
     estimator = assert_raises_naming_one_of(lambda: ESTIMATORS[name](mean, cov), bad)
-    if estimator is None or estimator.batch != B:
+    if estimator is None:
         return
     for _ in range(2):
         if name == "dr":
             estimator.step(STEP)
         else:
-            estimator.step(STEP, heard())
+            estimator.step(STEP, HEARD)
     if name == "fie":
         trajectory, _ = estimator.solve()
         assert np.isfinite(trajectory).all()
