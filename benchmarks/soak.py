@@ -9,6 +9,10 @@ kernels compiled, buffers allocated) and at the end, which must stay within 5 %;
 entries of the observations and rewards (terminal observations included), which must be 0; and
 the MHE's solver fallbacks summed from the infos (slave-steps whose window fell back to its
 filter). The last line is one JSON object; the exit status is 1 if a check failed.
+
+The default run took 13.8 min on a 2-core machine of this project shared with other jobs
+(2026-12-16): ``MasterVecEnv`` 2,435 env-steps/s, 441 -> 442 MiB; ``parallel_env`` 122 env-steps/s
+(the longer part), 441 -> 441 MiB; nothing non-finite, no fallback.
 """
 
 from __future__ import annotations
