@@ -2,15 +2,18 @@
 
 Knots and degrees appear only in the preset builders below, converted once. Build a configuration
 with :func:`make_config`, which takes flat keyword overrides; the dataclass defaults are the
-``"realistic"`` preset (values from the literature, see DESIGN.md's parameter table).
+``"realistic"`` preset (values from the AUV navigation literature).
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 import reprlib
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
+
+import numpy as np
 
 from estimators import BACKENDS
 from estimators.ekf import RANGE_MODELS
@@ -39,13 +42,14 @@ def check_value(name: str, value: Any, meta: dict) -> Any:
             return None
         raise ValueError(f"{name}: must not be None")
     if "choices" in meta:
-        if not isinstance(value, str) or value not in meta["choices"]:
+        matches = [c for c in meta["choices"] if isinstance(value, type(c)) and value == c]
+        if not matches:
             raise ValueError(f"{name}: must be one of {meta['choices']}, got {value!r}")
-        return value
+        return matches[0]
     if meta.get("boolean"):
-        if not isinstance(value, bool):
+        if not isinstance(value, bool | np.bool_):
             raise ValueError(f"{name}: must be True or False, got {value!r}")
-        return value
+        return bool(value)
     if meta.get("pair"):
         pair = finite_numbers(name, value, "a pair of finite numbers")
         if len(pair) != 2:
@@ -68,7 +72,7 @@ def interval(meta: dict) -> str:
 def check_number(name: str, value: Any, meta: dict) -> int | float:
     """``value`` as the int or float a numeric :func:`knob` allows; ``ValueError`` naming ``name`` and the range."""
     error = ValueError(f"{name}: must be {interval(meta)}, got {reprlib.repr(value)}")
-    if isinstance(value, bool) or not isinstance(value, int | float):
+    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):  # numpy scalars too
         raise error
     try:
         number = float(value)
