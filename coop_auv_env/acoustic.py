@@ -164,7 +164,7 @@ def loss_probability(distance: np.ndarray, config: AcousticConfig) -> np.ndarray
 @vectorize(["float64(float64, float64, float64, float64)"], cache=True)
 def packet_loss(distance: float, max_range: float, loss_near: float, loss_far: float) -> float:
     """:func:`loss_probability` from the configuration's numbers (a ufunc, also for kernels)."""
-    if not np.isfinite(max_range):
+    if max_range == np.inf:  # (numba's isfinite sets the invalid-operation flag on inf)
         return loss_near
     fraction = min(distance / max_range, 1.0)
     return loss_near + (loss_far - loss_near) * fraction**2

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import numpy as np
 import pytest
 
-from coop_auv_env import sensors
+from coop_auv_env import acoustic, sensors
 from coop_auv_env.config import PATTERNS, EnvConfig, make_config
 from coop_auv_env.simulator import Simulator, StepResult
 from coop_auv_env.world import MissionPaths, wrap_angle
@@ -116,6 +117,13 @@ def test_nothing_heard_beyond_modem_range():
             np.testing.assert_array_equal(r.ping_log.heard[arrived & ~beyond], True)
             far, near = far + beyond.sum(), near + (arrived & ~beyond).sum()
     assert far > 100 and near > 100
+
+
+def test_an_unlimited_modem_range_loses_packets_at_the_near_rate_without_floating_point_warnings():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numba's isfinite flags inf as an invalid operation
+        loss = acoustic.packet_loss(np.array([0.0, 1e3, 1e6]), np.inf, 0.1, 0.5)
+    np.testing.assert_array_equal(loss, 0.1)
 
 
 def test_packet_loss_grows_with_range():
