@@ -16,38 +16,20 @@ import numpy as np
 
 from coop_auv_env.config import EnvConfig, make_config
 from coop_auv_env.env import CoopAUVEnv
-from coop_auv_env.observations import MASTER_OWN, MASTER_PER_SLAVE
+from coop_auv_env.observations import MASTER
 
 ENV_ID = "coop_auv/Master-v0"
 
 
-def observation_scale(config: EnvConfig) -> tuple[np.ndarray, np.ndarray]:
-    """``(centre, half_width)`` of each master observation entry: ``(obs - centre) / half_width``
-    is about ``[-1, 1]``. Positions relative to the area, distances by the area's size, speeds by
-    the master's maximum, the slaves' velocities by their maximum speed, ages by ten decision
-    intervals."""
-    x0, x1, y0, y1 = config.mission.area
-    span = max(x1 - x0, y1 - y0)
-    own_c = [(x0 + x1) / 2, (y0 + y1) / 2, 0.0, 0.0, 0.0, config.mission.master_depth]
-    own_w = [span / 2, span / 2, 1.0, 1.0, config.master.max_speed, max(config.mission.master_depth, 10.0)]
-    slave_c = [0.0] * MASTER_PER_SLAVE
-    slave_w = [span / 2, span / 2, span / 10, span / 10, 1.0, 10 * config.decision_interval]
-    slave_w += [config.slave.max_speed] * 2
-    centre = np.array(own_c + slave_c * config.n_slaves, np.float32)
-    width = np.array(own_w + slave_w * config.n_slaves, np.float32)
-    assert len(centre) == MASTER_OWN + MASTER_PER_SLAVE * config.n_slaves
-    return centre, width
-
-
 def normalize_observation(observation: np.ndarray, config: EnvConfig) -> np.ndarray:
-    """A raw master observation (metres, seconds) scaled for a neural network, clipped to ``[-5, 5]``."""
-    centre, width = observation_scale(config)
-    return np.clip((observation - centre) / width, -5.0, 5.0).astype(np.float32)
+    """A raw master observation (metres, seconds) scaled for a neural network (:data:`MASTER`'s
+    scales), clipped to ``[-5, 5]``."""
+    return MASTER.normalize(observation, config)
 
 
 def normalized_space(config: EnvConfig) -> gym.spaces.Box:
     """The space of :func:`normalize_observation`'s output."""
-    return gym.spaces.Box(-5.0, 5.0, (MASTER_OWN + MASTER_PER_SLAVE * config.n_slaves,), np.float32)
+    return MASTER.normalized_space(config)
 
 
 class MasterEnv(gym.Env):

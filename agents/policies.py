@@ -1,7 +1,7 @@
 """Scripted master policies: classical baselines acting on the master's own observation only.
 
-Every policy reads the raw master observation vector (layout of
-:func:`coop_auv_env.observations.master_observations`: navigation position, cos/sin heading,
+Every policy reads the raw master observation vector (layout
+:data:`coop_auv_env.observations.MASTER`: navigation position, cos/sin heading,
 speed, depth, then per slave its reported MHE estimate relative to the master, its standard
 deviations and correlation, the report's age and the slave's reported velocity) plus static knowledge of the
 :class:`~coop_auv_env.config.EnvConfig` (area, vehicle limits, modem range, decision interval,
@@ -27,7 +27,7 @@ import numpy as np
 from coop_auv_env import sensors
 from coop_auv_env.acoustic import believed_range_sigma, loss_probability
 from coop_auv_env.config import AcousticConfig, EnvConfig, VehicleLimits
-from coop_auv_env.observations import MASTER_OWN, MASTER_PER_SLAVE
+from coop_auv_env.observations import MASTER
 from coop_auv_env.world import KinematicLimits, wrap_angle
 
 CRITERIA = ("trace", "logdet")
@@ -66,21 +66,20 @@ class MasterView:
 
 
 def read_observation(observation: np.ndarray, n_slaves: int) -> MasterView:
-    """Unpack a master observation vector of ``n_slaves`` slaves."""
-    o = np.asarray(observation, dtype=float)
-    position = o[:2]
-    slaves = o[MASTER_OWN : MASTER_OWN + MASTER_PER_SLAVE * n_slaves].reshape(n_slaves, MASTER_PER_SLAVE)
-    sx, sy, rho = slaves[:, 2], slaves[:, 3], slaves[:, 4]
+    """Unpack a master observation vector of ``n_slaves`` slaves (layout :data:`MASTER`)."""
+    f = MASTER.unpack(np.asarray(observation, dtype=float), n_slaves=n_slaves)
+    position, (cos_h, sin_h) = f["navigation"], f["heading"]
+    sx, sy, rho = f["uncertainty"].T
     cross = rho * sx * sy
     covariance = np.stack([np.stack([sx**2, cross], -1), np.stack([cross, sy**2], -1)], -2)
     return MasterView(
         position=position,
-        heading=float(np.arctan2(o[3], o[2])),
-        speed=float(o[4]),
-        reported=position + slaves[:, :2],
+        heading=float(np.arctan2(sin_h, cos_h)),
+        speed=float(f["speed"][0]),
+        reported=position + f["relative"],
         covariance=covariance,
-        age=slaves[:, 5],
-        velocity=slaves[:, 6:8],
+        age=f["age"][:, 0],
+        velocity=f["velocity"],
     )
 
 

@@ -11,7 +11,7 @@ from stable_baselines3 import PPO, SAC
 
 from agents.master_env import normalize_observation
 from coop_auv_env.config import EnvConfig, make_config
-from coop_auv_env.observations import MASTER_OWN, MASTER_PER_SLAVE
+from coop_auv_env.observations import MASTER
 
 ALGORITHMS = {"ppo": PPO, "sac": SAC}
 
@@ -49,7 +49,7 @@ class SB3Policy:
 
     def reset(self, config: EnvConfig, seed: int | None = None) -> None:
         trained = self.model.observation_space.shape[0]
-        given = (MASTER_OWN + MASTER_PER_SLAVE * config.n_slaves) * self.stack
+        given = MASTER.size(n_slaves=config.n_slaves) * self.stack
         if trained != given:
             raise ValueError(f"policy {self.name}: trained on {trained} observations, this env has {given}")
         if self.run and make_config(self.run["preset"], **self.run["overrides"]) != config:

@@ -89,8 +89,8 @@ class EnvCore:
         self.config, self.n_envs = config, n_envs
         self.sim = Simulator(config, n_envs)
         self.pipeline = SlavePipeline(config)
-        self.master_space, self.slave_space = obs.master_space(config), obs.slave_space(config)
-        self.state_space = obs.state_space(config)
+        self.master_space, self.slave_space = obs.MASTER.space(config), obs.SLAVE.space(config)
+        self.state_space = obs.STATE.space(config)
         self.rngs: list[np.random.Generator] = []
         self.estimates = None
 

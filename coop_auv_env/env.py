@@ -139,8 +139,8 @@ class CoopAUVEnv(ParallelEnv):
         self.agents: list[str] = []
         action = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.action_spaces = {a: action for a in self.possible_agents}
-        self.observation_spaces = {a: obs.master_space(self.config) for a in self.masters} | {
-            a: obs.slave_space(self.config) for a in self.slaves
+        self.observation_spaces = {a: obs.MASTER.space(self.config) for a in self.masters} | {
+            a: obs.SLAVE.space(self.config) for a in self.slaves
         }
         self.core = EnvCore(self.config)
         self.state_space = self.core.state_space

@@ -11,14 +11,14 @@ import argparse
 import numpy as np
 
 from coop_auv_env import coop_auv_v0
-from coop_auv_env.observations import MASTER_OWN, MASTER_PER_SLAVE
+from coop_auv_env.observations import MASTER
 
 
 def circle_reported_centroid(observation: np.ndarray, n_slaves: int, radius: float = 300.0) -> np.ndarray:
     """Full speed; turn so the centroid stays at ``radius`` on the left (master obs layout)."""
-    cos_h, sin_h = observation[2], observation[3]
-    per_slave = observation[MASTER_OWN:].reshape(n_slaves, MASTER_PER_SLAVE)
-    relative = per_slave[:, :2].mean(axis=0)  # reported centroid - own position
+    fields = MASTER.unpack(observation, n_slaves=n_slaves)
+    cos_h, sin_h = fields["heading"]
+    relative = fields["relative"].mean(axis=0)  # reported centroid - own position
     distance = np.linalg.norm(relative)
     bearing = np.arctan2(relative[1], relative[0]) - np.arctan2(sin_h, cos_h)
     # steer to put the centroid abeam (90 deg left), correcting in or out by the distance error

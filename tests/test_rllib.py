@@ -18,7 +18,7 @@ from agents.rllib.env import CoopAUVMultiAgentEnv, role  # noqa: E402
 from agents.rllib.train import build_config, build_parser, train  # noqa: E402
 from coop_auv_env import make_config  # noqa: E402
 from coop_auv_env.env import CoopAUVEnv  # noqa: E402
-from coop_auv_env.observations import MASTER_OWN, MASTER_PER_SLAVE, SLAVE_OWN, SLAVE_PER_MASTER  # noqa: E402
+from coop_auv_env.observations import MASTER, SLAVE  # noqa: E402
 
 ENV = ["--set", "max_cycles=10", "--set", "n_masters=2"]  # two masters on the TDMA schedule
 TINY = ["--train-batch-size", "40", "--minibatch-size", "20", "--num-epochs", "1", "--num-env-runners", "0", *ENV]
@@ -45,8 +45,8 @@ def test_env_skips_the_constructor_reset_renders_and_scales_per_role():
     env = CoopAUVMultiAgentEnv(config)
     assert env.par_env.agents == [] and env.agents == ["master_0", "master_1", "slave_0", "slave_1", "slave_2"]
     assert [role(a) for a in env.agents] == ["master", "master", "slave", "slave", "slave"]
-    assert env.observation_spaces["master_0"].shape == (MASTER_OWN + MASTER_PER_SLAVE * 3,)
-    assert env.observation_spaces["slave_0"].shape == (SLAVE_OWN + SLAVE_PER_MASTER * 2 + 1,)
+    assert env.observation_spaces["master_0"].shape == (MASTER.size(n_slaves=3),)
+    assert env.observation_spaces["slave_0"].shape == (SLAVE.size(n_masters=2),)
     first, _ = env.reset(seed=4)
     again, _ = env.reset(seed=4)
     for agent in env.agents:
@@ -89,7 +89,7 @@ def test_clear_errors_for_a_missing_checkpoint_mismatched_spaces_and_a_bad_polic
     with pytest.raises(ValueError, match="not an RLlib checkpoint with a 'master' module"):
         parse_spec(str(tmp_path)).load()
     policy = parse_spec(f"rllib:{checkpoint}").load()
-    trained, given = MASTER_OWN + MASTER_PER_SLAVE * 3, MASTER_OWN + MASTER_PER_SLAVE * 2
+    trained, given = MASTER.size(n_slaves=3), MASTER.size(n_slaves=2)
     mismatch = rf"shape \({trained},\), this env's master observation has shape \({given},\)"
     with pytest.raises(ValueError, match=mismatch):
         policy.reset(make_config(n_slaves=2))

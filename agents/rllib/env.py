@@ -13,12 +13,12 @@
   which PettingZoo's ``render()`` does not take); the mode is the env's ``render_mode``.
 - Observations are scaled per role to about ``[-1, 1]`` (``Box(-5, 5)``): masters as
   :func:`agents.master_env.normalize_observation` (the scaling ``coop-auv evaluate`` applies to
-  a trained master), slaves by :func:`slave_observation_scale`.
+  a trained master), slaves by :data:`coop_auv_env.observations.SLAVE`'s scales.
 
 Agents map to policies by role (:func:`role`): every master acts with the ``"master"`` module
 (parameter sharing across masters and their TDMA slots), every slave with ``"slave"``; the two
-have different observation sizes (``MASTER_OWN + MASTER_PER_SLAVE * S`` and
-``SLAVE_OWN + SLAVE_PER_MASTER * M + 1`` of :mod:`coop_auv_env.observations`).
+have different observation sizes (``6 + 8 S`` and ``10 + 5 M``: the layouts ``MASTER`` and
+``SLAVE`` of :mod:`coop_auv_env.observations`).
 """
 
 from __future__ import annotations
@@ -30,14 +30,12 @@ import numpy as np
 from ray.rllib.env.multi_agent_env import MultiAgentEnv
 from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
 
-from agents.master_env import normalize_observation, normalized_space
-from coop_auv_env.config import EnvConfig
 from coop_auv_env.env import CoopAUVEnv
-from coop_auv_env.observations import SLAVE_OWN, SLAVE_PER_MASTER
+from coop_auv_env.observations import MASTER, SLAVE, Layout
 
 ENV_NAME = "coop_auv_v0"  # the name under which :func:`register` makes the env known to RLlib
 ROLES = ("master", "slave")
-CLIP = 5.0  # scaled observations are clipped to [-CLIP, CLIP], as the master's
+LAYOUTS: dict[str, Layout] = {"master": MASTER, "slave": SLAVE}  # observation layout by role
 
 
 def role(agent_id: str) -> str:
@@ -48,29 +46,6 @@ def role(agent_id: str) -> str:
 def policy_mapping_fn(agent_id: str, episode: Any = None, **kwargs: Any) -> str:
     """RLlib's agent-to-module mapping: by :func:`role`."""
     return role(agent_id)
-
-
-def slave_observation_scale(config: EnvConfig) -> tuple[np.ndarray, np.ndarray]:
-    """``(centre, half_width)`` of each slave observation entry (layout of
-    :func:`coop_auv_env.observations.slave_observations`): positions relative to the area,
-    sigmas by a tenth of its size, ranges by half of it, speed by the slave's maximum, times by
-    ten decision intervals."""
-    x0, x1, y0, y1 = config.mission.area
-    cx, cy, half = (x0 + x1) / 2, (y0 + y1) / 2, max(x1 - x0, y1 - y0) / 2
-    depth, age = config.mission.slave_depth, 10 * config.decision_interval
-    own_c = [cx, cy, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, depth]
-    own_w = [half, half, half / 5, half / 5, 1.0, config.slave.max_speed, 1.0, 1.0, max(depth, 10.0)]
-    master_c, master_w = [0.0, cx, cy, 0.0, 0.0], [half, half, half, age, 1.0]
-    centre = np.array(own_c + master_c * config.n_masters + [0.0], np.float32)
-    width = np.array(own_w + master_w * config.n_masters + [age], np.float32)
-    assert len(centre) == SLAVE_OWN + SLAVE_PER_MASTER * config.n_masters + 1
-    return centre, width
-
-
-def normalize_slave_observation(observation: np.ndarray, config: EnvConfig) -> np.ndarray:
-    """A raw slave observation scaled by :func:`slave_observation_scale`, clipped to ``[-5, 5]``."""
-    centre, width = slave_observation_scale(config)
-    return np.clip((observation - centre) / width, -CLIP, CLIP).astype(np.float32)
 
 
 class CoopAUVMultiAgentEnv(ParallelPettingZooEnv):
@@ -91,18 +66,13 @@ class CoopAUVMultiAgentEnv(ParallelPettingZooEnv):
         self.possible_agents = list(self.par_env.possible_agents)  # in the env's order, not a set's
         self.agents = list(self.possible_agents)
         self._agent_ids = set(self.possible_agents)
-        slave_dim = self.par_env.observation_space(self.par_env.slaves[0]).shape
-        slave = gym.spaces.Box(-CLIP, CLIP, slave_dim, np.float32)
-        self.observation_spaces = {a: normalized_space(self.config) for a in self.par_env.masters} | {
-            a: slave for a in self.par_env.slaves
-        }
+        self.observation_spaces = {a: LAYOUTS[role(a)].normalized_space(self.config) for a in self.possible_agents}
         self.action_spaces = {a: self.par_env.action_space(a) for a in self.possible_agents}
         self.observation_space = gym.spaces.Dict(self.observation_spaces)
         self.action_space = gym.spaces.Dict(self.action_spaces)
 
     def _scaled(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        scale = {"master": normalize_observation, "slave": normalize_slave_observation}
-        return {a: scale[role(a)](o, self.config) for a, o in observations.items()}
+        return {a: LAYOUTS[role(a)].normalize(o, self.config) for a, o in observations.items()}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         observations, infos = super().reset(seed=seed, options=options)
