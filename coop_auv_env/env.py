@@ -56,29 +56,52 @@ class CoopAUVEnv(ParallelEnv):
     Float32 vectors; positions in metres in the area frame, times in seconds, clipped to finite
     bounds (:func:`coop_auv_env.observations.bounds`: positions within the area widened by its
     size on each side, times within the episode). Nothing in them is truth, except that a
-    master's heading and speed come from its high-grade INS, taken as exact. The uncertainty
-    (index 2-4) is the covariance of the MHE's filter at the newest node. Slave
-    (``9 + 5 M + 1``):
+    master's heading and speed come from its high-grade INS, taken as exact. The ``uncertainty``
+    fields come from the covariance of the MHE's filter at the newest node. The layouts
+    are :data:`coop_auv_env.observations.SLAVE`, ``MASTER`` and ``STATE``; these tables are
+    their :meth:`~coop_auv_env.observations.Layout.table` (``j`` indexes the masters, ``i`` the
+    slaves). Slave (``9 + 5 M + 1``):
 
     | index | meaning | units |
     |---|---|---|
-    | 0-1 | own MHE position estimate | m |
-    | 2-4 | its standard deviations (x, y) and correlation | m, m, - |
+    | 0 .. 1 | own MHE position estimate | m |
+    | 2 .. 4 | its standard deviations (x, y) and correlation | m, m, - |
     | 5 | DVL speed | m/s |
-    | 6-7 | cos, sin of compass heading | - |
+    | 6 .. 7 | cos, sin of compass heading | - |
     | 8 | depth | m |
-    | 9+5j .. 13+5j | master j: last range, its broadcast position, time since, heard now | m, m, m, s, 0/1 |
-    | last | time since the last range from any master | s |
+    | 9+5j | master j: last range | m |
+    | 10+5j .. 11+5j | its broadcast position | m |
+    | 12+5j | time since that range | s |
+    | 13+5j | heard this step | 0/1 |
+    | 5M+9 | time since the last range from any master | s |
 
-    Master (``6 + 8 S``): own navigation position (0-1, m), cos/sin heading (2-3), speed (4,
-    m/s), depth (5, m); per slave i, at ``6 + 8 i``: its last reported MHE estimate relative to
-    the master's navigation (m, 2), its standard deviations and correlation (3), the report's
-    age (s), and the velocity through water the slave measured then (DVL speed along its compass
-    heading, m/s, 2). A slave reports on each ping it hears (one cycle of latency), so a master hears
-    only the slaves in acoustic contact.
+    Master (``6 + 8 S``); a slave reports on each ping it hears (one cycle of latency), so a
+    master hears only the slaves in acoustic contact:
 
-    ``state()`` (``6 (M + S) + 6 S + 1``): every vehicle's true position, cos/sin heading, speed
-    and depth (masters first); every slave's DR, EKF and MHE estimates; the time; clipped alike.
+    | index | meaning | units |
+    |---|---|---|
+    | 0 .. 1 | own navigation position | m |
+    | 2 .. 3 | cos, sin of heading | - |
+    | 4 | speed | m/s |
+    | 5 | depth | m |
+    | 6+8i .. 7+8i | slave i: its last reported MHE estimate relative to the master's navigation | m |
+    | 8+8i .. 10+8i | its standard deviations (x, y) and correlation | m, m, - |
+    | 11+8i | the report's age | s |
+    | 12+8i .. 13+8i | the velocity through water the slave measured then | m/s |
+
+    ``state()`` (``6 (M + S) + 6 S + 1``, for a centralized critic: truth and estimates, clipped
+    alike; ``v`` indexes all vehicles):
+
+    | index | meaning | units |
+    |---|---|---|
+    | 6v .. 1+6v | vehicle v (masters first): true position | m |
+    | 2+6v .. 3+6v | cos, sin of heading | - |
+    | 4+6v | speed | m/s |
+    | 5+6v | depth | m |
+    | 6(M+S)+6i .. 6(M+S)+6i+1 | slave i: DR estimate | m |
+    | 6(M+S)+6i+2 .. 6(M+S)+6i+3 | EKF estimate | m |
+    | 6(M+S)+6i+4 .. 6(M+S)+6i+5 | MHE estimate | m |
+    | 6(M+S)+6S | time | s |
 
     ## Rewards
     Master (per step, about ``[-1, 0]`` plus penalties, never positive): minus the mean over
