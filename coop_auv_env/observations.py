@@ -147,6 +147,9 @@ class Layout:
 
     def scale(self, config: EnvConfig) -> tuple[np.ndarray, np.ndarray]:
         """``(centre, half_width)`` float32 per entry: ``(obs - centre) / half_width`` is about ``[-1, 1]``."""
+        unscaled = [f.name for g in self.groups for f in g.fields if len(f.scales) != f.size]
+        if unscaled:
+            raise ValueError(f"{unscaled[0]}: this layout is not scaled for learning")
         s = scales(config)
         centre, width = zip(*(s[k] for k in self.entries("scales", config)))
         return np.array(centre, np.float32), np.array(width, np.float32)
