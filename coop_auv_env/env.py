@@ -8,15 +8,17 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from coop_auv_env import flat_infos
 from coop_auv_env import observations as obs
 from coop_auv_env.config import EnvConfig, make_config
 from coop_auv_env.core import EnvCore, Transition, checked_actions
 from coop_auv_env.logs import slave_measurements
-from coop_auv_env.pipeline import ESTIMATORS
+from coop_auv_env.pipeline import ESTIMATORS, range_slots
 from estimators import SolveStatus
 from estimators.biases import PARAMETERS
 
 RENDER_MODES = ("human", "rgb_array")
+INFO_FORMATS = ("rich", "flat")
 
 
 class CoopAUVEnv(ParallelEnv):
@@ -109,13 +111,15 @@ class CoopAUVEnv(ParallelEnv):
     ``infos[master]``: ``true_position``, ``navigation``, ``mean_errors``, ``mean_nees`` (means over
     the slaves), ``contact_fraction``,
     ``reward_terms``, ``solver_fallbacks``. The infos of ``reset`` hold the truth and, per slave,
-    the prior every estimator starts from.
+    the prior every estimator starts from. ``info_format="flat"`` gives instead float32 arrays
+    with fixed keys and shapes from ``reset`` on (:mod:`coop_auv_env.flat_infos`, for TorchRL);
+    either way ``env.rich_infos`` holds the nested infos of the last ``reset`` or ``step``.
 
     ## Arguments
     ``preset`` (``"realistic"`` default, or ``"paper"``), ``render_mode`` (``None``, ``"human"``,
-    ``"rgb_array"``) and any flat key of :func:`coop_auv_env.config.make_config` (e.g.
-    ``n_slaves=4, n_masters=1, max_cycles=200, window=6, backend="fast"``); or a ready
-    ``config=EnvConfig``.
+    ``"rgb_array"``), ``info_format`` (``"rich"`` default, or ``"flat"``) and any flat key of
+    :func:`coop_auv_env.config.make_config` (e.g. ``n_slaves=4, n_masters=1, max_cycles=200,
+    window=6, backend="fast"``); or a ready ``config=EnvConfig``.
 
     ## Version history
     - v0: initial release.
@@ -124,10 +128,17 @@ class CoopAUVEnv(ParallelEnv):
     metadata = {"name": "coop_auv_v0", "render_modes": list(RENDER_MODES), "render_fps": 10, "is_parallelizable": True}
 
     def __init__(
-        self, preset: str = "realistic", render_mode: str | None = None, config: EnvConfig | None = None, **overrides
+        self,
+        preset: str = "realistic",
+        render_mode: str | None = None,
+        config: EnvConfig | None = None,
+        info_format: str = "rich",
+        **overrides,
     ):
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode: must be one of {RENDER_MODES} or None, got {render_mode!r}")
+        if info_format not in INFO_FORMATS:
+            raise ValueError(f"info_format: must be one of {INFO_FORMATS}, got {info_format!r}")
         if config is not None and overrides:
             raise ValueError(f"{sorted(overrides)[0]}: give either config= or keyword overrides, not both")
         self.config = config if config is not None else make_config(preset, **overrides)
@@ -144,6 +155,10 @@ class CoopAUVEnv(ParallelEnv):
         }
         self.core = EnvCore(self.config)
         self.state_space = self.core.state_space
+        self.info_format = info_format
+        self.rich_infos: dict = {}
+        roles = flat_infos.layout(self.masters, self.core.pipeline.biases.names, range_slots(self.config))
+        self._info_fields = {a: roles["master"] for a in self.masters} | {a: roles["slave"] for a in self.slaves}
         self.np_random = np.random.default_rng()
         self._renderer = None
         if render_mode is not None:
@@ -165,7 +180,7 @@ class CoopAUVEnv(ParallelEnv):
         self.agents = self.possible_agents[:]
         if self._renderer is not None:
             self._renderer.reset(self.core.sim.state, self.core.master_nav(), self.core.estimates)
-        return self._observations(master_obs, slave_obs), self._reset_infos()
+        return self._observations(master_obs, slave_obs), self._formatted(self._reset_infos())
 
     def step(self, actions: dict):
         if not self.agents:
@@ -176,7 +191,7 @@ class CoopAUVEnv(ParallelEnv):
             self._renderer.record(step.result, self.core.estimates)
         rewards = np.concatenate([step.master_rewards[0], step.slave_rewards[0]])
         observations = self._observations(step.master_obs, step.slave_obs)
-        infos = self._infos(step)
+        infos = self._formatted(self._infos(step))
         terminations = {a: False for a in self.agents}
         truncations = {a: step.truncated for a in self.agents}
         if step.truncated:
@@ -206,6 +221,13 @@ class CoopAUVEnv(ParallelEnv):
     def _observations(self, master_obs: np.ndarray, slave_obs: np.ndarray) -> dict:
         """The core's ``(1, M, dim)`` and ``(1, S, dim)`` arrays as a dict by agent."""
         return dict(zip(self.masters, master_obs[0])) | dict(zip(self.slaves, slave_obs[0]))
+
+    def _formatted(self, infos: dict) -> dict:
+        """Keeps the nested ``infos`` on ``rich_infos``; returns them in ``info_format``."""
+        self.rich_infos = infos
+        if self.info_format == "rich":
+            return infos
+        return {agent: flat_infos.flatten(info, self._info_fields[agent]) for agent, info in infos.items()}
 
     def _reset_infos(self) -> dict:
         """Truth and the prior every estimator starts from (to rerun them offline)."""

@@ -46,6 +46,11 @@ from estimators.models import bias_covariance
 ESTIMATORS = ("dr", "ekf", "mhe")
 
 
+def range_slots(config: EnvConfig) -> int:
+    """The MHE's range slots per node: one per master, two with ``paired`` (each ping reused at the next node)."""
+    return config.n_masters * (2 if config.estimator.paired else 1)
+
+
 def estimator_constraints(config: EnvConfig) -> Constraints:
     """The eq. (8) constraints the configuration switches on."""
     est, max_range = config.estimator, config.acoustic.max_range
@@ -149,7 +154,7 @@ class SlavePipeline:
                 mean,
                 cov,
                 window=est.window,
-                slots=self.config.n_masters * (2 if est.paired else 1),
+                slots=range_slots(self.config),
                 range_model=est.range_model,
                 constraints=self.constraints,
                 backend=self.backend,

@@ -11,6 +11,7 @@ import numpy as np
 from coop_auv_env.config import EnvConfig
 
 AREA_RAMP = 0.1  # the area-exit penalty reaches its full weight this fraction of the area's size out
+REWARD_TERMS = ("error", "area_exit", "contact_loss", "safety", "effort")  #: the master reward's terms, in order
 
 
 def error_term(errors: np.ndarray, config: EnvConfig) -> np.ndarray:
