@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+OPTIONAL = {"train_torchrl.py": "torchrl"}  #: examples of an optional extra: the package they need
 
 
 def arguments(tmp_path: Path) -> dict[str, list[str]]:
@@ -19,6 +20,7 @@ def arguments(tmp_path: Path) -> dict[str, list[str]]:
         "reproduce_paper.py": ["--runs", "2", "--steps", "12", "--out", str(tmp_path / "paper")],
         "train_master.py": ["--timesteps", "512", "--n-envs", "2", "--max-cycles", "8", "--out", str(tmp_path)],
         "evaluate_master.py": ["--episodes", "1", "--max-cycles", "5", "--policies", "stationary,greedy"],
+        "train_torchrl.py": ["--iterations", "2", "--frames-per-batch", "16", "--epochs", "1", "--max-cycles", "8"],
     }
 
 
@@ -28,6 +30,8 @@ def test_every_example_has_a_tiny_run(tmp_path):
 
 @pytest.mark.parametrize("name", sorted(arguments(Path("."))))
 def test_example_runs(name, tmp_path, monkeypatch, capsys):
+    if name in OPTIONAL:
+        pytest.importorskip(OPTIONAL[name], reason=f"{name} needs the optional {OPTIONAL[name]} extra")
     monkeypatch.setattr(sys, "argv", [name, *arguments(tmp_path)[name]])
     runpy.run_path(str(EXAMPLES / name), run_name="__main__")
     assert capsys.readouterr().out.strip()  # each prints its result
