@@ -16,6 +16,8 @@ def arguments(tmp_path: Path) -> dict[str, list[str]]:
     return {
         "quickstart.py": ["--steps", "5"],
         "estimator_demo.py": ["--runs", "2", "--steps", "12"],
+        "cleanrl_ppo.py": ["--total-timesteps", "64", "--num-envs", "2", "--num-steps", "16", "--max-cycles", "8"]
+        + ["--num-minibatches", "2", "--update-epochs", "2"],
         "consistency.py": ["--episodes", "1", "--steps", "8"],
         "reproduce_paper.py": ["--runs", "2", "--steps", "12", "--out", str(tmp_path / "paper")],
         "train_master.py": ["--timesteps", "512", "--n-envs", "2", "--max-cycles", "8", "--out", str(tmp_path)],
