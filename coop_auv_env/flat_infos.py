@@ -19,7 +19,7 @@ heard. A nested level becomes an array axis in a fixed order:
 | slave | ``parameters`` | (2, P) | ``ekf``, ``mhe``; the estimated bias parameters |
 | slave | ``true_parameters`` | (3,) | :data:`estimators.biases.PARAMETERS` |
 | slave | ``solver_status`` | () | :class:`estimators.SolveStatus` value |
-| slave | ``ranges_used`` | (J,) | range slot (1 used, 0 gated out) |
+| slave | ``ranges_used`` | (J,) | the MHE's range slot (J = M, 2 M with ``paired``): 1 used, 0 not |
 
 The nested infos of the same step stay on ``env.rich_infos`` (with ``measurements``, which has
 no fixed shape and is left out of the flat infos).
