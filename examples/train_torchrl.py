@@ -5,7 +5,7 @@
 
 ``info_format="flat"`` gives infos TorchRL can put in its specs. The wrapper groups the agents by
 name: the ``master`` group learns, the ``slave`` group flies its missions (zero action). The
-master's observation is scaled as for SB3 (:func:`agents.master_env.observation_scale`).
+master's observation is scaled as for SB3 (:meth:`coop_auv_env.observations.MASTER.scale`).
 """
 
 import argparse
@@ -19,8 +19,8 @@ from torchrl.envs import Compose, ObservationNorm, PettingZooWrapper, RewardSum,
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
-from agents.master_env import observation_scale
 from coop_auv_env import coop_auv_v0, make_config
+from coop_auv_env.observations import MASTER as OBSERVATIONS
 
 MASTER = "master"
 OBSERVATION, ACTION, REWARD = (MASTER, "observation"), (MASTER, "action"), (MASTER, "reward")
@@ -32,7 +32,7 @@ def make_env(max_cycles: int, seed: int) -> TransformedEnv:
     base = PettingZooWrapper(
         env=coop_auv_v0.parallel_env(config=config, info_format="flat"), return_state=True, seed=seed
     )
-    centre, width = (torch.as_tensor(v) for v in observation_scale(config))
+    centre, width = (torch.as_tensor(v) for v in OBSERVATIONS.scale(config))
     scale = ObservationNorm(loc=-centre / width, scale=1 / width, in_keys=[OBSERVATION])  # (obs - centre) / width
     return TransformedEnv(base, Compose(scale, RewardSum(in_keys=[REWARD], out_keys=[(MASTER, "episode_reward")])))
 
