@@ -26,7 +26,6 @@ uninterrupted run.
 from __future__ import annotations
 
 import argparse
-import copy
 import csv
 import json
 from collections.abc import Callable, Generator, Mapping, Sequence
@@ -42,6 +41,7 @@ from agents.consistency import BAND_NOTE, band_text, nees_fields
 from agents.policies import MasterPolicy
 from agents.policy_spec import load_policies, parse_specs
 from coop_auv_env.config import EnvConfig
+from coop_auv_env.dataset import own_copies
 from coop_auv_env.env import CoopAUVEnv
 from coop_auv_env.pipeline import ESTIMATORS
 
@@ -88,12 +88,6 @@ class Episode:
         }
         rest = {k: arrays[k] for k in ("contact", "masters", "slaves", "mhe")}
         return cls(by["errors"], by["nees"], **rest, master_return=float(arrays["master_return"]))
-
-
-def own_copies(policy: MasterPolicy, masters: list[str]) -> dict[str, MasterPolicy]:
-    """One copy of ``policy`` per master: scripted policies keep a clock and tracks, which
-    several masters must not share."""
-    return {agent: copy.deepcopy(policy) for agent in masters}
 
 
 def run_episode(env: CoopAUVEnv, policy: MasterPolicy, seed: int) -> Episode:

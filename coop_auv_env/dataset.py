@@ -295,12 +295,23 @@ def _member(data: np.lib.npyio.NpzFile, name: str) -> np.ndarray:
         raise ValueError(f"{name}: unreadable ({error})") from None
 
 
+def own_copies(policy: MasterController, masters: list[str]) -> dict[str, MasterController]:
+    """One copy of ``policy`` per master, in order: scripted policies keep a clock and tracks, which
+    several masters must not share; a copy with a ``master`` attribute is told its master's index
+    (its TDMA slot)."""
+    pilots = {agent: copy.deepcopy(policy) for agent in masters}
+    for index, pilot in enumerate(pilots.values()):
+        if hasattr(pilot, "master"):
+            pilot.master = index
+    return pilots
+
+
 def record_episode(env: CoopAUVEnv, policy: MasterController, seed: int) -> dict[str, np.ndarray]:
     """One episode's arrays (without the episode axis), every master flying its own copy of
     ``policy`` (a scripted policy's clock and tracks are per master)."""
     observations, infos = env.reset(seed=seed)
     slaves, masters = env.slaves, env.masters
-    pilots = {a: copy.deepcopy(policy) for a in masters}
+    pilots = own_copies(policy, masters)
     for pilot in pilots.values():
         pilot.reset(env.config, seed)
 
