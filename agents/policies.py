@@ -8,8 +8,8 @@ deviations and correlation, the report's age and the slave's reported velocity) 
 sensor sigmas). None of them sees truth. Policies keep a clock by counting :meth:`act` calls,
 so call ``act`` once per env step, starting with the observation of ``reset``.
 
-The greedy planner assumes its master pings at the start of every decision step (``master_0``'s
-TDMA slot, the whole cycle when ``n_masters == 1``).
+The greedy planner knows the TDMA schedule: each copy pings in its master's slot
+(:attr:`Greedy.master`, set per copy by :func:`coop_auv_env.dataset.own_copies`).
 
 >>> policy = make_policy("greedy")
 >>> policy.reset(env.config)
@@ -25,12 +25,16 @@ from typing import Protocol
 import numpy as np
 
 from coop_auv_env import sensors
-from coop_auv_env.acoustic import believed_range_sigma, loss_probability
+from coop_auv_env.acoustic import believed_range_sigma, loss_probability, send_times
 from coop_auv_env.config import AcousticConfig, EnvConfig, VehicleLimits
 from coop_auv_env.observations import MASTER
+from coop_auv_env.rewards import master_rewards
 from coop_auv_env.world import KinematicLimits, wrap_angle
+from estimators.biases import NO_BIASES
+from estimators.models import slot_residuals, squared_slant_range
 
 CRITERIA = ("trace", "logdet")
+PENALTY_TERMS = ("area_exit", "contact_loss", "safety")  #: the reward terms the greedy planner avoids
 
 
 class MasterPolicy(Protocol):
@@ -49,7 +53,7 @@ class MasterView:
     """The master observation unpacked (SI units, area frame).
 
     Attributes:
-        position: ``(2,)`` m, own navigation. heading: rad. speed: m/s.
+        position: ``(2,)`` m, own navigation. heading: rad. speed: m/s. depth: m, measured.
         reported: ``(S, 2)`` m, the slaves' last reported MHE estimates (absolute).
         covariance: ``(S, 2, 2)`` m^2, their reported covariances.
         age: ``(S,)`` s, time since each reported estimate was made.
@@ -59,6 +63,7 @@ class MasterView:
     position: np.ndarray
     heading: float
     speed: float
+    depth: float
     reported: np.ndarray
     covariance: np.ndarray
     age: np.ndarray
@@ -76,6 +81,7 @@ def read_observation(observation: np.ndarray, n_slaves: int) -> MasterView:
         position=position,
         heading=float(np.arctan2(sin_h, cos_h)),
         speed=float(f["speed"][0]),
+        depth=float(f["depth"][0]),
         reported=position + f["relative"],
         covariance=covariance,
         age=f["age"][:, 0],
@@ -337,49 +343,111 @@ def step_process_noise(velocity: np.ndarray, config: EnvConfig) -> np.ndarray:
     return q
 
 
-def range_variance(distance: np.ndarray, acoustic: AcousticConfig) -> np.ndarray:
-    """m^2, the range variance the slaves assume (:func:`coop_auv_env.acoustic.believed_range_sigma`)."""
-    return believed_range_sigma(distance, acoustic) ** 2
+def slant_range(slaves: np.ndarray, anchor: np.ndarray, depth_difference: float) -> np.ndarray:
+    """m, slant range from a ping sent at ``anchor`` ``(..., 2)`` to ``slaves`` ``(..., 2)`` with
+    the vertical ``depth_difference`` (:func:`estimators.models.squared_slant_range`)."""
+    return np.sqrt(
+        squared_slant_range(slaves[..., 0], slaves[..., 1], anchor[..., 0], anchor[..., 1], depth_difference, 0.0, 0.0)
+    )
 
 
-def range_update(covariance: np.ndarray, line_of_sight: np.ndarray, variance: np.ndarray, weight: np.ndarray):
-    """EKF range update ``P+ = (P^-1 + w H^T H / sigma^2)^-1`` in covariance form (batched).
+def range_gradient(slaves: np.ndarray, anchor: np.ndarray, depth_difference: float, acoustic: AcousticConfig):
+    """``(..., 2)`` m^-1, the gradient ``a`` in the slave's position of the estimators' normalized
+    range residual (:func:`estimators.models.slot_residuals`: slant range over the believed sigma)
+    for a ping sent at ``anchor`` ``(..., 2)``: one ping's Fisher information is ``a a^T``."""
+    slaves, anchor = np.broadcast_arrays(np.asarray(slaves, dtype=float), np.asarray(anchor, dtype=float))
+    shape, state = slaves.shape, np.ascontiguousarray(slaves.reshape(-1, 2))
+    distance = slant_range(state, anchor.reshape(-1, 2), depth_difference)[:, None]
+    fields = (
+        distance,
+        np.full_like(distance, believed_range_sigma(distance, acoustic)),
+        np.ascontiguousarray(anchor.reshape(-1, 1, 2)),
+        np.full_like(distance, depth_difference),
+        np.zeros((len(state), 1, 2)),
+    )
+    return slot_residuals(state, NO_BIASES.index, fields, 0, False)[1].reshape(shape)
 
-    ``covariance`` ``(..., 2, 2)``; ``line_of_sight`` ``(..., 2)`` the unit vector ``H``;
-    ``variance`` ``(...)`` m^2; ``weight`` ``(...)`` in ``[0, 1]`` (0: no update, ``P+ = P``).
-    Computed as ``P - w P H^T H P / (w H P H^T + sigma^2)``.
+
+def range_update(covariance: np.ndarray, gradient: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """EKF range update ``P+ = (P^-1 + w a a^T)^-1`` in covariance form (batched).
+
+    ``covariance`` ``(..., 2, 2)``; ``gradient`` ``(..., 2)`` the residual's gradient ``a`` (m^-1,
+    :func:`range_gradient`); ``weight`` ``(...)`` in ``[0, 1]`` (0: no update, ``P+ = P``).
+    Computed as ``P - w P a a^T P / (w a^T P a + 1)``.
     """
-    ph = covariance @ line_of_sight[..., None]  # (..., 2, 1)
-    innovation = (line_of_sight[..., None, :] @ ph)[..., 0, 0]
-    gain = weight / (weight * innovation + variance)
-    return covariance - gain[..., None, None] * (ph @ np.swapaxes(ph, -1, -2))
+    pa = covariance @ gradient[..., None]  # (..., 2, 1)
+    innovation = (gradient[..., None, :] @ pa)[..., 0, 0]
+    gain = weight / (weight * innovation + 1.0)
+    return covariance - gain[..., None, None] * (pa @ np.swapaxes(pa, -1, -2))
+
+
+def reception_weight(distance: np.ndarray, acoustic: AcousticConfig, loss_weighting: bool) -> np.ndarray:
+    """``[0, 1]``: 0 beyond the modem range, else the reception probability (1 without ``loss_weighting``)."""
+    weight = (distance <= acoustic.max_range).astype(float)
+    return weight * (1.0 - loss_probability(distance, acoustic)) if loss_weighting else weight
 
 
 def ping_update(
-    covariance: np.ndarray, master: np.ndarray, slaves: np.ndarray, config: EnvConfig, loss_weighting: bool
+    covariance: np.ndarray,
+    anchor: np.ndarray,
+    slaves: np.ndarray,
+    depth_difference: float,
+    config: EnvConfig,
+    loss_weighting: bool,
 ) -> np.ndarray:
-    """Covariances ``(..., S, 2, 2)`` after a ping from ``master`` ``(..., 1, 2)`` heard at ``slaves``
-    ``(..., S, 2)``: no update beyond the modem range, weighted by the reception probability."""
-    delta = slaves - master
-    distance = np.maximum(np.linalg.norm(delta, axis=-1), 1e-6)
-    acoustic = config.acoustic
-    weight = (distance <= acoustic.max_range).astype(float)
-    if loss_weighting:
-        weight = weight * (1.0 - loss_probability(distance, acoustic))
-    return range_update(covariance, delta / distance[..., None], range_variance(distance, acoustic), weight)
+    """Covariances ``(..., S, 2, 2)`` after a ping sent at ``anchor`` ``(..., 1, 2)`` and heard at
+    ``slaves`` ``(..., S, 2)`` (slant geometry), weighted by :func:`reception_weight`."""
+    weight = reception_weight(slant_range(slaves, anchor, depth_difference), config.acoustic, loss_weighting)
+    return range_update(covariance, range_gradient(slaves, anchor, depth_difference, config.acoustic), weight)
 
 
-def violations(path: np.ndarray, slaves: np.ndarray, config: EnvConfig) -> np.ndarray:
-    """``(C,)`` m, the env's penalized situations summed over a predicted ``path`` ``(C, T, 2)``:
-    distance outside the area, intrusion within ``safety_distance`` of and excess beyond the modem
-    range from the predicted ``slaves`` ``(T, S, 2)``."""
-    x0, x1, y0, y1 = config.mission.area
-    x, y = path[..., 0], path[..., 1]
-    outside = np.maximum.reduce([x0 - x, x - x1, y0 - y, y - y1, np.zeros_like(x)])
-    distance = np.linalg.norm(path[:, :, None] - slaves[None], axis=-1)  # (C, T, S)
-    intrusion = np.maximum(config.reward.safety_distance - distance, 0.0).sum(-1)
-    excess = np.maximum(distance - config.acoustic.max_range, 0.0).mean(-1)
-    return (outside + intrusion + excess).sum(-1)
+def unseen_ping_update(covariance: np.ndarray, gradient_norm: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """Covariances ``(..., S, 2, 2)`` after a ping of another master, whose position this one does
+    not know: its information averaged over the bearing, ``w |a|^2 / 2 I`` (two orthogonal
+    updates of ``|a| / sqrt 2`` each), for ``(S,)`` gradient norms and weights."""
+    for axis in np.eye(2):
+        covariance = range_update(covariance, gradient_norm[:, None] / np.sqrt(2.0) * axis, weight)
+    return covariance
+
+
+def ping_schedule(t0: float, t1: float, config: EnvConfig) -> list[tuple[float, int]]:
+    """``(send time s, master)`` of every TDMA ping in ``[t0, t1)``, in time order (the schedule
+    of :func:`coop_auv_env.acoustic.send_times`)."""
+    cycle = config.cycle_duration
+    first, _ = send_times(t0, t1, config.n_masters, config.acoustic.slot_duration)
+    pings = [(float(t), m) for m, start in enumerate(first) for t in np.arange(start, t1 - 1e-9 * cycle, cycle)]
+    return sorted(pings)
+
+
+def path_at(path: np.ndarray, t: float, config: EnvConfig) -> np.ndarray:
+    """``(C, 2)`` m, the predicted ``path`` ``(C, T, 2)`` (sub-step boundaries from its start) at
+    ``t`` s after its start, linearly interpolated."""
+    u = t / (config.decision_interval / config.substeps)
+    i = min(int(u), path.shape[1] - 2)
+    return path[:, i] + (u - i) * (path[:, i + 1] - path[:, i])
+
+
+def step_penalties(path: np.ndarray, slaves: np.ndarray, config: EnvConfig) -> np.ndarray:
+    """``(C,)``, the master reward's penalties (:func:`coop_auv_env.rewards.master_rewards`: area
+    exit, contact loss, safety; positive) summed over the decision steps of the master ``path``
+    ``(C, J, 2)`` and the predicted ``slaves`` ``(J, S, 2)``, in reward units."""
+    zeros = np.zeros(path.shape[:2] + (1, 2))
+    _, terms = master_rewards(config, np.zeros(slaves.shape[1]), path[:, :, None], slaves, zeros)
+    return -sum(terms[k] for k in PENALTY_TERMS).sum(axis=(-2, -1))
+
+
+def penalty_cost(penalties: np.ndarray, covariance: np.ndarray, config: EnvConfig, criterion: str) -> np.ndarray:
+    """``(C,)``, reward-unit ``penalties`` ``(C,)`` in the criterion's units (nats for ``logdet``):
+    the reward trades one unit for ``error_scale / error_weight`` m of the team's mean error, so a
+    penalty ``p`` costs what raising every slave's RMS error ``e_i = sqrt(tr P_i)`` by ``d = p
+    error_scale / error_weight`` costs: ``sum_i 4 ln(1 + d / e_i)`` for ``logdet`` (the log-det of
+    a covariance scaled to ``(e + d)^2 / e^2``), ``sum_i (e_i + d)^2 - e_i^2`` for ``trace``."""
+    r = config.reward
+    d = penalties[:, None] * r.error_scale / max(r.error_weight, 1e-12)
+    e = np.sqrt(np.trace(covariance, axis1=-2, axis2=-1))[None]
+    if criterion == "trace":
+        return ((e + d) ** 2 - e**2).sum(-1)
+    return (4.0 * np.log1p(d / e)).sum(-1)
 
 
 def uncertainty_cost(covariance: np.ndarray, criterion: str) -> np.ndarray:
@@ -400,10 +468,16 @@ class Greedy(TrackingPolicy):
 
     Each step, every candidate command is held for ``lookahead`` steps: the master's path is
     predicted (:func:`predict_master`), each slave moves with its estimated velocity, its reported
-    covariance is brought to now (process noise for the report's age, plus the last ping if it was
-    heard, i.e. the report is fresh) and then, per step, updated with the ping the master sends
-    at the step's start (:func:`ping_update`) and grown by :func:`step_process_noise`. The cost is
-    the criterion of the final covariances plus ``penalty`` (m^2 per m) times :func:`violations`.
+    covariance is brought to now (process noise for the report's age, plus this master's last
+    ping if it was heard, i.e. the report is fresh) and then updated with every TDMA ping of the
+    lookahead at its send time (:func:`ping_schedule`), growing by :func:`step_process_noise` in
+    between. This master's pings (slot ``master``, set per copy by
+    :func:`coop_auv_env.dataset.own_copies`) are sent from the predicted path and scored with the
+    estimators' slant-range model (:func:`ping_update`); another master's position is unknown, so
+    its pings are taken at this master's current distance with the bearing averaged out
+    (:func:`unseen_ping_update`). The cost is the criterion of the final covariances plus
+    ``penalty`` times the reward's penalties along the path in the criterion's units
+    (:func:`penalty_cost`; ``penalty = 1``: the reward's own exchange rate).
     """
 
     name = "greedy"
@@ -415,7 +489,7 @@ class Greedy(TrackingPolicy):
         n_turns: int = 7,
         criterion: str = "logdet",
         loss_weighting: bool = True,
-        penalty: float = 1e3,
+        penalty: float = 1.0,
     ) -> None:
         if criterion not in CRITERIA:
             raise ValueError(f"criterion: must be one of {CRITERIA}, got {criterion!r}")
@@ -426,10 +500,15 @@ class Greedy(TrackingPolicy):
             penalty,
         )
         self.commands = command_grid(n_speeds, n_turns)
+        self.master = 0  #: index of the master flying this copy: its TDMA slot
 
     def reset(self, config: EnvConfig, seed: int | None = None) -> None:
         super().reset(config, seed)
         self.last_ping: np.ndarray | None = None
+
+    def depth_difference(self, view: MasterView) -> float:
+        """m, the master's measured depth less the slaves' mission depth."""
+        return view.depth - self.config.mission.slave_depth
 
     def current_covariance(self, view: MasterView, process: np.ndarray) -> np.ndarray:
         """``(S, 2, 2)``: reported covariances with the last ping (if heard) and the age's process noise."""
@@ -437,24 +516,50 @@ class Greedy(TrackingPolicy):
         interval = self.config.decision_interval
         if self.last_ping is not None:
             heard = view.age <= 1.5 * interval
-            updated = ping_update(covariance, self.last_ping[None], view.reported, self.config, loss_weighting=False)
+            depth = self.depth_difference(view)
+            updated = ping_update(covariance, self.last_ping[None], view.reported, depth, self.config, False)
             covariance = np.where(heard[:, None, None], updated, covariance)
         return covariance + (view.age / interval)[:, None, None] * process
+
+    def unseen_information(self, view: MasterView, slaves: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(S,)`` gradient norms and weights of another master's ping (:func:`unseen_ping_update`),
+        taken at this master's current distance from the ``slaves`` ``(S, 2)``."""
+        depth, acoustic = self.depth_difference(view), self.config.acoustic
+        norm = np.linalg.norm(range_gradient(slaves, view.position[None], depth, acoustic), axis=-1)
+        distance = slant_range(slaves, view.position[None], depth)
+        return norm, reception_weight(distance, acoustic, self.loss_weighting)
+
+    def predicted_covariance(self, view: MasterView, path: np.ndarray, pings: list[tuple[float, int]]):
+        """``(C, S, 2, 2)`` at the end of the lookahead along the candidates' ``path`` ``(C, T, 2)``."""
+        config, horizon = self.config, self.lookahead * self.config.decision_interval
+        process = step_process_noise(self.tracker.velocity, config)
+        rate = process / config.decision_interval
+        covariance = np.broadcast_to(self.current_covariance(view, process), (len(path),) + process.shape)
+        unseen = self.unseen_information(view, self.tracker.positions(np.array([self.now]))[0])
+        depth, elapsed = self.depth_difference(view), 0.0
+        for send, master in pings:
+            covariance = covariance + (send - self.now - elapsed) * rate
+            elapsed = send - self.now
+            slaves = self.tracker.positions(np.array([send]))[0]
+            if master == self.master:
+                anchor = path_at(path, elapsed, config)[:, None]
+                covariance = ping_update(covariance, anchor, slaves, depth, config, self.loss_weighting)
+            else:
+                covariance = unseen_ping_update(covariance, *unseen)
+        return covariance + (horizon - elapsed) * rate
 
     def command(self, view: MasterView) -> np.ndarray:
         config, steps = self.config, self.lookahead
         interval, k = config.decision_interval, config.substeps
         path = predict_master(view.position, view.heading, view.speed, self.commands, config, steps)
-        times = self.now + interval / k * np.arange(steps * k + 1)
-        slaves = self.tracker.positions(times)  # (T, S, 2)
-        process = step_process_noise(self.tracker.velocity, config)
-        covariance = np.broadcast_to(self.current_covariance(view, process), (len(self.commands),) + process.shape)
-        for j in range(steps):
-            ping = path[:, j * k, None]  # (C, 1, 2)
-            covariance = ping_update(covariance, ping, slaves[j * k], config, self.loss_weighting) + process
-        cost = uncertainty_cost(covariance, self.criterion) + self.penalty * violations(path, slaves, config)
-        self.last_ping = view.position.copy()
-        return self.commands[int(np.argmin(cost))]
+        pings = ping_schedule(self.now, self.now + steps * interval, config)
+        covariance = self.predicted_covariance(view, path, pings)
+        slaves = self.tracker.positions(self.now + interval * np.arange(1, steps + 1))
+        penalties = penalty_cost(step_penalties(path[:, k::k], slaves, config), view.covariance, config, self.criterion)
+        best = int(np.argmin(uncertainty_cost(covariance, self.criterion) + self.penalty * penalties))
+        own = [t - self.now for t, m in pings if m == self.master and t < self.now + interval]
+        self.last_ping = path_at(path[best : best + 1], own[0], config)[0] if own else None
+        return self.commands[best]
 
 
 SCRIPTED: dict[str, Callable[[], MasterPolicy]] = {

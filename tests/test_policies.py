@@ -11,12 +11,19 @@ from agents.policies import (
     MasterView,
     SlaveTracker,
     make_policy,
+    penalty_cost,
+    ping_schedule,
+    ping_update,
     predict_master,
+    range_gradient,
     range_update,
     read_observation,
     step_process_noise,
+    unseen_ping_update,
 )
 from coop_auv_env import coop_auv_v0, make_config, sensors
+from coop_auv_env.acoustic import believed_range_sigma
+from coop_auv_env.dataset import own_copies
 from coop_auv_env.env import CoopAUVEnv
 
 
@@ -56,20 +63,65 @@ def test_make_policy_names_and_errors():
 def test_range_update_equals_information_form(rng):
     a = rng.standard_normal((5, 2, 2))
     cov = a @ np.swapaxes(a, -1, -2) + 0.1 * np.eye(2)
-    angle = rng.uniform(-np.pi, np.pi, 5)
-    los = np.stack([np.cos(angle), np.sin(angle)], -1)
-    variance, weight = rng.uniform(0.5, 4.0, 5), rng.uniform(0.0, 1.0, 5)
-    information = (
-        np.linalg.inv(cov) + weight[:, None, None] * los[:, :, None] * los[:, None, :] / variance[:, None, None]
-    )
-    np.testing.assert_allclose(range_update(cov, los, variance, weight), np.linalg.inv(information), rtol=1e-10)
+    gradient, weight = rng.standard_normal((5, 2)), rng.uniform(0.0, 1.0, 5)
+    information = np.linalg.inv(cov) + weight[:, None, None] * gradient[:, :, None] * gradient[:, None, :]
+    np.testing.assert_allclose(range_update(cov, gradient, weight), np.linalg.inv(information), rtol=1e-10)
 
 
 def test_range_along_x_leaves_y_alone():
     cov = np.diag([4.0, 9.0])
-    updated = range_update(cov, np.array([1.0, 0.0]), np.array(1.0), np.array(1.0))
+    updated = range_update(cov, np.array([1.0, 0.0]), np.array(1.0))
     np.testing.assert_allclose(updated, np.diag([4.0 / 5.0, 9.0]))  # 1 / (1/4 + 1/1)
-    np.testing.assert_allclose(range_update(cov, np.array([0.6, 0.8]), np.array(1.0), np.array(0.0)), cov)
+    np.testing.assert_allclose(range_update(cov, np.array([0.6, 0.8]), np.array(0.0)), cov)
+
+
+def test_ping_information_is_the_slant_range_fisher_information():
+    """Hand-computed: a slave 40 m east of the ping and 30 m below it is 50 m away on the slant, so
+    the range's gradient is (40 / 50, 0) / sigma, a fifth less than a horizontal line of sight's."""
+    config = make_config(loss_far=0.0, loss_near=0.0)
+    sigma = float(believed_range_sigma(np.array(50.0), config.acoustic))
+    gradient = range_gradient(np.array([[40.0, 0.0]]), np.zeros((1, 2)), -30.0, config.acoustic)
+    np.testing.assert_allclose(gradient, [[0.8 / sigma, 0.0]], rtol=1e-12)
+    prior = np.diag([25.0, 16.0])[None]
+    updated = ping_update(prior, np.zeros((1, 2)), np.array([[40.0, 0.0]]), -30.0, config, loss_weighting=True)
+    fisher = np.diag([0.8**2 / sigma**2, 0.0])
+    np.testing.assert_allclose(updated[0], np.linalg.inv(np.linalg.inv(prior[0]) + fisher), rtol=1e-10)
+
+
+def test_unseen_ping_is_the_bearing_averaged_information():
+    cov = np.diag([4.0, 9.0])[None]
+    norm, weight = np.array([0.5]), np.array([0.8])
+    bearings = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    mean = np.mean([np.outer(u, u) for u in np.column_stack([np.cos(bearings), np.sin(bearings)])], 0)
+    expected = np.linalg.inv(np.linalg.inv(cov[0]) + weight[0] * norm[0] ** 2 * mean)
+    np.testing.assert_allclose(unseen_ping_update(cov, norm, weight)[0], expected, rtol=1e-10, atol=1e-14)
+
+
+def test_ping_schedule_is_the_tdma_slots():
+    config = make_config(n_masters=2, slot_duration=15.0)  # a 30 s cycle: master 1 pings 15 s in
+    assert ping_schedule(0.0, 60.0, config) == [(0.0, 0), (15.0, 1), (30.0, 0), (45.0, 1)]
+    assert ping_schedule(20.0, 50.0, make_config(n_masters=2, decision_interval=10.0)) == [(30.0, 0), (45.0, 1)]
+
+
+def test_penalty_costs_what_the_equivalent_error_growth_costs():
+    """One reward unit is error_scale m of team error; for slaves at RMS error e, logdet grows by
+    4 ln(1 + d / e) each, the log-det of the covariance scaled by ((e + d) / e)^2."""
+    config = make_config()
+    cov = np.stack([np.diag([9.0, 16.0]), np.diag([1.0, 3.0])])  # RMS errors 5 and 2 m
+    d = 0.5 * config.reward.error_scale / config.reward.error_weight
+    grown = [c * ((np.sqrt(np.trace(c)) + d) / np.sqrt(np.trace(c))) ** 2 for c in cov]
+    expected = sum(np.linalg.slogdet(g)[1] - np.linalg.slogdet(c)[1] for g, c in zip(grown, cov, strict=True))
+    np.testing.assert_allclose(penalty_cost(np.array([0.5]), cov, config, "logdet"), [expected], rtol=1e-12)
+    np.testing.assert_allclose(
+        penalty_cost(np.array([0.5]), cov, config, "trace"),
+        [sum(np.trace(g - c) for g, c in zip(grown, cov, strict=True))],
+        rtol=1e-12,
+    )
+
+
+def test_greedy_copies_know_their_tdma_slots():
+    pilots = own_copies(make_policy("greedy"), ["master_0", "master_1"])
+    assert [p.master for p in pilots.values()] == [0, 1]
 
 
 @pytest.mark.parametrize("command", [(0.5, 0.3), (-1.0, -1.0), (1.0, 0.0)])
@@ -105,7 +157,7 @@ def test_tracker_extrapolates_reports_with_reported_velocity_and_current():
     now, age = 45.0, np.array([0.0, 30.0])  # slave 1's last report is two cycles old
     reported = start + ground * (now - age)[:, None]
     cov = np.broadcast_to(np.eye(2), (2, 2, 2))
-    tracker.update(MasterView(np.zeros(2), 0.0, 1.0, reported, cov, age, water), now)
+    tracker.update(MasterView(np.zeros(2), 0.0, 1.0, 20.0, reported, cov, age, water), now)
     np.testing.assert_allclose(tracker.velocity, ground, atol=1e-12)
     np.testing.assert_allclose(tracker.positions(np.array([60.0]))[0], start + 60.0 * ground)
 
