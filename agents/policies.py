@@ -401,15 +401,6 @@ def ping_update(
     return range_update(covariance, range_gradient(slaves, anchor, depth_difference, config.acoustic), weight)
 
 
-def unseen_ping_update(covariance: np.ndarray, gradient_norm: np.ndarray, weight: np.ndarray) -> np.ndarray:
-    """Covariances ``(..., S, 2, 2)`` after a ping of another master, whose position this one does
-    not know: its information averaged over the bearing, ``w |a|^2 / 2 I`` (two orthogonal
-    updates of ``|a| / sqrt 2`` each), for ``(S,)`` gradient norms and weights."""
-    for axis in np.eye(2):
-        covariance = range_update(covariance, gradient_norm[:, None] / np.sqrt(2.0) * axis, weight)
-    return covariance
-
-
 def ping_schedule(t0: float, t1: float, config: EnvConfig) -> list[tuple[float, int]]:
     """``(send time s, master)`` of every TDMA ping in ``[t0, t1)``, in time order (the schedule
     of :func:`coop_auv_env.acoustic.send_times`)."""
@@ -469,13 +460,13 @@ class Greedy(TrackingPolicy):
     Each step, every candidate command is held for ``lookahead`` steps: the master's path is
     predicted (:func:`predict_master`), each slave moves with its estimated velocity, its reported
     covariance is brought to now (process noise for the report's age, plus this master's last
-    ping if it was heard, i.e. the report is fresh) and then updated with every TDMA ping of the
-    lookahead at its send time (:func:`ping_schedule`), growing by :func:`step_process_noise` in
-    between. This master's pings (slot ``master``, set per copy by
-    :func:`coop_auv_env.dataset.own_copies`) are sent from the predicted path and scored with the
-    estimators' slant-range model (:func:`ping_update`); another master's position is unknown, so
-    its pings are taken at this master's current distance with the bearing averaged out
-    (:func:`unseen_ping_update`). The cost is the criterion of the final covariances plus
+    ping if it was heard, i.e. the report is fresh) and then updated with this master's pings of
+    the lookahead at their send times in its TDMA slot (:func:`ping_schedule`; slot ``master``, set
+    per copy by :func:`coop_auv_env.dataset.own_copies`), growing by :func:`step_process_noise` in
+    between; each ping is sent from the predicted path and scored with the estimators'
+    slant-range model (:func:`ping_update`). Other masters' pings are left out: their
+    positions are unknown here (a bearing-averaged guess at this master's distance measured worse
+    with two masters). The cost is the criterion of the final covariances plus
     ``penalty`` times the reward's penalties along the path in the criterion's units
     (:func:`penalty_cost`; ``penalty = 1``: the reward's own exchange rate).
     """
@@ -521,13 +512,9 @@ class Greedy(TrackingPolicy):
             covariance = np.where(heard[:, None, None], updated, covariance)
         return covariance + (view.age / interval)[:, None, None] * process
 
-    def unseen_information(self, view: MasterView, slaves: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(S,)`` gradient norms and weights of another master's ping (:func:`unseen_ping_update`),
-        taken at this master's current distance from the ``slaves`` ``(S, 2)``."""
-        depth, acoustic = self.depth_difference(view), self.config.acoustic
-        norm = np.linalg.norm(range_gradient(slaves, view.position[None], depth, acoustic), axis=-1)
-        distance = slant_range(slaves, view.position[None], depth)
-        return norm, reception_weight(distance, acoustic, self.loss_weighting)
+    def own_pings(self, pings: list[tuple[float, int]]) -> list[float]:
+        """s, the send times of this copy's master among the schedule's ``pings``."""
+        return [t for t, m in pings if m == self.master]
 
     def predicted_covariance(self, view: MasterView, path: np.ndarray, pings: list[tuple[float, int]]):
         """``(C, S, 2, 2)`` at the end of the lookahead along the candidates' ``path`` ``(C, T, 2)``."""
@@ -535,17 +522,13 @@ class Greedy(TrackingPolicy):
         process = step_process_noise(self.tracker.velocity, config)
         rate = process / config.decision_interval
         covariance = np.broadcast_to(self.current_covariance(view, process), (len(path),) + process.shape)
-        unseen = self.unseen_information(view, self.tracker.positions(np.array([self.now]))[0])
         depth, elapsed = self.depth_difference(view), 0.0
-        for send, master in pings:
+        for send in self.own_pings(pings):
             covariance = covariance + (send - self.now - elapsed) * rate
             elapsed = send - self.now
             slaves = self.tracker.positions(np.array([send]))[0]
-            if master == self.master:
-                anchor = path_at(path, elapsed, config)[:, None]
-                covariance = ping_update(covariance, anchor, slaves, depth, config, self.loss_weighting)
-            else:
-                covariance = unseen_ping_update(covariance, *unseen)
+            anchor = path_at(path, elapsed, config)[:, None]
+            covariance = ping_update(covariance, anchor, slaves, depth, config, self.loss_weighting)
         return covariance + (horizon - elapsed) * rate
 
     def command(self, view: MasterView) -> np.ndarray:
@@ -557,7 +540,7 @@ class Greedy(TrackingPolicy):
         slaves = self.tracker.positions(self.now + interval * np.arange(1, steps + 1))
         penalties = penalty_cost(step_penalties(path[:, k::k], slaves, config), view.covariance, config, self.criterion)
         best = int(np.argmin(uncertainty_cost(covariance, self.criterion) + self.penalty * penalties))
-        own = [t - self.now for t, m in pings if m == self.master and t < self.now + interval]
+        own = [t - self.now for t in self.own_pings(pings) if t < self.now + interval]
         self.last_ping = path_at(path[best : best + 1], own[0], config)[0] if own else None
         return self.commands[best]
 

@@ -19,7 +19,6 @@ from agents.policies import (
     range_update,
     read_observation,
     step_process_noise,
-    unseen_ping_update,
 )
 from coop_auv_env import coop_auv_v0, make_config, sensors
 from coop_auv_env.acoustic import believed_range_sigma
@@ -86,15 +85,6 @@ def test_ping_information_is_the_slant_range_fisher_information():
     updated = ping_update(prior, np.zeros((1, 2)), np.array([[40.0, 0.0]]), -30.0, config, loss_weighting=True)
     fisher = np.diag([0.8**2 / sigma**2, 0.0])
     np.testing.assert_allclose(updated[0], np.linalg.inv(np.linalg.inv(prior[0]) + fisher), rtol=1e-10)
-
-
-def test_unseen_ping_is_the_bearing_averaged_information():
-    cov = np.diag([4.0, 9.0])[None]
-    norm, weight = np.array([0.5]), np.array([0.8])
-    bearings = np.linspace(0, 2 * np.pi, 64, endpoint=False)
-    mean = np.mean([np.outer(u, u) for u in np.column_stack([np.cos(bearings), np.sin(bearings)])], 0)
-    expected = np.linalg.inv(np.linalg.inv(cov[0]) + weight[0] * norm[0] ** 2 * mean)
-    np.testing.assert_allclose(unseen_ping_update(cov, norm, weight)[0], expected, rtol=1e-10, atol=1e-14)
 
 
 def test_ping_schedule_is_the_tdma_slots():
