@@ -178,6 +178,7 @@ class CoopAUVEnv(ParallelEnv):
         }
         self.core = EnvCore(self.config)
         self.state_space = self.core.state_space
+        self._true_parameters: list[dict[str, float]] = []  #: per slave, set at each reset
         self.info_format = info_format
         self.rich_infos: dict = {}
         roles = flat_infos.layout(self.masters, self.core.pipeline.biases.names, range_slots(self.config))
@@ -259,12 +260,13 @@ class CoopAUVEnv(ParallelEnv):
             agent: {"true_position": state.masters.position[0, j].copy(), "navigation": nav[j].copy()}
             for j, agent in enumerate(self.masters)
         }
-        truth = self.core.sim.true_parameters()[0]
+        truth = self.core.sim.true_parameters()[0]  # constant over the episode: converted once
+        self._true_parameters = [dict(zip(PARAMETERS, row.tolist())) for row in truth]
         for i, agent in enumerate(self.slaves):
-            infos[agent] = self._slave_info(i, state.slaves.position[0, i], truth)
+            infos[agent] = self._slave_info(i, state.slaves.position[0, i])
         return infos
 
-    def _slave_info(self, i: int, true_position: np.ndarray, true_parameters: np.ndarray) -> dict:
+    def _slave_info(self, i: int, true_position: np.ndarray) -> dict:
         """Slave ``i``'s truth and its DR, EKF and MHE estimates and covariances, and its bias
         parameters, estimated and true."""
         est, names = self.core.estimates, self.core.pipeline.biases.names
@@ -273,7 +275,7 @@ class CoopAUVEnv(ParallelEnv):
             "estimates": {k: est.mean[k][i].copy() for k in ESTIMATORS},
             "covariances": {k: est.cov[k][i].copy() for k in ESTIMATORS},
             "parameters": {k: dict(zip(names, v[i].tolist())) for k, v in est.parameters.items()},
-            "true_parameters": dict(zip(PARAMETERS, true_parameters[i].tolist())),
+            "true_parameters": dict(self._true_parameters[i]),
         }
 
     def _infos(self, step: Transition) -> dict:
@@ -292,9 +294,8 @@ class CoopAUVEnv(ParallelEnv):
                 "reward_terms": {k: float(v[0, j]) for k, v in step.reward_terms.items()},
                 "solver_fallbacks": int(team.fallbacks[0]),
             }
-        truth = self.core.sim.true_parameters()[0]
         for i, agent in enumerate(self.slaves):
-            infos[agent] = self._slave_info(i, result.slaves.position[0, i], truth) | {
+            infos[agent] = self._slave_info(i, result.slaves.position[0, i]) | {
                 "errors": {k: errors[k][i] for k in ESTIMATORS},
                 "nees": {k: nees[k][i] for k in ESTIMATORS},
                 "nis": {k: self._heard_nis(v[i]) for k, v in est.nis.items()},
