@@ -28,9 +28,10 @@ from coop_auv_env import sensors
 from coop_auv_env.acoustic import believed_range_sigma, loss_probability, send_times
 from coop_auv_env.config import AcousticConfig, EnvConfig, VehicleLimits
 from coop_auv_env.observations import MASTER
+from coop_auv_env.pipeline import estimated_biases
 from coop_auv_env.rewards import master_rewards
 from coop_auv_env.world import KinematicLimits, wrap_angle
-from estimators.biases import NO_BIASES
+from estimators.biases import NO_BIASES, BiasModel
 from estimators.models import slot_residuals, squared_slant_range
 
 CRITERIA = ("trace", "logdet")
@@ -343,6 +344,43 @@ def step_process_noise(velocity: np.ndarray, config: EnvConfig) -> np.ndarray:
     return q
 
 
+def bias_transition(velocity: np.ndarray, elapsed: float | np.ndarray, biases: BiasModel) -> np.ndarray:
+    """``(S, 2 + P, 2 + P)``, the transition of a slave's position and ``biases``' parameters over
+    ``elapsed`` s (a number or ``(S,)``) at ``velocity`` ``(S, 2)`` m/s through water (eq. 2 with
+    the corrections, linearized at zero: the displacement ``g`` gains ``beta g_perp + kappa g``;
+    the parameters are constant)."""
+    g = np.asarray(elapsed, dtype=float)[..., None] * np.asarray(velocity, dtype=float)
+    columns = {"heading": np.stack([-g[:, 1], g[:, 0]], -1), "dvl_scale": g, "range_scale": np.zeros_like(g)}
+    transition = np.broadcast_to(np.eye(2 + biases.size), (len(g), 2 + biases.size, 2 + biases.size)).copy()
+    for i, name in enumerate(biases.names):
+        transition[:, :2, 2 + i] = columns[name]
+    return transition
+
+
+def predict_joint(
+    covariance: np.ndarray, velocity: np.ndarray, process: np.ndarray, elapsed: float | np.ndarray, biases: BiasModel
+) -> np.ndarray:
+    """``(..., S, 2 + P, 2 + P)`` joint covariances ``elapsed`` s later: ``F P F^T`` plus the
+    positions' white process noise ``process`` ``(S, 2, 2)`` per second (:func:`bias_transition`)."""
+    f = bias_transition(velocity, elapsed, biases)
+    out = f @ covariance @ np.swapaxes(f, -1, -2)
+    out[..., :2, :2] += np.asarray(elapsed, dtype=float)[..., None, None] * process
+    return out
+
+
+def joint_covariance(position: np.ndarray, cross: np.ndarray, parameters: np.ndarray) -> np.ndarray:
+    """``(S, 2 + P, 2 + P)`` from the reported position covariances ``(S, 2, 2)`` and the
+    planner's own cross-covariances ``(S, 2, P)`` and parameter covariances ``(S, P, P)``, the
+    cross terms shrunk where needed so the whole stays positive definite (at most 0.9 of the
+    position covariance is explained by the parameters)."""
+    if parameters.shape[-1] == 0:
+        return position.copy()
+    explained = np.linalg.solve(position, cross @ np.linalg.solve(parameters, np.swapaxes(cross, -1, -2)))
+    largest = np.linalg.eigvals(explained).real.max(-1)
+    cross = cross * np.sqrt(np.minimum(1.0, 0.9 / np.maximum(largest, 1e-300)))[:, None, None]
+    return np.block([[position, cross], [np.swapaxes(cross, -1, -2), parameters]])
+
+
 def slant_range(slaves: np.ndarray, anchor: np.ndarray, depth_difference: float) -> np.ndarray:
     """m, slant range from a ping sent at ``anchor`` ``(..., 2)`` to ``slaves`` ``(..., 2)`` with
     the vertical ``depth_difference`` (:func:`estimators.models.squared_slant_range`)."""
@@ -351,13 +389,21 @@ def slant_range(slaves: np.ndarray, anchor: np.ndarray, depth_difference: float)
     )
 
 
-def range_gradient(slaves: np.ndarray, anchor: np.ndarray, depth_difference: float, acoustic: AcousticConfig):
-    """``(..., 2)`` m^-1, the gradient ``a`` in the slave's position of the estimators' normalized
-    range residual (:func:`estimators.models.slot_residuals`: slant range over the believed sigma)
-    for a ping sent at ``anchor`` ``(..., 2)``: one ping's Fisher information is ``a a^T``."""
+def range_gradient(
+    slaves: np.ndarray,
+    anchor: np.ndarray,
+    depth_difference: float,
+    acoustic: AcousticConfig,
+    biases: BiasModel = NO_BIASES,
+):
+    """``(..., 2 + P)``, the gradient ``a`` in the slave's position and its ``biases``' parameters
+    (at zero, the prior mean) of the estimators' normalized range residual
+    (:func:`estimators.models.slot_residuals`: slant range over the believed sigma) for a ping
+    sent at ``anchor`` ``(..., 2)``: one ping's Fisher information is ``a a^T``."""
     slaves, anchor = np.broadcast_arrays(np.asarray(slaves, dtype=float), np.asarray(anchor, dtype=float))
-    shape, state = slaves.shape, np.ascontiguousarray(slaves.reshape(-1, 2))
-    distance = slant_range(state, anchor.reshape(-1, 2), depth_difference)[:, None]
+    shape, flat = slaves.shape, slaves.reshape(-1, 2)
+    state = np.ascontiguousarray(np.concatenate([flat, np.zeros((len(flat), biases.size))], 1))
+    distance = slant_range(flat, anchor.reshape(-1, 2), depth_difference)[:, None]
     fields = (
         distance,
         np.full_like(distance, believed_range_sigma(distance, acoustic)),
@@ -365,14 +411,14 @@ def range_gradient(slaves: np.ndarray, anchor: np.ndarray, depth_difference: flo
         np.full_like(distance, depth_difference),
         np.zeros((len(state), 1, 2)),
     )
-    return slot_residuals(state, NO_BIASES.index, fields, 0, False)[1].reshape(shape)
+    return slot_residuals(state, biases.index, fields, 0, False)[1].reshape(*shape[:-1], 2 + biases.size)
 
 
 def range_update(covariance: np.ndarray, gradient: np.ndarray, weight: np.ndarray) -> np.ndarray:
     """EKF range update ``P+ = (P^-1 + w a a^T)^-1`` in covariance form (batched).
 
-    ``covariance`` ``(..., 2, 2)``; ``gradient`` ``(..., 2)`` the residual's gradient ``a`` (m^-1,
-    :func:`range_gradient`); ``weight`` ``(...)`` in ``[0, 1]`` (0: no update, ``P+ = P``).
+    ``covariance`` ``(..., n, n)``; ``gradient`` ``(..., n)`` the residual's gradient ``a``
+    (:func:`range_gradient`); ``weight`` ``(...)`` in ``[0, 1]`` (0: no update, ``P+ = P``).
     Computed as ``P - w P a a^T P / (w a^T P a + 1)``.
     """
     pa = covariance @ gradient[..., None]  # (..., 2, 1)
@@ -394,11 +440,14 @@ def ping_update(
     depth_difference: float,
     config: EnvConfig,
     loss_weighting: bool,
+    biases: BiasModel = NO_BIASES,
 ) -> np.ndarray:
-    """Covariances ``(..., S, 2, 2)`` after a ping sent at ``anchor`` ``(..., 1, 2)`` and heard at
-    ``slaves`` ``(..., S, 2)`` (slant geometry), weighted by :func:`reception_weight`."""
+    """Covariances ``(..., S, 2 + P, 2 + P)`` of the slaves' positions and ``biases``' parameters
+    after a ping sent at ``anchor`` ``(..., 1, 2)`` and heard at ``slaves`` ``(..., S, 2)`` (slant
+    geometry), weighted by :func:`reception_weight`."""
     weight = reception_weight(slant_range(slaves, anchor, depth_difference), config.acoustic, loss_weighting)
-    return range_update(covariance, range_gradient(slaves, anchor, depth_difference, config.acoustic), weight)
+    gradient = range_gradient(slaves, anchor, depth_difference, config.acoustic, biases)
+    return range_update(covariance, gradient, weight)
 
 
 def ping_schedule(t0: float, t1: float, config: EnvConfig) -> list[tuple[float, int]]:
@@ -442,9 +491,10 @@ def penalty_cost(penalties: np.ndarray, covariance: np.ndarray, config: EnvConfi
 
 
 def uncertainty_cost(covariance: np.ndarray, criterion: str) -> np.ndarray:
-    """``(C,)`` sum over slaves of ``trace`` (m^2) or ``logdet`` of ``(C, S, 2, 2)`` covariances."""
+    """``(C,)`` sum over slaves of ``trace`` of the positions' block (m^2) or ``logdet`` of the
+    ``(C, S, n, n)`` covariances (all of them: positions and parameters)."""
     if criterion == "trace":
-        return np.trace(covariance, axis1=-2, axis2=-1).sum(-1)
+        return np.trace(covariance[..., :2, :2], axis1=-2, axis2=-1).sum(-1)
     return np.linalg.slogdet(covariance)[1].sum(-1)
 
 
@@ -457,18 +507,26 @@ def command_grid(n_speeds: int, n_turns: int) -> np.ndarray:
 class Greedy(TrackingPolicy):
     """Greedy information planner: the command of a grid minimizing the slaves' predicted uncertainty.
 
+    Bias-aware: each slave's state is its position and the bias parameters its estimators
+    estimate (:func:`coop_auv_env.pipeline.estimated_biases`: compass bias, DVL scale, sound
+    speed), so a ping is worth both what it tells of the position now and what it tells of the
+    parameters that make the position drift later. The joint covariance is the slave's reported
+    position covariance with the planner's own parameter and cross covariances
+    (:func:`joint_covariance`; from the priors, updated with this master's pings that were heard).
+
     Each step, every candidate command is held for ``lookahead`` steps: the master's path is
-    predicted (:func:`predict_master`), each slave moves with its estimated velocity, its reported
-    covariance is brought to now (process noise for the report's age, plus this master's last
-    ping if it was heard, i.e. the report is fresh) and then updated with this master's pings of
-    the lookahead at their send times in its TDMA slot (:func:`ping_schedule`; slot ``master``, set
-    per copy by :func:`coop_auv_env.dataset.own_copies`), growing by :func:`step_process_noise` in
-    between; each ping is sent from the predicted path and scored with the estimators'
-    slant-range model (:func:`ping_update`). Other masters' pings are left out: their
-    positions are unknown here (a bearing-averaged guess at this master's distance measured worse
-    with two masters). The cost is the criterion of the final covariances plus
-    ``penalty`` times the reward's penalties along the path in the criterion's units
-    (:func:`penalty_cost`; ``penalty = 1``: the reward's own exchange rate).
+    predicted (:func:`predict_master`), each slave moves with its estimated velocity, its joint
+    covariance is brought to now (the report's age, plus this master's last ping if it was heard,
+    i.e. the report is fresh) and then updated with this master's pings of the lookahead at their
+    send times in its TDMA slot (:func:`ping_schedule`; slot ``master``, set per copy by
+    :func:`coop_auv_env.dataset.own_copies`), propagated by :func:`predict_joint` in between;
+    each ping is sent from the predicted path and scored with the estimators' slant-range model
+    (:func:`ping_update`). Other masters' pings are left out: their positions are unknown here
+    (a bearing-averaged guess at this master's distance measured worse with two masters). The
+    cost is the criterion of the final covariances (``logdet``: of positions and parameters;
+    ``parameters=False``: of the positions only) plus ``penalty`` times the reward's penalties
+    along the path in the criterion's units (:func:`penalty_cost`; ``penalty = 1``: the reward's
+    own exchange rate).
     """
 
     name = "greedy"
@@ -481,55 +539,63 @@ class Greedy(TrackingPolicy):
         criterion: str = "logdet",
         loss_weighting: bool = True,
         penalty: float = 1.0,
+        parameters: bool = True,
     ) -> None:
         if criterion not in CRITERIA:
             raise ValueError(f"criterion: must be one of {CRITERIA}, got {criterion!r}")
-        self.lookahead, self.criterion, self.loss_weighting, self.penalty = (
-            lookahead,
-            criterion,
-            loss_weighting,
-            penalty,
-        )
+        self.lookahead, self.criterion, self.loss_weighting = lookahead, criterion, loss_weighting
+        self.penalty, self.parameters = penalty, parameters
         self.commands = command_grid(n_speeds, n_turns)
         self.master = 0  #: index of the master flying this copy: its TDMA slot
 
     def reset(self, config: EnvConfig, seed: int | None = None) -> None:
         super().reset(config, seed)
+        self.biases = estimated_biases(config)
+        p, n = self.biases.size, config.n_slaves
+        self.cross = np.zeros((n, 2, p))  #: m, the planner's position-parameter covariances
+        self.parameter_covariance = np.broadcast_to(self.biases.prior_cov(), (n, p, p)).copy()
         self.last_ping: np.ndarray | None = None
 
     def depth_difference(self, view: MasterView) -> float:
         """m, the master's measured depth less the slaves' mission depth."""
         return view.depth - self.config.mission.slave_depth
 
-    def current_covariance(self, view: MasterView, process: np.ndarray) -> np.ndarray:
-        """``(S, 2, 2)``: reported covariances with the last ping (if heard) and the age's process noise."""
-        covariance = view.covariance
-        interval = self.config.decision_interval
+    def water_velocity(self) -> np.ndarray:
+        """``(S, 2)`` m/s, the slaves' estimated velocities through water (what their DVLs measure)."""
+        return self.tracker.velocity - self.tracker.current
+
+    def current_covariance(self, view: MasterView, rate: np.ndarray) -> np.ndarray:
+        """``(S, 2 + P, 2 + P)``: the joint covariances (:func:`joint_covariance`) with the last
+        ping (if heard) and the report's age; keeps their parameter blocks for the next step."""
+        joint = joint_covariance(view.covariance, self.cross, self.parameter_covariance)
         if self.last_ping is not None:
-            heard = view.age <= 1.5 * interval
+            heard = view.age <= 1.5 * self.config.decision_interval
             depth = self.depth_difference(view)
-            updated = ping_update(covariance, self.last_ping[None], view.reported, depth, self.config, False)
-            covariance = np.where(heard[:, None, None], updated, covariance)
-        return covariance + (view.age / interval)[:, None, None] * process
+            updated = ping_update(joint, self.last_ping[None], view.reported, depth, self.config, False, self.biases)
+            joint = np.where(heard[:, None, None], updated, joint)
+        joint = predict_joint(joint, self.water_velocity(), rate, view.age, self.biases)
+        self.cross, self.parameter_covariance = joint[:, :2, 2:], joint[:, 2:, 2:]
+        return joint
 
     def own_pings(self, pings: list[tuple[float, int]]) -> list[float]:
         """s, the send times of this copy's master among the schedule's ``pings``."""
         return [t for t, m in pings if m == self.master]
 
     def predicted_covariance(self, view: MasterView, path: np.ndarray, pings: list[tuple[float, int]]):
-        """``(C, S, 2, 2)`` at the end of the lookahead along the candidates' ``path`` ``(C, T, 2)``."""
+        """``(C, S, 2 + P, 2 + P)`` at the end of the lookahead along the candidates' ``path`` ``(C, T, 2)``."""
         config, horizon = self.config, self.lookahead * self.config.decision_interval
-        process = step_process_noise(self.tracker.velocity, config)
-        rate = process / config.decision_interval
-        covariance = np.broadcast_to(self.current_covariance(view, process), (len(path),) + process.shape)
+        rate = step_process_noise(self.tracker.velocity, config) / config.decision_interval
+        velocity, biases = self.water_velocity(), self.biases
+        now = self.current_covariance(view, rate)
+        covariance = np.broadcast_to(now, (len(path),) + now.shape)
         depth, elapsed = self.depth_difference(view), 0.0
         for send in self.own_pings(pings):
-            covariance = covariance + (send - self.now - elapsed) * rate
+            covariance = predict_joint(covariance, velocity, rate, send - self.now - elapsed, biases)
             elapsed = send - self.now
             slaves = self.tracker.positions(np.array([send]))[0]
             anchor = path_at(path, elapsed, config)[:, None]
-            covariance = ping_update(covariance, anchor, slaves, depth, config, self.loss_weighting)
-        return covariance + (horizon - elapsed) * rate
+            covariance = ping_update(covariance, anchor, slaves, depth, config, self.loss_weighting, biases)
+        return predict_joint(covariance, velocity, rate, horizon - elapsed, biases)
 
     def command(self, view: MasterView) -> np.ndarray:
         config, steps = self.config, self.lookahead
@@ -537,9 +603,10 @@ class Greedy(TrackingPolicy):
         path = predict_master(view.position, view.heading, view.speed, self.commands, config, steps)
         pings = ping_schedule(self.now, self.now + steps * interval, config)
         covariance = self.predicted_covariance(view, path, pings)
+        scored = covariance if self.parameters else covariance[..., :2, :2]
         slaves = self.tracker.positions(self.now + interval * np.arange(1, steps + 1))
         penalties = penalty_cost(step_penalties(path[:, k::k], slaves, config), view.covariance, config, self.criterion)
-        best = int(np.argmin(uncertainty_cost(covariance, self.criterion) + self.penalty * penalties))
+        best = int(np.argmin(uncertainty_cost(scored, self.criterion) + self.penalty * penalties))
         own = [t - self.now for t in self.own_pings(pings) if t < self.now + interval]
         self.last_ping = path_at(path[best : best + 1], own[0], config)[0] if own else None
         return self.commands[best]

@@ -12,8 +12,11 @@ from agents.policies import (
     SlaveTracker,
     make_policy,
     penalty_cost,
+    bias_transition,
+    joint_covariance,
     ping_schedule,
     ping_update,
+    predict_joint,
     predict_master,
     range_gradient,
     range_update,
@@ -24,6 +27,10 @@ from coop_auv_env import coop_auv_v0, make_config, sensors
 from coop_auv_env.acoustic import believed_range_sigma
 from coop_auv_env.dataset import own_copies
 from coop_auv_env.env import CoopAUVEnv
+from estimators.biases import BiasModel
+from estimators.models import Corrections, corrected, range_residual
+
+ALL_BIASES = BiasModel(0.05, 0.02, 0.003)
 
 
 def episode(name, seed, steps, **env_kwargs):
@@ -85,6 +92,59 @@ def test_ping_information_is_the_slant_range_fisher_information():
     updated = ping_update(prior, np.zeros((1, 2)), np.array([[40.0, 0.0]]), -30.0, config, loss_weighting=True)
     fisher = np.diag([0.8**2 / sigma**2, 0.0])
     np.testing.assert_allclose(updated[0], np.linalg.inv(np.linalg.inv(prior[0]) + fisher), rtol=1e-10)
+
+
+def test_bias_aware_range_gradient_is_the_range_models_derivative():
+    """Central differences of the one range model (:func:`estimators.models.range_residual`) in
+    the position and the parameters: the sound-speed column is slant range over sigma."""
+    config = make_config()
+    slave, anchor, depth = np.array([310.0, -120.0]), np.array([20.0, 45.0]), -30.0
+    sigma = float(believed_range_sigma(np.array(np.sqrt(290.0**2 + 165.0**2 + 30.0**2)), config.acoustic))
+    fields = {"anchor_x": anchor[0], "anchor_y": anchor[1], "depth_difference": depth, "range": 0.0, "sigma": sigma}
+    fields |= {"offset_x": 0.0, "offset_y": 0.0}
+
+    def residual(z):
+        c = Corrections(np.cos(z[2]), np.sin(z[2]), 1.0 + z[3], 1.0 + z[4])
+        return range_residual(z[0], z[1], fields, "range", c)
+
+    z, h = np.concatenate([slave, np.zeros(3)]), 1e-6
+    numeric = [(residual(z + h * e) - residual(z - h * e)) / (2 * h) for e in np.eye(5)]
+    gradient = range_gradient(slave[None], anchor[None], depth, config.acoustic, ALL_BIASES)[0]
+    np.testing.assert_allclose(gradient, numeric, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(gradient[:2], range_gradient(slave[None], anchor[None], depth, config.acoustic)[0])
+
+
+def test_bias_transition_is_the_corrected_motions_jacobian():
+    """The displacement (1 + kappa) R(beta) g (:func:`estimators.models.corrected`) differentiated
+    at zero; the parameters stay, so a known velocity carries their covariance into the position."""
+    velocity, elapsed, h = np.array([[1.2, -0.7]]), 15.0, 1e-7
+    g = elapsed * velocity[0]
+
+    def moved(theta):
+        return corrected(g[0], g[1], Corrections(np.cos(theta[0]), np.sin(theta[0]), 1.0 + theta[1], 1.0))
+
+    columns = [(np.array(moved(h * e)) - np.array(moved(-h * e))) / (2 * h) for e in np.eye(2)]
+    f = bias_transition(velocity, elapsed, ALL_BIASES)[0]
+    np.testing.assert_allclose(f[:2, 2:4], np.column_stack(columns), rtol=1e-6)
+    np.testing.assert_allclose(f[:2, 4], 0.0)
+    np.testing.assert_allclose(f[2:, 2:], np.eye(3))
+    prior = np.diag([4.0, 4.0, *ALL_BIASES.sigmas**2])[None]
+    grown = predict_joint(prior, velocity, np.zeros((1, 2, 2)), elapsed, ALL_BIASES)[0]
+    expected = 4.0 * np.eye(2) + sum(s**2 * np.outer(c, c) for s, c in zip(ALL_BIASES.sigmas[:2], columns))
+    np.testing.assert_allclose(grown[:2, :2], expected, rtol=1e-6)
+
+
+def test_joint_covariance_stays_positive_definite(rng):
+    """Cross terms that the reported position covariance cannot carry are shrunk; consistent ones kept."""
+    position = np.stack([np.diag([4.0, 1.0])] * 3)
+    parameters = np.stack([np.diag(ALL_BIASES.sigmas**2)] * 3)
+    cross = rng.standard_normal((3, 2, 3)) * 5.0 * ALL_BIASES.sigmas  # far too strong
+    cross[0] = 0.1 * np.array([[2.0, 0.0, 0.0], [0.0, 1.0, 0.0]]) * ALL_BIASES.sigmas  # correlations 0.1
+    joint = joint_covariance(position, cross, parameters)
+    assert (np.linalg.eigvalsh(joint) > 0).all()
+    np.testing.assert_allclose(joint[0, :2, 2:], cross[0])  # consistent: unchanged
+    np.testing.assert_allclose(joint[:, :2, :2], position)
+    np.testing.assert_allclose(joint_covariance(position, np.zeros((3, 2, 0)), np.zeros((3, 0, 0))), position)
 
 
 def test_ping_schedule_is_the_tdma_slots():
