@@ -11,6 +11,7 @@ only end by truncation after ``max_cycles`` steps, so all envs end, and restart,
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -21,6 +22,7 @@ from gymnasium.vector.utils import batch_space
 from stable_baselines3.common.vec_env import VecEnv
 
 from agents.master_env import normalize_observation, normalized_space
+from agents.slots import check_slots, pad, slot_space
 from coop_auv_env.config import EnvConfig, make_config
 from coop_auv_env.core import EnvCore, Transition, checked_actions
 
@@ -89,33 +91,42 @@ class MasterVecEnv(VecEnv):
     write this object's attributes (``config``, ``render_mode``, ...) for every index, and
     ``env_method(name, ...)`` calls ``name(e, ...)`` for each env ``e`` of the indices (e.g.
     ``env_method("state")``: each env's global state).
+
+    ``max_slaves``: observations (and terminal observations) padded to that many slave slots
+    (:func:`agents.slots.pad`); ``None``: as scaled.
     """
 
     render_mode = None
 
-    def __init__(self, config: EnvConfig, n_envs: int = 1) -> None:
+    def __init__(self, config: EnvConfig, n_envs: int = 1, max_slaves: int | None = None) -> None:
+        if max_slaves is not None:
+            check_slots(max_slaves, config.n_slaves)
         self.batch = MasterBatch(config, n_envs, config.n_masters)
-        self.config, self.n_envs, self.m = config, n_envs, config.n_masters
+        self.config, self.n_envs, self.m, self.max_slaves = config, n_envs, config.n_masters, max_slaves
         self.core = self.batch.core
-        super().__init__(n_envs * self.m, normalized_space(config), MASTER_ACTION)
+        space = normalized_space(config) if max_slaves is None else slot_space(max_slaves)
+        super().__init__(n_envs * self.m, space, MASTER_ACTION)
         self._actions: np.ndarray | None = None
+
+    def _padded(self, obs: np.ndarray) -> np.ndarray:
+        return obs if self.max_slaves is None else pad(obs, self.max_slaves)
 
     def reset(self) -> np.ndarray:
         obs = self.batch.reset([self._seeds[e * self.m] for e in range(self.n_envs)])
         self._reset_seeds()
         self._reset_options()
-        return obs
+        return self._padded(obs)
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = actions
 
     def step_wait(self):
         obs, rewards, step = self.batch.step(self._actions)
-        infos = self._infos(step)
+        obs, infos = self._padded(obs), self._infos(step)
         if step.truncated:
             for info, terminal in zip(infos, obs):
                 info["terminal_observation"] = terminal
-            obs = self.batch.reset([None] * self.n_envs)
+            obs = self._padded(self.batch.reset([None] * self.n_envs))
         return obs, rewards.astype(np.float32), np.full(self.num_envs, step.truncated), infos
 
     def _infos(self, step: Transition) -> list[dict]:
@@ -150,6 +161,88 @@ class MasterVecEnv(VecEnv):
     def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
         envs = [i // self.m for i in self._get_indices(indices)]
         return [getattr(self, method_name)(e, *args, **kwargs) for e in envs]
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+
+def count_configs(
+    preset: str, overrides: dict[str, Any], slave_counts: Sequence[int], master_counts: Sequence[int]
+) -> list[EnvConfig]:
+    """:func:`make_config` of ``preset`` and ``overrides`` for every (slaves, masters) pair of the
+    counts, slave counts outermost (``decision_interval`` follows ``n_masters`` unless overridden)."""
+    return [
+        make_config(preset, **overrides | {"n_slaves": s, "n_masters": m}) for s in slave_counts for m in master_counts
+    ]
+
+
+class MixedMasterVecEnv(VecEnv):
+    """:class:`MasterVecEnv` s of several configurations (e.g. differing in ``n_slaves`` and
+    ``n_masters``) side by side as one SB3 ``VecEnv``, one policy for all their masters.
+
+    ``parts``: ``(config, n_envs)`` pairs; their slots follow each other in that order.
+    ``max_slaves``: every part's observations padded to that many slave slots (needed when the
+    slave counts differ; ``None``: unpadded, all parts must observe as many entries). The configs
+    must share ``max_cycles``: the parts' episodes then end and auto-reset together. ``seed(s)``
+    gives slot ``i`` the seed ``s + i`` as :class:`MasterVecEnv` does, so a part whose slots start
+    at ``i`` runs the episodes of a lone ``MasterVecEnv`` seeded ``s + i``. Infos are the parts'.
+    ``get_attr``, ``set_attr`` and ``env_method`` go to the parts holding the indices.
+    """
+
+    render_mode = None
+
+    def __init__(self, parts: Sequence[tuple[EnvConfig, int]], max_slaves: int | None = None) -> None:
+        if not parts:
+            raise ValueError("parts: need at least one (config, n_envs) pair")
+        cycles = sorted({config.max_cycles for config, _ in parts})
+        if len(cycles) > 1:
+            raise ValueError(f"parts: the configs must share max_cycles (episodes end together), got {cycles}")
+        self.parts = [MasterVecEnv(config, n, max_slaves) for config, n in parts]
+        space = self.parts[0].observation_space
+        if any(p.observation_space != space for p in self.parts):
+            sizes = [p.observation_space.shape[0] for p in self.parts]
+            raise ValueError(f"max_slaves: the parts observe {sizes} entries; give max_slaves to pad them to one size")
+        self.starts = np.cumsum([0] + [p.num_envs for p in self.parts])
+        super().__init__(int(self.starts[-1]), space, MASTER_ACTION)
+        self._actions: np.ndarray | None = None
+
+    def reset(self) -> np.ndarray:
+        for part, start in zip(self.parts, self.starts):
+            if self._seeds[start] is not None:
+                part.seed(self._seeds[start])
+        self._reset_seeds()
+        self._reset_options()
+        return np.concatenate([part.reset() for part in self.parts])
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self):
+        steps = []
+        for part, start, end in zip(self.parts, self.starts, self.starts[1:]):
+            part.step_async(self._actions[start:end])
+            steps.append(part.step_wait())
+        obs, rewards, dones, infos = zip(*steps)
+        return np.concatenate(obs), np.concatenate(rewards), np.concatenate(dones), [i for part in infos for i in part]
+
+    def close(self) -> None:
+        for part in self.parts:
+            part.close()
+
+    def _located(self, indices) -> list[tuple[MasterVecEnv, int]]:
+        """Each index's part and its index there."""
+        parts = [int(np.searchsorted(self.starts, i, side="right")) - 1 for i in self._get_indices(indices)]
+        return [(self.parts[k], i - int(self.starts[k])) for k, i in zip(parts, self._get_indices(indices))]
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return [part.get_attr(attr_name, [i])[0] for part, i in self._located(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        for part, i in self._located(indices):
+            part.set_attr(attr_name, value, [i])
+
+    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
+        return [part.env_method(method_name, *args, indices=[i], **kwargs)[0] for part, i in self._located(indices)]
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
         return [False for _ in self._get_indices(indices)]
