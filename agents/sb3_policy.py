@@ -9,7 +9,10 @@ from pathlib import Path
 import numpy as np
 from stable_baselines3 import PPO, SAC
 
+from agents.extractors import sets_max_slaves
 from agents.master_env import normalize_observation
+from agents.slots import check_slots, pad, padded_size
+from agents.vec_env import count_configs
 from coop_auv_env.config import EnvConfig, make_config
 from coop_auv_env.observations import MASTER
 
@@ -25,6 +28,13 @@ def run_record(path: Path) -> dict:
     return {}
 
 
+def trained_configs(run: dict) -> list[EnvConfig]:
+    """The configurations of a ``run.json``'s training envs (one per combination of its vehicle counts)."""
+    own = make_config(run["preset"], **run["overrides"])
+    counts = run.get("slave_counts", [own.n_slaves]), run.get("master_counts", [own.n_masters])
+    return count_configs(run["preset"], run["overrides"], *counts)
+
+
 class SB3Policy:
     """Acts with a saved SB3 model (deterministic), scaling observations as :class:`MasterEnv` does.
     The ``.zip`` holds pickles: loading it runs their code, so load only files you trust.
@@ -34,6 +44,8 @@ class SB3Policy:
 
     A model trained with ``--frame-stack K`` (``run.json``) sees its last ``K`` scaled
     observations, oldest first, zeros before the episode's first, as SB3's ``VecFrameStack``.
+    A ``--policy sets`` model flies any env of at most its ``max_slaves`` slaves: it sees the
+    observation padded to its slots (:func:`agents.slots.pad`).
     """
 
     def __init__(self, path: str | Path) -> None:
@@ -44,21 +56,34 @@ class SB3Policy:
         self.run = run_record(self.path)
         self.model = ALGORITHMS[self.run.get("algo", "ppo")].load(self.path, device="cpu")
         self.stack = int(self.run.get("frame_stack", 1))
+        self.max_slaves = sets_max_slaves(self.model)
         self.config: EnvConfig | None = None
         self.frames: np.ndarray | None = None
 
     def reset(self, config: EnvConfig, seed: int | None = None) -> None:
         trained = self.model.observation_space.shape[0]
-        given = MASTER.size(n_slaves=config.n_slaves) * self.stack
+        if self.max_slaves is None:
+            given = MASTER.size(n_slaves=config.n_slaves) * self.stack
+        else:
+            try:
+                check_slots(self.max_slaves, config.n_slaves)
+            except ValueError as error:
+                raise ValueError(f"policy {self.name}: flies at most {self.max_slaves} slaves ({error})") from None
+            given = padded_size(self.max_slaves) * self.stack
         if trained != given:
             raise ValueError(f"policy {self.name}: trained on {trained} observations, this env has {given}")
-        if self.run and make_config(self.run["preset"], **self.run["overrides"]) != config:
+        if self.run and config not in trained_configs(self.run):
             warnings.warn(f"policy {self.name}: evaluated on another configuration than trained on", stacklevel=2)
         self.config = config
         self.frames = None
 
-    def act(self, observation: np.ndarray) -> np.ndarray:
+    def scaled(self, observation: np.ndarray) -> np.ndarray:
+        """The observation as the model saw it in training: scaled, padded for a sets model."""
         scaled = normalize_observation(observation, self.config)
+        return scaled if self.max_slaves is None else pad(scaled, self.max_slaves)
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        scaled = self.scaled(observation)
         if self.frames is None:  # the episode's first observation
             self.frames = np.zeros((self.stack, scaled.size), np.float32)
         self.frames = np.concatenate([self.frames[1:], scaled[None]])

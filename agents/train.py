@@ -29,14 +29,26 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 from stable_baselines3.common.vec_env import VecEnv, VecFrameStack, VecMonitor
 
-from agents.config_args import CommandParser, UsageError, add_config_arguments, config_from_args
+from agents.config_args import CommandParser, UsageError, add_config_arguments, blame, config_from_args
+from agents.extractors import sets_policy_kwargs
 from agents.journal import plain
 from agents.sb3_policy import ALGORITHMS
-from agents.vec_env import MasterVecEnv
+from agents.slots import MAX_SLAVES
+from agents.vec_env import MasterVecEnv, MixedMasterVecEnv, count_configs
+from coop_auv_env.config import EnvConfig
 
 CONTINUE = "continue"  #: ``--resume`` without a path (or this word): continue the interrupted run in ``--out``
 CHECKPOINT = re.compile(r"model_(\d+)_steps\.zip")  #: CheckpointCallback's file names
-POSITIVE = ("timesteps", "n_envs", "n_steps", "batch_size", "frame_stack", "torch_threads", "eval_episodes")
+POSITIVE = (
+    "timesteps",
+    "n_envs",
+    "n_steps",
+    "batch_size",
+    "frame_stack",
+    "torch_threads",
+    "eval_episodes",
+    "max_slaves",
+)
 
 
 def add_engine_argument(parser: argparse.ArgumentParser) -> None:
@@ -58,6 +70,23 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--batch-size", type=int, default=256, help="minibatch size")
     parser.add_argument(
         "--frame-stack", type=int, default=1, help="the policy sees its last K observations (SB3's VecFrameStack)"
+    )
+    parser.add_argument(
+        "--policy",
+        default="mlp",
+        choices=("mlp", "sets"),
+        help="sets: deep sets over the slaves' observations padded to --max-slaves slots (flies any number up to it)",
+    )
+    parser.add_argument("--max-slaves", type=int, default=MAX_SLAVES, help="--policy sets: slave slots")
+    parser.add_argument(
+        "--slave-counts",
+        metavar="S,S,...",
+        help="train on envs of these numbers of slaves (--policy sets; default: the config's n_slaves)",
+    )
+    parser.add_argument(
+        "--master-counts",
+        metavar="M,M,...",
+        help="and of masters (default: the config's n_masters); --n-envs is split evenly over the combinations",
     )
     parser.add_argument("--lr", type=float, default=3e-4, help="learning rate (initial, with --lr-schedule linear)")
     parser.add_argument(
@@ -87,10 +116,49 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def master_envs(config, n_envs: int, frame_stack: int) -> VecEnv:
-    """``n_envs`` batched master envs, their last ``frame_stack`` observations stacked, monitored."""
-    env = MasterVecEnv(config, n_envs)
+def master_envs(parts: list[tuple[EnvConfig, int]], frame_stack: int, max_slaves: int | None = None) -> VecEnv:
+    """Batched master envs of ``parts`` (``(config, n_envs)`` pairs; observations padded to
+    ``max_slaves`` slots unless ``None``), their last ``frame_stack`` observations stacked, monitored."""
+    env = MasterVecEnv(*parts[0], max_slaves) if len(parts) == 1 else MixedMasterVecEnv(parts, max_slaves)
     return VecMonitor(VecFrameStack(env, frame_stack) if frame_stack > 1 else env)
+
+
+def parse_counts(args: argparse.Namespace, name: str, own: int) -> list[int]:
+    """The vehicle counts of ``--<name>`` (``"1,3,6"``, repeats dropped), ``[own]`` if not given."""
+    text = getattr(args, name)
+    if text is None:
+        return [own]
+    flag = f"--{name.replace('_', '-')}"
+    try:
+        counts = list(dict.fromkeys(int(t) for t in text.split(",")))
+    except ValueError:
+        raise UsageError(f"{flag}: expected integers >= 1 separated by commas (e.g. 1,3,6), got {text!r}") from None
+    if min(counts) < 1:
+        raise UsageError(f"{flag}: counts must be >= 1, got {min(counts)}")
+    return counts
+
+
+def check_counts(args: argparse.Namespace, config: EnvConfig) -> None:
+    """:class:`UsageError` unless the policy can fly every slave count trained and evaluated on."""
+    if args.policy == "mlp" and args.slave_counts != [config.n_slaves]:
+        raise UsageError(
+            f"--slave-counts: an mlp policy flies only the config's n_slaves = {config.n_slaves} "
+            f"(its input size depends on it), got {args.slave_counts}; use --policy sets"
+        )
+    if args.policy == "sets" and max(args.slave_counts) > args.max_slaves:
+        raise UsageError(f"--slave-counts: must be in 1..{args.max_slaves} (--max-slaves), got {args.slave_counts}")
+    if args.policy == "sets" and config.n_slaves > args.max_slaves:
+        raise UsageError(f"--max-slaves: must be >= the config's n_slaves {config.n_slaves}, got {args.max_slaves}")
+
+
+def training_parts(args: argparse.Namespace, overrides: dict[str, Any]) -> list[tuple[EnvConfig, int]]:
+    """``(config, n_envs)`` per combination of the vehicle counts, ``--n-envs`` split evenly."""
+    with blame("--slave-counts/--master-counts"):
+        configs = count_configs(args.preset, overrides, args.slave_counts, args.master_counts)
+    share, extra = divmod(args.n_envs, len(configs))
+    if share == 0:
+        raise UsageError(f"--n-envs: must be >= the {len(configs)} combinations of vehicle counts, got {args.n_envs}")
+    return [(config, share + (k < extra)) for k, config in enumerate(configs)]
 
 
 def make_model(args: argparse.Namespace, env: VecEnv, checkpoint: Path | None) -> BaseAlgorithm:
@@ -104,6 +172,8 @@ def make_model(args: argparse.Namespace, env: VecEnv, checkpoint: Path | None) -
     options = {"learning_rate": rate, "batch_size": args.batch_size}
     if args.algo == "ppo":  # shorter rollouts than the default 2048 so several updates fit a small budget
         options |= {"n_steps": args.n_steps, "gae_lambda": 0.95, "gamma": 0.99}
+    if args.policy == "sets":
+        options["policy_kwargs"] = sets_policy_kwargs(args.max_slaves)
     return algo("MlpPolicy", env, seed=args.seed, tensorboard_log=str(args.out / "tb"), verbose=0, **options)
 
 
@@ -130,6 +200,7 @@ def settings(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[str, A
         "seed": args.seed,
         "n_envs": args.n_envs,
         "frame_stack": args.frame_stack,
+        **{k: getattr(args, k) for k in ("policy", "max_slaves", "slave_counts", "master_counts")},
         "hyperparameters": {k: getattr(args, k) for k in ("n_steps", "batch_size", "lr", "lr_schedule")},
         "preset": args.preset,
         "overrides": overrides,
@@ -213,11 +284,16 @@ def train(argv: list[str] | None = None) -> Path:
     for name in POSITIVE:
         if getattr(args, name) < 1:
             raise UsageError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
+    args.slave_counts = parse_counts(args, "slave_counts", config.n_slaves)
+    args.master_counts = parse_counts(args, "master_counts", config.n_masters)
+    check_counts(args, config)
+    parts = training_parts(args, overrides)
     checkpoint, target = resume_point(args, overrides)
     torch.set_num_threads(args.torch_threads)
     args.out.mkdir(parents=True, exist_ok=True)
-    env = master_envs(config, args.n_envs, args.frame_stack)
-    eval_env = master_envs(config, args.eval_episodes, args.frame_stack)  # one evaluation episode per env and master
+    slots = args.max_slaves if args.policy == "sets" else None
+    env = master_envs(parts, args.frame_stack, slots)
+    eval_env = master_envs([(config, args.eval_episodes)], args.frame_stack, slots)  # an episode per env and master
     eval_env.seed(10_000 + args.seed)  # evaluation episodes apart from the training seeds
     try:
         model = make_model(args, env, checkpoint)
