@@ -145,10 +145,10 @@ def check_counts(args: argparse.Namespace, config: EnvConfig) -> None:
             f"--slave-counts: an mlp policy flies only the config's n_slaves = {config.n_slaves} "
             f"(its input size depends on it), got {args.slave_counts}; use --policy sets"
         )
-    if args.policy == "sets" and max(args.slave_counts) > args.max_slaves:
-        raise UsageError(f"--slave-counts: must be in 1..{args.max_slaves} (--max-slaves), got {args.slave_counts}")
     if args.policy == "sets" and config.n_slaves > args.max_slaves:
         raise UsageError(f"--max-slaves: must be >= the config's n_slaves {config.n_slaves}, got {args.max_slaves}")
+    if args.policy == "sets" and max(args.slave_counts) > args.max_slaves:
+        raise UsageError(f"--slave-counts: must be in 1..{args.max_slaves} (--max-slaves), got {args.slave_counts}")
 
 
 def training_parts(args: argparse.Namespace, overrides: dict[str, Any]) -> list[tuple[EnvConfig, int]]:
