@@ -6,10 +6,11 @@ import json
 import numpy as np
 import pytest
 import torch
+from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecFrameStack
 
 from agents.evaluate import run_episode
-from agents.extractors import SlaveSetExtractor
+from agents.extractors import SlaveSetExtractor, sets_policy_kwargs
 from agents.sb3_policy import SB3Policy
 from agents.slots import BLOCK, OWN, pad, padded_size, slot_space, split
 from agents.train import train
@@ -171,6 +172,18 @@ def test_a_sets_model_trained_on_1_and_3_slaves_flies_5(tmp_path):
     (out / "run.json").write_text(json.dumps(run))
     with pytest.raises(ValueError, match="trained with other slave_counts"):
         train([*argv, "--slave-counts", "1,4", "--set", "max_cycles=30", *FAST, "--out", str(out), "--resume"])
+
+
+def test_an_mlp_model_still_flies_only_its_slave_count_and_a_sets_model_is_known_by_its_extractor(tmp_path):
+    config = make_config(max_cycles=5)
+    PPO("MlpPolicy", MasterVecEnv(config, 1), n_steps=8, batch_size=8).save(tmp_path / "mlp.zip")
+    with pytest.raises(ValueError, match="trained on 30 observations, this env has 46"):
+        SB3Policy(tmp_path / "mlp.zip").reset(make_config(n_slaves=5))
+    sets = PPO("MlpPolicy", MasterVecEnv(config, 1, 4), n_steps=8, batch_size=8, policy_kwargs=sets_policy_kwargs(4))
+    sets.save(tmp_path / "sets.zip")  # no run.json beside it
+    policy = SB3Policy(tmp_path / "sets.zip")
+    policy.reset(make_config(n_slaves=2))
+    assert policy.max_slaves == 4 and policy.act(np.zeros(MASTER.size(n_slaves=2), np.float32)).shape == (2,)
 
 
 @pytest.mark.parametrize(
