@@ -2,6 +2,7 @@
 several vehicle counts stepped as one, and ``train --policy sets`` flying an env of another size."""
 
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -166,6 +167,9 @@ def test_a_sets_model_trained_on_1_and_3_slaves_flies_5(tmp_path):
         np.testing.assert_array_equal(policy.frames.ravel(), training_view[0])
         training_view, *_ = stacked.step(action[None])
         observations = env.step({"master_0": action})[0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        policy.reset(make_config(n_slaves=1, max_cycles=30), 0)  # a configuration trained on: no warning
     with pytest.raises(ValueError, match="flies at most 6 slaves"):
         policy.reset(make_config(n_slaves=7), 0)
     run["finished"] = False  # as if interrupted: a continued run must keep its vehicle counts
