@@ -7,13 +7,14 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from sb3_contrib import RecurrentPPO
 from stable_baselines3 import PPO, SAC
 
 from agents.master_env import normalize_observation
 from coop_auv_env.config import EnvConfig, make_config
 from coop_auv_env.observations import MASTER
 
-ALGORITHMS = {"ppo": PPO, "sac": SAC}
+ALGORITHMS = {"ppo": PPO, "sac": SAC, "recurrentppo": RecurrentPPO}
 
 
 def run_record(path: Path) -> dict:
@@ -34,6 +35,8 @@ class SB3Policy:
 
     A model trained with ``--frame-stack K`` (``run.json``) sees its last ``K`` scaled
     observations, oldest first, zeros before the episode's first, as SB3's ``VecFrameStack``.
+    A recurrent model (``--algo recurrentppo``) carries its LSTM state from one ``act`` to the
+    next (``state``); ``reset`` clears it and the episode's first ``act`` starts it afresh.
     """
 
     def __init__(self, path: str | Path) -> None:
@@ -46,6 +49,7 @@ class SB3Policy:
         self.stack = int(self.run.get("frame_stack", 1))
         self.config: EnvConfig | None = None
         self.frames: np.ndarray | None = None
+        self.state: tuple[np.ndarray, ...] | None = None
 
     def reset(self, config: EnvConfig, seed: int | None = None) -> None:
         trained = self.model.observation_space.shape[0]
@@ -56,11 +60,15 @@ class SB3Policy:
             warnings.warn(f"policy {self.name}: evaluated on another configuration than trained on", stacklevel=2)
         self.config = config
         self.frames = None
+        self.state = None
 
     def act(self, observation: np.ndarray) -> np.ndarray:
         scaled = normalize_observation(observation, self.config)
-        if self.frames is None:  # the episode's first observation
+        first = self.frames is None  # the episode's first observation
+        if first:
             self.frames = np.zeros((self.stack, scaled.size), np.float32)
         self.frames = np.concatenate([self.frames[1:], scaled[None]])
-        action, _ = self.model.predict(self.frames.ravel(), deterministic=True)
+        action, self.state = self.model.predict(
+            self.frames.ravel(), state=self.state, episode_start=np.array([first]), deterministic=True
+        )
         return np.asarray(action, np.float32)

@@ -36,7 +36,17 @@ from agents.vec_env import MasterVecEnv
 
 CONTINUE = "continue"  #: ``--resume`` without a path (or this word): continue the interrupted run in ``--out``
 CHECKPOINT = re.compile(r"model_(\d+)_steps\.zip")  #: CheckpointCallback's file names
-POSITIVE = ("timesteps", "n_envs", "n_steps", "batch_size", "frame_stack", "torch_threads", "eval_episodes")
+POSITIVE = (
+    "timesteps",
+    "n_envs",
+    "n_steps",
+    "batch_size",
+    "frame_stack",
+    "torch_threads",
+    "eval_episodes",
+    "lstm_hidden",
+)
+ON_POLICY = ("ppo", "recurrentppo")  #: the algorithms with rollouts of --n-steps
 
 
 def add_engine_argument(parser: argparse.ArgumentParser) -> None:
@@ -59,6 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--frame-stack", type=int, default=1, help="the policy sees its last K observations (SB3's VecFrameStack)"
     )
+    parser.add_argument("--lstm-hidden", type=int, default=64, help="recurrentppo: the LSTM's hidden units")
     parser.add_argument("--lr", type=float, default=3e-4, help="learning rate (initial, with --lr-schedule linear)")
     parser.add_argument(
         "--lr-schedule", choices=("constant", "linear"), default="linear", help="linear: decays to 0 at the end"
@@ -102,9 +113,12 @@ def make_model(args: argparse.Namespace, env: VecEnv, checkpoint: Path | None) -
     # SB3 calls a schedule with the fraction of training left, 1 -> 0
     rate = args.lr if args.lr_schedule == "constant" else (lambda remaining: args.lr * remaining)
     options = {"learning_rate": rate, "batch_size": args.batch_size}
-    if args.algo == "ppo":  # shorter rollouts than the default 2048 so several updates fit a small budget
+    if args.algo in ON_POLICY:  # shorter rollouts than the default 2048 so several updates fit a small budget
         options |= {"n_steps": args.n_steps, "gae_lambda": 0.95, "gamma": 0.99}
-    return algo("MlpPolicy", env, seed=args.seed, tensorboard_log=str(args.out / "tb"), verbose=0, **options)
+    policy = "MlpPolicy"
+    if args.algo == "recurrentppo":
+        policy, options["policy_kwargs"] = "MlpLstmPolicy", {"lstm_hidden_size": args.lstm_hidden}
+    return algo(policy, env, seed=args.seed, tensorboard_log=str(args.out / "tb"), verbose=0, **options)
 
 
 def make_callbacks(args: argparse.Namespace, env: VecEnv, eval_env: VecEnv) -> list[BaseCallback]:
@@ -130,7 +144,8 @@ def settings(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[str, A
         "seed": args.seed,
         "n_envs": args.n_envs,
         "frame_stack": args.frame_stack,
-        "hyperparameters": {k: getattr(args, k) for k in ("n_steps", "batch_size", "lr", "lr_schedule")},
+        "hyperparameters": {k: getattr(args, k) for k in ("n_steps", "batch_size", "lr", "lr_schedule")}
+        | ({"lstm_hidden": args.lstm_hidden} if args.algo == "recurrentppo" else {}),
         "preset": args.preset,
         "overrides": overrides,
     }
