@@ -5,7 +5,10 @@
 Writes to ``--out``: ``model.zip`` and ``run.json`` (algorithm, seed, budget and the environment
 configuration, so evaluation rebuilds the same env), ``checkpoints/`` every ``--checkpoint-freq``
 steps, ``eval/`` (the evaluation callback's log and ``best_model.zip``), and TensorBoard logs in
-``tb/``. ``--resume CHECKPOINT.zip`` trains ``--timesteps`` more from a checkpoint.
+``tb/``, the training episodes' returns (``train_episodes.csv``), the evaluations' mean MHE RMSE
+(``eval/mhe_error.csv``) and their plot, ``learning_curves.png`` (:mod:`agents.curves`).
+``--algo recurrentppo``: sb3-contrib's PPO with an LSTM policy (``--lstm-hidden`` units).
+``--resume CHECKPOINT.zip`` trains ``--timesteps`` more from a checkpoint.
 
 Ctrl-C saves a checkpoint (``checkpoints/model_<steps>_steps.zip``) and ``run.json``
 (``"finished": false``); the same command with a bare ``--resume`` continues it from its latest
@@ -26,10 +29,11 @@ from typing import Any
 
 import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.vec_env import VecEnv, VecFrameStack, VecMonitor
 
 from agents.config_args import CommandParser, UsageError, add_config_arguments, config_from_args
+from agents.curves import EpisodeLog, MheEvalCallback, plot_learning_curves
 from agents.journal import plain
 from agents.sb3_policy import ALGORITHMS
 from agents.vec_env import MasterVecEnv
@@ -121,19 +125,24 @@ def make_model(args: argparse.Namespace, env: VecEnv, checkpoint: Path | None) -
     return algo(policy, env, seed=args.seed, tensorboard_log=str(args.out / "tb"), verbose=0, **options)
 
 
-def make_callbacks(args: argparse.Namespace, env: VecEnv, eval_env: VecEnv) -> list[BaseCallback]:
-    """Checkpoints every ``--checkpoint-freq`` steps, evaluations every ``--eval-freq``."""
+def make_callbacks(
+    args: argparse.Namespace, env: VecEnv, eval_env: VecEnv, until: int | None = None
+) -> list[BaseCallback]:
+    """Checkpoints every ``--checkpoint-freq`` steps, evaluations every ``--eval-freq``, the training
+    episodes' log; resumed from ``until`` steps, the logs keep their entries up to there."""
     per_env = max(env.num_envs, 1)
     return [
         CheckpointCallback(max(args.checkpoint_freq // per_env, 1), str(args.out / "checkpoints"), "model"),
-        EvalCallback(
+        MheEvalCallback(
             eval_env,
+            args.out,
+            until,
             n_eval_episodes=eval_env.num_envs,  # every master's episode of every env
             eval_freq=max(args.eval_freq // per_env, 1),
             best_model_save_path=str(args.out / "eval"),
-            log_path=str(args.out / "eval"),
             deterministic=True,
         ),
+        EpisodeLog(args.out, until),
     ]
 
 
@@ -195,7 +204,8 @@ def learn(
     target: int,
     callbacks: list[BaseCallback],
 ) -> None:
-    """Train up to ``target`` steps; on Ctrl-C save a checkpoint and ``run.json`` first, then re-raise."""
+    """Train up to ``target`` steps; on Ctrl-C save a checkpoint and ``run.json`` first, then re-raise.
+    Either way, draw the learning curves."""
     try:
         model.learn(
             total_timesteps=target - model.num_timesteps,
@@ -211,6 +221,8 @@ def learn(
         print(f"interrupted at {model.num_timesteps} steps: saved {checkpoint} and run.json", file=sys.stderr)
         print("the same command with --resume continues the run", file=sys.stderr)
         raise
+    finally:
+        plot_learning_curves(args.out)
 
 
 def train(argv: list[str] | None = None) -> Path:
@@ -239,7 +251,8 @@ def train(argv: list[str] | None = None) -> Path:
         target = model.num_timesteps + args.timesteps if target is None else target
         if target <= model.num_timesteps:
             raise UsageError(f"--resume: {checkpoint} has {model.num_timesteps} >= the run's {target} steps")
-        learn(args, overrides, model, target, make_callbacks(args, env, eval_env))
+        until = model.num_timesteps if checkpoint is not None else None
+        learn(args, overrides, model, target, make_callbacks(args, env, eval_env, until))
     finally:
         env.close()
         eval_env.close()

@@ -1,0 +1,160 @@
+"""Learning curves of a ``coop-auv train`` run: the logs its callbacks write, and their plot.
+
+The run folder holds ``eval/evaluations.npz`` (SB3's ``EvalCallback`` log: ``timesteps`` and
+``results``, the evaluation episodes' returns), ``eval/mhe_error.csv`` (per evaluation, the mean
+over its episodes of their MHE RMSE, m) and ``train_episodes.csv`` (each training episode's return
+and length at the step it ended). :func:`plot_learning_curves` draws them in ``learning_curves.png``.
+A resumed run keeps the entries of its logs up to its checkpoint's steps, as an uninterrupted run has them.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure
+from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
+from stable_baselines3.common.vec_env import VecEnv
+
+from agents.plots import _save
+
+EVALUATIONS = Path("eval") / "evaluations.npz"
+MHE_ERROR = Path("eval") / "mhe_error.csv"
+TRAIN_EPISODES = Path("train_episodes.csv")
+FIGURE = Path("learning_curves.png")
+
+
+def _text_rows(path: Path) -> list[list[str]]:
+    if not path.is_file():
+        return []
+    with path.open(newline="") as file:
+        return list(csv.reader(file))[1:]
+
+
+def read_rows(path: Path) -> np.ndarray:
+    """A CSV log's rows (below its header) as a 2-D float array; no rows if there is no file."""
+    rows = _text_rows(path)
+    return np.array(rows, float) if rows else np.zeros((0, 0))
+
+
+def append_rows(path: Path, rows: Iterable[Sequence[Any]]) -> None:
+    with path.open("a", newline="") as file:
+        csv.writer(file).writerows(rows)
+
+
+def restart_log(path: Path, header: Sequence[str], until: int | None) -> None:
+    """Start the CSV log ``path`` afresh, or (``until`` steps: a resumed run) keep its rows up to there."""
+    kept = [row for row in _text_rows(path) if until is not None and int(row[0]) <= until]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(",".join(header) + "\n")
+    append_rows(path, kept)
+
+
+class EpisodeLog(BaseCallback):
+    """Appends each training episode's return and length (``VecMonitor``'s ``episode`` info) to
+    ``run_dir/train_episodes.csv`` as it ends, so an interrupted run keeps them.
+
+    Parameters:
+        run_dir: the run folder.
+        until: a resumed run's checkpoint steps (earlier rows up to there are kept), or ``None``.
+    """
+
+    def __init__(self, run_dir: Path, until: int | None = None) -> None:
+        super().__init__()
+        self.path, self.until = run_dir / TRAIN_EPISODES, until
+
+    def _init_callback(self) -> None:
+        restart_log(self.path, ("timesteps", "return", "length"), self.until)
+
+    def _on_step(self) -> bool:
+        ended = [info["episode"] for info in self.locals["infos"] if "episode" in info]
+        if ended:
+            append_rows(self.path, ((self.num_timesteps, float(e["r"]), e["l"]) for e in ended))
+        return True
+
+
+class MheEvalCallback(EvalCallback):
+    """SB3's ``EvalCallback`` (logging to ``run_dir/eval``) that also writes ``eval/mhe_error.csv``:
+    per evaluation, the mean over its episodes of each episode's MHE RMSE, the root mean square over
+    its steps of the step infos' ``mean_errors["mhe"]`` (the env's mean slave error, m).
+
+    It reads the infos in the hook ``EvalCallback`` gives ``evaluate_policy`` (its
+    ``_log_success_callback``), so exactly the episodes the evaluation counts. Resumed at ``until``
+    steps, it keeps the earlier evaluations up to there (and the best mean return among them).
+    Further keyword arguments go to ``EvalCallback``.
+    """
+
+    def __init__(self, eval_env: VecEnv, run_dir: Path, until: int | None = None, **kwargs: Any) -> None:
+        super().__init__(eval_env, log_path=str(run_dir / EVALUATIONS.parent), **kwargs)
+        self.csv, self.npz, self.until = run_dir / MHE_ERROR, run_dir / EVALUATIONS, until
+        self.squared: dict[int, list[float]] = {}  # per slot, the running episode's squared errors
+        self.episodes: list[float] = []  # the current evaluation's episode RMSEs
+
+    def _init_callback(self) -> None:
+        super()._init_callback()
+        restart_log(self.csv, ("timesteps", "mhe_rmse"), self.until)
+        if self.until is None or not self.npz.is_file():
+            return
+        with np.load(self.npz) as log:
+            keep = log["timesteps"] <= self.until
+            self.evaluations_timesteps = log["timesteps"][keep].tolist()
+            self.evaluations_results = log["results"][keep].tolist()
+            self.evaluations_length = log["ep_lengths"][keep].tolist()
+        if self.evaluations_results:
+            self.best_mean_reward = max(float(np.mean(r)) for r in self.evaluations_results)
+
+    def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
+        super()._log_success_callback(locals_, globals_)
+        slot = locals_["i"]
+        self.squared.setdefault(slot, []).append(locals_["info"]["mean_errors"]["mhe"] ** 2)
+        if locals_["done"]:
+            self.episodes.append(float(np.sqrt(np.mean(self.squared.pop(slot)))))
+
+    def _on_step(self) -> bool:
+        evaluations = len(self.evaluations_timesteps)
+        go_on = super()._on_step()
+        if len(self.evaluations_timesteps) > evaluations:
+            append_rows(self.csv, [(self.num_timesteps, float(np.mean(self.episodes)))])
+            self.episodes, self.squared = [], {}
+        return go_on
+
+
+def _band(ax, steps: np.ndarray, values: list[np.ndarray], label: str) -> None:
+    """Mean of ``values[k]`` at ``steps[k]``, shaded +- its standard deviation."""
+    mean, spread = np.array([v.mean() for v in values]), np.array([v.std() for v in values])
+    ax.plot(steps, mean, marker=".", label=label)
+    ax.fill_between(steps, mean - spread, mean + spread, alpha=0.25, lw=0)
+
+
+def plot_learning_curves(run_dir: Path) -> Path:
+    """Draw ``run_dir/learning_curves.png`` from the run folder's logs (an empty panel for a log not
+    written yet): the evaluations' and the training episodes' mean return (+- standard deviation over
+    episodes) and the evaluations' mean MHE RMSE, vs environment steps. Returns the PNG's path."""
+    fig = Figure(figsize=(15, 4.2))
+    axes = fig.subplots(1, 3, sharex=True)
+    if (run_dir / EVALUATIONS).is_file():
+        with np.load(run_dir / EVALUATIONS) as log:
+            _band(axes[0], log["timesteps"], list(log["results"]), "evaluation episodes")
+    episodes = read_rows(run_dir / TRAIN_EPISODES)
+    if len(episodes):
+        steps = np.unique(episodes[:, 0])
+        _band(axes[1], steps, [episodes[episodes[:, 0] == s, 1] for s in steps], "training episodes")
+    errors = read_rows(run_dir / MHE_ERROR)
+    if len(errors):
+        axes[2].plot(errors[:, 0], errors[:, 1], marker=".", label="evaluation episodes")
+    titles = ("evaluation return", "training return", "evaluation MHE RMSE")
+    labels = ("mean return", "mean return", "mean slave MHE RMSE (m)")
+    for ax, title, label in zip(axes, titles, labels):
+        ax.set_title(title)
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel(label)
+        if ax.has_data():
+            ax.legend(fontsize=7)
+        else:
+            ax.text(0.5, 0.5, "no data yet", ha="center", va="center", transform=ax.transAxes, color="0.5")
+    path = run_dir / FIGURE
+    _save(fig, path)
+    return path
