@@ -41,6 +41,7 @@ def read_rows(path: Path) -> np.ndarray:
 
 
 def append_rows(path: Path, rows: Iterable[Sequence[Any]]) -> None:
+    """Append ``rows`` to the CSV log ``path``."""
     with path.open("a", newline="") as file:
         csv.writer(file).writerows(rows)
 
@@ -83,7 +84,8 @@ class MheEvalCallback(EvalCallback):
 
     It reads the infos in the hook ``EvalCallback`` gives ``evaluate_policy`` (its
     ``_log_success_callback``), so exactly the episodes the evaluation counts. Resumed at ``until``
-    steps, it keeps the earlier evaluations up to there (and the best mean return among them).
+    steps, it keeps the earlier evaluations up to there (and the best mean return among them) if
+    they had as many episodes; a new run (``until=None``) drops an earlier run's.
     Further keyword arguments go to ``EvalCallback``.
     """
 
@@ -96,15 +98,20 @@ class MheEvalCallback(EvalCallback):
     def _init_callback(self) -> None:
         super()._init_callback()
         restart_log(self.csv, ("timesteps", "mhe_rmse"), self.until)
-        if self.until is None or not self.npz.is_file():
+        if not self.npz.is_file():
             return
         with np.load(self.npz) as log:
-            keep = log["timesteps"] <= self.until
-            self.evaluations_timesteps = log["timesteps"][keep].tolist()
-            self.evaluations_results = log["results"][keep].tolist()
-            self.evaluations_length = log["ep_lengths"][keep].tolist()
-        if self.evaluations_results:
-            self.best_mean_reward = max(float(np.mean(r)) for r in self.evaluations_results)
+            keep = log["timesteps"] <= (-1 if self.until is None else self.until)  # a new run keeps none
+            keep &= log["results"].shape[1] == self.n_eval_episodes  # and none of another evaluation's size
+            kept = {k: log[k][keep] for k in ("timesteps", "results", "ep_lengths")}
+        if not keep.any():
+            self.npz.unlink()
+            return
+        np.savez(self.npz, **kept)  # as EvalCallback writes it
+        self.evaluations_timesteps = kept["timesteps"].tolist()
+        self.evaluations_results = kept["results"].tolist()
+        self.evaluations_length = kept["ep_lengths"].tolist()
+        self.best_mean_reward = float(kept["results"].mean(axis=1).max())
 
     def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
         super()._log_success_callback(locals_, globals_)
@@ -146,7 +153,7 @@ def plot_learning_curves(run_dir: Path) -> Path:
     if len(errors):
         axes[2].plot(errors[:, 0], errors[:, 1], marker=".", label="evaluation episodes")
     titles = ("evaluation return", "training return", "evaluation MHE RMSE")
-    labels = ("mean return", "mean return", "mean slave MHE RMSE (m)")
+    labels = ("mean return (± std)", "mean return (± std)", "mean slave MHE RMSE (m)")
     for ax, title, label in zip(axes, titles, labels):
         ax.set_title(title)
         ax.set_xlabel("environment steps")

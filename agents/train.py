@@ -35,7 +35,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecFrameStack, VecMonitor
 from agents.config_args import CommandParser, UsageError, add_config_arguments, config_from_args
 from agents.curves import EpisodeLog, MheEvalCallback, plot_learning_curves
 from agents.journal import plain
-from agents.sb3_policy import ALGORITHMS
+from agents.sb3_policy import ALGORITHMS, run_record
 from agents.vec_env import MasterVecEnv
 
 CONTINUE = "continue"  #: ``--resume`` without a path (or this word): continue the interrupted run in ``--out``
@@ -176,6 +176,9 @@ def resume_point(args: argparse.Namespace, overrides: dict[str, Any]) -> tuple[P
     if args.resume != CONTINUE:
         if not Path(args.resume).is_file():
             raise UsageError(f"--resume: no checkpoint file at {args.resume}")
+        trained = run_record(Path(args.resume)).get("algo", args.algo)
+        if trained != args.algo:
+            raise UsageError(f"--resume: {args.resume} was trained with --algo {trained}; give --algo {trained}")
         return Path(args.resume), None
     record = args.out / "run.json"
     if not record.is_file():

@@ -18,7 +18,7 @@ from agents.sb3_policy import SB3Policy
 from coop_auv_env import make_config
 from coop_auv_env.env import CoopAUVEnv
 
-CYCLES = 32
+CYCLES = 16
 TINY = ["--timesteps", "512", "--n-envs", "4", "--n-steps", "64", "--batch-size", "256", "--eval-freq", "256"]
 
 
@@ -59,6 +59,15 @@ def test_recurrentppo_trains_an_lstm_of_lstm_hidden_units_and_records_it(run):
     assert loaded.policy.lstm_actor.hidden_size == 64 and loaded.n_steps == 64 and loaded.batch_size == 256
     record = json.loads((model.parent / "run.json").read_text())
     assert record["algo"] == "recurrentppo" and record["hyperparameters"]["lstm_hidden"] == 64
+
+
+def test_a_recurrent_checkpoint_resumes_with_its_algo(run, tmp_path, cli_error):
+    model, _, _ = run
+    argv = ["--resume", str(model), "--timesteps", "64", "--n-envs", "2", "--eval-freq", "100000", "--no-progress"]
+    argv += ["--out", str(tmp_path / "more"), "--set", f"max_cycles={CYCLES}"]
+    assert "was trained with --algo recurrentppo; give --algo recurrentppo" in cli_error(["train", *argv])
+    resumed = train.train([*argv, "--algo", "recurrentppo"])
+    assert RecurrentPPO.load(resumed).num_timesteps == 512 + 2 * 64  # one rollout of the checkpoint's n_steps
 
 
 def test_learning_curves_and_their_logs_are_the_envs_steps(run):
@@ -128,9 +137,9 @@ class StopAt(BaseCallback):
 
 def test_resumed_runs_keep_their_logs_up_to_the_checkpoint(tmp_path, monkeypatch, capsys):
     out = tmp_path / "run"
-    argv = ["train", "--algo", "recurrentppo", "--timesteps", "128", "--out", str(out), "--set", "max_cycles=10"]
+    argv = ["train", "--timesteps", "128", "--out", str(out), "--set", "max_cycles=10"]
     argv += ["--no-progress", "--n-envs", "2", "--n-steps", "16", "--batch-size", "16", "--eval-freq", "20"]
-    argv += ["--checkpoint-freq", "40", "--eval-episodes", "2"]
+    argv += ["--checkpoint-freq", "40", "--eval-episodes", "1"]
     with monkeypatch.context() as patch:
         made = train.make_callbacks
         patch.setattr(train, "make_callbacks", lambda *a: [*made(*a), StopAt(60)])
@@ -141,7 +150,6 @@ def test_resumed_runs_keep_their_logs_up_to_the_checkpoint(tmp_path, monkeypatch
     cut = {name: rows(out / name) for name in ("train_episodes.csv", "eval/mhe_error.csv")}
     assert [r[0] for r in cut["eval/mhe_error.csv"]] == [20, 40, 60]
     main([*argv, "--resume"])
-    assert isinstance(RecurrentPPO.load(out / "model.zip"), RecurrentPPO)
     for name, before in cut.items():
         after = rows(out / name)
         assert after[: len(before)] == before and len(after) > len(before)
