@@ -7,6 +7,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from sb3_contrib import RecurrentPPO
 from stable_baselines3 import PPO, SAC
 
 from agents.extractors import sets_max_slaves
@@ -16,7 +17,7 @@ from agents.vec_env import count_configs
 from coop_auv_env.config import EnvConfig, make_config
 from coop_auv_env.observations import MASTER
 
-ALGORITHMS = {"ppo": PPO, "sac": SAC}
+ALGORITHMS = {"ppo": PPO, "sac": SAC, "recurrentppo": RecurrentPPO}
 
 
 def run_record(path: Path) -> dict:
@@ -46,6 +47,8 @@ class SB3Policy:
     observations, oldest first, zeros before the episode's first, as SB3's ``VecFrameStack``.
     A ``--policy sets`` model flies any env of at most its ``max_slaves`` slaves: it sees the
     observation padded to its slots (:func:`agents.slots.pad`).
+    A recurrent model (``--algo recurrentppo``) carries its LSTM state from one ``act`` to the
+    next (``state``); ``reset`` clears it and the episode's first ``act`` starts it afresh.
     """
 
     def __init__(self, path: str | Path) -> None:
@@ -59,6 +62,7 @@ class SB3Policy:
         self.max_slaves = sets_max_slaves(self.model)
         self.config: EnvConfig | None = None
         self.frames: np.ndarray | None = None
+        self.state: tuple[np.ndarray, ...] | None = None
 
     def reset(self, config: EnvConfig, seed: int | None = None) -> None:
         trained = self.model.observation_space.shape[0]
@@ -76,6 +80,7 @@ class SB3Policy:
             warnings.warn(f"policy {self.name}: evaluated on another configuration than trained on", stacklevel=2)
         self.config = config
         self.frames = None
+        self.state = None
 
     def scaled(self, observation: np.ndarray) -> np.ndarray:
         """The observation as the model saw it in training: scaled, padded for a sets model."""
@@ -84,8 +89,11 @@ class SB3Policy:
 
     def act(self, observation: np.ndarray) -> np.ndarray:
         scaled = self.scaled(observation)
-        if self.frames is None:  # the episode's first observation
+        first = self.frames is None  # the episode's first observation
+        if first:
             self.frames = np.zeros((self.stack, scaled.size), np.float32)
         self.frames = np.concatenate([self.frames[1:], scaled[None]])
-        action, _ = self.model.predict(self.frames.ravel(), deterministic=True)
+        action, self.state = self.model.predict(
+            self.frames.ravel(), state=self.state, episode_start=np.array([first]), deterministic=True
+        )
         return np.asarray(action, np.float32)

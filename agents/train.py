@@ -5,7 +5,10 @@
 Writes to ``--out``: ``model.zip`` and ``run.json`` (algorithm, seed, budget and the environment
 configuration, so evaluation rebuilds the same env), ``checkpoints/`` every ``--checkpoint-freq``
 steps, ``eval/`` (the evaluation callback's log and ``best_model.zip``), and TensorBoard logs in
-``tb/``. ``--resume CHECKPOINT.zip`` trains ``--timesteps`` more from a checkpoint.
+``tb/``, the training episodes' returns (``train_episodes.csv``), the evaluations' mean MHE RMSE
+(``eval/mhe_error.csv``) and their plot, ``learning_curves.png`` (:mod:`agents.curves`).
+``--algo recurrentppo``: sb3-contrib's PPO with an LSTM policy (``--lstm-hidden`` units).
+``--resume CHECKPOINT.zip`` trains ``--timesteps`` more from a checkpoint.
 
 Ctrl-C saves a checkpoint (``checkpoints/model_<steps>_steps.zip``) and ``run.json``
 (``"finished": false``); the same command with a bare ``--resume`` continues it from its latest
@@ -26,13 +29,14 @@ from typing import Any
 
 import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.vec_env import VecEnv, VecFrameStack, VecMonitor
 
 from agents.config_args import CommandParser, UsageError, add_config_arguments, blame, config_from_args
+from agents.curves import EpisodeLog, MheEvalCallback, plot_learning_curves
 from agents.extractors import sets_policy_kwargs
 from agents.journal import plain
-from agents.sb3_policy import ALGORITHMS
+from agents.sb3_policy import ALGORITHMS, run_record
 from agents.slots import MAX_SLAVES
 from agents.vec_env import MasterVecEnv, MixedMasterVecEnv, count_configs
 from coop_auv_env.config import EnvConfig
@@ -48,7 +52,9 @@ POSITIVE = (
     "torch_threads",
     "eval_episodes",
     "max_slaves",
+    "lstm_hidden",
 )
+ON_POLICY = ("ppo", "recurrentppo")  #: the algorithms with rollouts of --n-steps
 
 
 def add_engine_argument(parser: argparse.ArgumentParser) -> None:
@@ -88,6 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="M,M,...",
         help="and of masters (default: the config's n_masters); --n-envs is split evenly over the combinations",
     )
+    parser.add_argument("--lstm-hidden", type=int, default=64, help="recurrentppo: the LSTM's hidden units")
     parser.add_argument("--lr", type=float, default=3e-4, help="learning rate (initial, with --lr-schedule linear)")
     parser.add_argument(
         "--lr-schedule", choices=("constant", "linear"), default="linear", help="linear: decays to 0 at the end"
@@ -170,26 +177,36 @@ def make_model(args: argparse.Namespace, env: VecEnv, checkpoint: Path | None) -
     # SB3 calls a schedule with the fraction of training left, 1 -> 0
     rate = args.lr if args.lr_schedule == "constant" else (lambda remaining: args.lr * remaining)
     options = {"learning_rate": rate, "batch_size": args.batch_size}
-    if args.algo == "ppo":  # shorter rollouts than the default 2048 so several updates fit a small budget
+    if args.algo in ON_POLICY:  # shorter rollouts than the default 2048 so several updates fit a small budget
         options |= {"n_steps": args.n_steps, "gae_lambda": 0.95, "gamma": 0.99}
+    policy, kwargs = "MlpPolicy", {}
+    if args.algo == "recurrentppo":
+        policy, kwargs = "MlpLstmPolicy", {"lstm_hidden_size": args.lstm_hidden}
     if args.policy == "sets":
-        options["policy_kwargs"] = sets_policy_kwargs(args.max_slaves)
-    return algo("MlpPolicy", env, seed=args.seed, tensorboard_log=str(args.out / "tb"), verbose=0, **options)
+        kwargs |= sets_policy_kwargs(args.max_slaves)
+    if kwargs:
+        options["policy_kwargs"] = kwargs
+    return algo(policy, env, seed=args.seed, tensorboard_log=str(args.out / "tb"), verbose=0, **options)
 
 
-def make_callbacks(args: argparse.Namespace, env: VecEnv, eval_env: VecEnv) -> list[BaseCallback]:
-    """Checkpoints every ``--checkpoint-freq`` steps, evaluations every ``--eval-freq``."""
+def make_callbacks(
+    args: argparse.Namespace, env: VecEnv, eval_env: VecEnv, until: int | None = None
+) -> list[BaseCallback]:
+    """Checkpoints every ``--checkpoint-freq`` steps, evaluations every ``--eval-freq``, the training
+    episodes' log; resumed from ``until`` steps, the logs keep their entries up to there."""
     per_env = max(env.num_envs, 1)
     return [
         CheckpointCallback(max(args.checkpoint_freq // per_env, 1), str(args.out / "checkpoints"), "model"),
-        EvalCallback(
+        MheEvalCallback(
             eval_env,
+            args.out,
+            until,
             n_eval_episodes=eval_env.num_envs,  # every master's episode of every env
             eval_freq=max(args.eval_freq // per_env, 1),
             best_model_save_path=str(args.out / "eval"),
-            log_path=str(args.out / "eval"),
             deterministic=True,
         ),
+        EpisodeLog(args.out, until),
     ]
 
 
@@ -201,7 +218,8 @@ def settings(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[str, A
         "n_envs": args.n_envs,
         "frame_stack": args.frame_stack,
         **{k: getattr(args, k) for k in ("policy", "max_slaves", "slave_counts", "master_counts")},
-        "hyperparameters": {k: getattr(args, k) for k in ("n_steps", "batch_size", "lr", "lr_schedule")},
+        "hyperparameters": {k: getattr(args, k) for k in ("n_steps", "batch_size", "lr", "lr_schedule")}
+        | ({"lstm_hidden": args.lstm_hidden} if args.algo == "recurrentppo" else {}),
         "preset": args.preset,
         "overrides": overrides,
     }
@@ -223,6 +241,9 @@ def resume_point(args: argparse.Namespace, overrides: dict[str, Any]) -> tuple[P
     if args.resume != CONTINUE:
         if not Path(args.resume).is_file():
             raise UsageError(f"--resume: no checkpoint file at {args.resume}")
+        trained = run_record(Path(args.resume)).get("algo", args.algo)
+        if trained != args.algo:
+            raise UsageError(f"--resume: {args.resume} was trained with --algo {trained}; give --algo {trained}")
         return Path(args.resume), None
     record = args.out / "run.json"
     if not record.is_file():
@@ -251,7 +272,8 @@ def learn(
     target: int,
     callbacks: list[BaseCallback],
 ) -> None:
-    """Train up to ``target`` steps; on Ctrl-C save a checkpoint and ``run.json`` first, then re-raise."""
+    """Train up to ``target`` steps; on Ctrl-C save a checkpoint and ``run.json`` first, then re-raise.
+    Either way, draw the learning curves."""
     try:
         model.learn(
             total_timesteps=target - model.num_timesteps,
@@ -267,6 +289,8 @@ def learn(
         print(f"interrupted at {model.num_timesteps} steps: saved {checkpoint} and run.json", file=sys.stderr)
         print("the same command with --resume continues the run", file=sys.stderr)
         raise
+    finally:
+        plot_learning_curves(args.out)
 
 
 def train(argv: list[str] | None = None) -> Path:
@@ -300,7 +324,8 @@ def train(argv: list[str] | None = None) -> Path:
         target = model.num_timesteps + args.timesteps if target is None else target
         if target <= model.num_timesteps:
             raise UsageError(f"--resume: {checkpoint} has {model.num_timesteps} >= the run's {target} steps")
-        learn(args, overrides, model, target, make_callbacks(args, env, eval_env))
+        until = model.num_timesteps if checkpoint is not None else None
+        learn(args, overrides, model, target, make_callbacks(args, env, eval_env, until))
     finally:
         env.close()
         eval_env.close()
