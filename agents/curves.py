@@ -1,15 +1,17 @@
 """Learning curves of a ``coop-auv train`` run: the logs its callbacks write, and their plot.
 
 The run folder holds ``eval/evaluations.npz`` (SB3's ``EvalCallback`` log: ``timesteps`` and
-``results``, the evaluation episodes' returns), ``eval/mhe_error.csv`` (per evaluation, the mean
-over its episodes of their MHE RMSE, m) and ``train_episodes.csv`` (each training episode's return
-and length at the step it ended). :func:`plot_learning_curves` draws them in ``learning_curves.png``.
-A resumed run keeps the entries of its logs up to its checkpoint's steps, as an uninterrupted run has them.
+``results``, the evaluation episodes' returns), ``eval/mhe_error.csv`` (per evaluation, the steps,
+the seconds since training started and the mean over its episodes of their MHE RMSE, m) and
+``train_episodes.csv`` (each training episode's return and length at the step it ended).
+:func:`plot_learning_curves` draws them in ``learning_curves.png``. A resumed run keeps the
+entries of its logs up to its checkpoint's steps, as an uninterrupted run has them.
 """
 
 from __future__ import annotations
 
 import csv
+import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -78,26 +80,33 @@ class EpisodeLog(BaseCallback):
 
 
 class MheEvalCallback(EvalCallback):
-    """SB3's ``EvalCallback`` (logging to ``run_dir/eval``) that also writes ``eval/mhe_error.csv``:
-    per evaluation, the mean over its episodes of each episode's MHE RMSE, the root mean square over
-    its steps of the step infos' ``mean_errors["mhe"]`` (the env's mean slave error, m).
+    """SB3's ``EvalCallback`` (logging to ``run_dir/eval``) on fixed episodes, that also writes
+    ``eval/mhe_error.csv``: per evaluation, the steps trained, the wall-clock seconds since training
+    started and the mean over its episodes of their MHE RMSE over slaves and steps (m, from the step
+    infos' ``rms_errors["mhe"]``: what ``coop-auv evaluate`` reports of the same episodes).
 
-    It reads the infos in the hook ``EvalCallback`` gives ``evaluate_policy`` (its
-    ``_log_success_callback``), so exactly the episodes the evaluation counts. Resumed at ``until``
-    steps, it keeps the earlier evaluations up to there (and the best mean return among them) if
-    they had as many episodes; a new run (``until=None``) drops an earlier run's.
-    Further keyword arguments go to ``EvalCallback``.
+    Every evaluation reseeds ``eval_env`` with ``seed``, so all fly the same episodes: with one
+    master, env ``e`` flies the episode of seed ``seed + e`` (:class:`agents.vec_env.MasterVecEnv`),
+    the episodes of ``coop-auv evaluate --seed SEED --episodes n_envs``. It reads the infos in the
+    hook ``EvalCallback`` gives ``evaluate_policy`` (its ``_log_success_callback``), so exactly the
+    episodes the evaluation counts. Resumed at ``until`` steps, it keeps the earlier evaluations up
+    to there (and the best mean return among them) if they had as many episodes; a new run
+    (``until=None``) drops an earlier run's. Further keyword arguments go to ``EvalCallback``.
     """
 
-    def __init__(self, eval_env: VecEnv, run_dir: Path, until: int | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self, eval_env: VecEnv, run_dir: Path, seed: int, until: int | None = None, **kwargs: Any
+    ) -> None:
         super().__init__(eval_env, log_path=str(run_dir / EVALUATIONS.parent), **kwargs)
-        self.csv, self.npz, self.until = run_dir / MHE_ERROR, run_dir / EVALUATIONS, until
+        self.csv, self.npz, self.seed, self.until = run_dir / MHE_ERROR, run_dir / EVALUATIONS, seed, until
         self.squared: dict[int, list[float]] = {}  # per slot, the running episode's squared errors
         self.episodes: list[float] = []  # the current evaluation's episode RMSEs
+        self.start = time.perf_counter()
 
     def _init_callback(self) -> None:
         super()._init_callback()
-        restart_log(self.csv, ("timesteps", "mhe_rmse"), self.until)
+        self.start = time.perf_counter()
+        restart_log(self.csv, ("timesteps", "seconds", "mhe_rmse"), self.until)
         if not self.npz.is_file():
             return
         with np.load(self.npz) as log:
@@ -116,15 +125,18 @@ class MheEvalCallback(EvalCallback):
     def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
         super()._log_success_callback(locals_, globals_)
         slot = locals_["i"]
-        self.squared.setdefault(slot, []).append(locals_["info"]["mean_errors"]["mhe"] ** 2)
+        self.squared.setdefault(slot, []).append(locals_["info"]["rms_errors"]["mhe"] ** 2)
         if locals_["done"]:
             self.episodes.append(float(np.sqrt(np.mean(self.squared.pop(slot)))))
 
     def _on_step(self) -> bool:
+        if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+            self.eval_env.seed(self.seed)  # the same episodes at every evaluation
         evaluations = len(self.evaluations_timesteps)
         go_on = super()._on_step()
         if len(self.evaluations_timesteps) > evaluations:
-            append_rows(self.csv, [(self.num_timesteps, float(np.mean(self.episodes)))])
+            seconds = time.perf_counter() - self.start
+            append_rows(self.csv, [(self.num_timesteps, round(seconds, 3), float(np.mean(self.episodes)))])
             self.episodes, self.squared = [], {}
         return go_on
 
@@ -151,7 +163,7 @@ def plot_learning_curves(run_dir: Path) -> Path:
         _band(axes[1], steps, [episodes[episodes[:, 0] == s, 1] for s in steps], "training episodes")
     errors = read_rows(run_dir / MHE_ERROR)
     if len(errors):
-        axes[2].plot(errors[:, 0], errors[:, 1], marker=".", label="evaluation episodes")
+        axes[2].plot(errors[:, 0], errors[:, 2], marker=".", label="evaluation episodes")
     titles = ("evaluation return", "training return", "evaluation MHE RMSE")
     labels = ("mean return (± std)", "mean return (± std)", "mean slave MHE RMSE (m)")
     for ax, title, label in zip(axes, titles, labels):

@@ -54,6 +54,7 @@ POSITIVE = (
     "max_slaves",
     "lstm_hidden",
 )
+EVAL_SEED = 10_000  #: the evaluation callback's episodes: seeds EVAL_SEED + --seed + e (one master)
 ON_POLICY = ("ppo", "recurrentppo")  #: the algorithms with rollouts of --n-steps
 
 
@@ -200,6 +201,7 @@ def make_callbacks(
         MheEvalCallback(
             eval_env,
             args.out,
+            EVAL_SEED + args.seed,  # evaluation episodes apart from the training seeds
             until,
             n_eval_episodes=eval_env.num_envs,  # every master's episode of every env
             eval_freq=max(args.eval_freq // per_env, 1),
@@ -318,7 +320,6 @@ def train(argv: list[str] | None = None) -> Path:
     slots = args.max_slaves if args.policy == "sets" else None
     env = master_envs(parts, args.frame_stack, slots)
     eval_env = master_envs([(config, args.eval_episodes)], args.frame_stack, slots)  # an episode per env and master
-    eval_env.seed(10_000 + args.seed)  # evaluation episodes apart from the training seeds
     try:
         model = make_model(args, env, checkpoint)
         target = model.num_timesteps + args.timesteps if target is None else target

@@ -65,12 +65,13 @@ class MasterBatch:
         return self.observe(step.master_obs), rewards, step
 
     def infos(self, step: Transition) -> dict[str, np.ndarray]:
-        """Per env: ``mean_errors_<estimator>`` (the mean slave error, m), ``mean_nees_<estimator>``
-        (the mean slave NEES), ``solver_fallbacks``, and per learning master ``contact_fraction``
-        ``(E, learners)``."""
+        """Per env: ``mean_errors_<estimator>`` (the mean slave error, m), ``rms_errors_<estimator>``
+        (their root mean square, m), ``mean_nees_<estimator>`` (the mean slave NEES),
+        ``solver_fallbacks``, and per learning master ``contact_fraction`` ``(E, learners)``."""
         team = self.core.team_summary(step)
         return {
             **{f"mean_errors_{k}": v for k, v in team.mean_errors.items()},
+            **{f"rms_errors_{k}": v for k, v in team.rms_errors.items()},
             **{f"mean_nees_{k}": v for k, v in team.mean_nees.items()},
             "contact_fraction": team.contact[:, : self.learners],
             "solver_fallbacks": team.fallbacks,
@@ -85,6 +86,7 @@ class MasterVecEnv(VecEnv):
     ``s + i``, so env ``e`` starts with its first master's seed ``s + e M``. Auto-reset as SB3
     expects: the ending step's infos hold ``terminal_observation`` and ``TimeLimit.truncated``.
     Step infos per slot: ``mean_errors`` (the env's mean slave ``dr``/``ekf``/``mhe`` error, m),
+    ``rms_errors`` (their root mean square over the slaves, m: :class:`coop_auv_env.core.TeamSummary`),
     ``mean_nees`` (their mean slave NEES), ``contact_fraction`` and ``solver_fallbacks``.
 
     The sub-envs share one core and one configuration: ``get_attr`` and ``set_attr`` read and
@@ -132,10 +134,12 @@ class MasterVecEnv(VecEnv):
     def _infos(self, step: Transition) -> list[dict]:
         info = {k: v.tolist() for k, v in self.batch.infos(step).items()}  # Python numbers, converted at once
         errors = {k: info[f"mean_errors_{k}"] for k in step.errors}
+        rms = {k: info[f"rms_errors_{k}"] for k in step.errors}
         nees = {k: info[f"mean_nees_{k}"] for k in step.nees}
         return [
             {
                 "mean_errors": {k: v[e] for k, v in errors.items()},
+                "rms_errors": {k: v[e] for k, v in rms.items()},
                 "mean_nees": {k: v[e] for k, v in nees.items()},
                 "contact_fraction": info["contact_fraction"][e][j],
                 "solver_fallbacks": info["solver_fallbacks"][e],
@@ -256,7 +260,8 @@ class MasterVectorEnv(GymVectorEnv):
     **config_overrides)`` builds it. Next-step autoreset, as Gymnasium's own vector envs: the step
     after the episodes end resets them (its actions are ignored, its rewards are 0).
     ``reset(seed=s)`` seeds env ``e`` with ``s + e`` (a list gives each env's seed). Infos are
-    arrays over envs: ``mean_errors_dr``/``_ekf``/``_mhe`` (m), ``mean_nees_dr``/``_ekf``/``_mhe``,
+    arrays over envs: ``mean_errors_dr``/``_ekf``/``_mhe`` (m), ``rms_errors_*`` (m),
+    ``mean_nees_dr``/``_ekf``/``_mhe``,
     ``contact_fraction``, ``solver_fallbacks``.
     """
 

@@ -62,10 +62,13 @@ def checked_actions(name: str, actions, shape: tuple[int, ...]) -> np.ndarray:
 
 class TeamSummary(NamedTuple):
     """What the masters' infos report of a step, per env: each estimator's mean slave error
-    ``mean_errors`` ``(E,)`` m and mean slave NEES ``mean_nees`` ``(E,)``, the fraction of slaves
+    ``mean_errors`` ``(E,)`` m, their root mean square ``rms_errors`` ``(E,)`` m (the mean over an
+    episode's steps of its square is the square of the episode's RMSE over slaves and steps, as
+    ``coop-auv evaluate`` reports it) and mean slave NEES ``mean_nees`` ``(E,)``, the fraction of slaves
     that heard each master ``contact`` ``(E, M)``, the MHE's fallbacks ``(E,)``."""
 
     mean_errors: dict[str, np.ndarray]
+    rms_errors: dict[str, np.ndarray]
     mean_nees: dict[str, np.ndarray]
     contact: np.ndarray
     fallbacks: np.ndarray
@@ -159,6 +162,7 @@ class EnvCore:
         """What the masters' infos report of ``step``."""
         return TeamSummary(
             mean_errors={k: v.mean(axis=1) for k, v in step.errors.items()},
+            rms_errors={k: np.sqrt(np.square(v).mean(axis=1)) for k, v in step.errors.items()},
             mean_nees={k: v.mean(axis=1) for k, v in step.nees.items()},
             contact=step.result.ping_log.heard.mean(axis=1),
             fallbacks=(self.estimates.status != SolveStatus.OK).reshape(self.n_envs, -1).sum(axis=1),

@@ -13,7 +13,9 @@ from stable_baselines3.common.callbacks import BaseCallback
 from agents import train
 from agents.cli import INTERRUPTED, main
 from agents.curves import plot_learning_curves
+from agents.evaluate import run_episode
 from agents.master_env import normalize_observation
+from agents.policies import make_policy
 from agents.sb3_policy import SB3Policy
 from coop_auv_env import make_config
 from coop_auv_env.env import CoopAUVEnv
@@ -79,12 +81,13 @@ def test_learning_curves_and_their_logs_are_the_envs_steps(run):
     # the evaluations: 4 envs x 1 master, one episode each, of CYCLES steps
     assert len(evaluation) == 2 * CYCLES
     expected = [
-        np.mean([np.sqrt(np.mean([step[i]["mean_errors"]["mhe"] ** 2 for step in episode])) for i in range(4)])
+        np.mean([np.sqrt(np.mean([step[i]["rms_errors"]["mhe"] ** 2 for step in episode])) for i in range(4)])
         for episode in (evaluation[:CYCLES], evaluation[CYCLES:])
     ]
     errors = np.array(rows(out / "eval" / "mhe_error.csv"))
     np.testing.assert_array_equal(errors[:, 0], [256, 512])
-    np.testing.assert_allclose(errors[:, 1], expected, rtol=0, atol=1e-9)
+    assert (np.diff(errors[:, 1]) > 0).all() and (errors[:, 1] > 0).all()  # wall-clock seconds
+    np.testing.assert_allclose(errors[:, 2], expected, rtol=0, atol=1e-9)
     ended = [
         [4 * (k + 1), info["episode"]["r"], info["episode"]["l"]]
         for k, step in enumerate(training)
@@ -95,6 +98,22 @@ def test_learning_curves_and_their_logs_are_the_envs_steps(run):
     np.testing.assert_allclose(rows(out / "train_episodes.csv"), ended, rtol=0, atol=1e-9)
     (out / "learning_curves.png").unlink()
     assert plot_learning_curves(out) == out / "learning_curves.png" and (out / "learning_curves.png").stat().st_size
+
+
+def test_every_evaluation_flies_the_episodes_of_coop_auv_evaluate_on_its_seeds(run):
+    """Dead reckoning ignores the master, so the evaluation episodes' DR errors identify them: both
+    evaluations flew the same ones, those ``coop-auv evaluate --seed EVAL_SEED`` runs (any policy),
+    and the infos' RMS over slaves gives evaluate's RMSE over slaves and steps."""
+    _, _, evaluation = run
+    config = make_config(max_cycles=CYCLES)
+    env = CoopAUVEnv(config=config)
+    for e in range(4):
+        first, second = (
+            [step[e]["rms_errors"]["dr"] for step in half] for half in (evaluation[:CYCLES], evaluation[CYCLES:])
+        )
+        assert first == second
+        reference = run_episode(env, make_policy("stationary"), train.EVAL_SEED + e).metrics()["dr_rmse"]
+        assert np.sqrt(np.mean(np.square(first))) == pytest.approx(reference, rel=1e-12)
 
 
 def test_sb3_policy_carries_the_lstm_state_as_predict_with_states_carried_by_hand(run):
