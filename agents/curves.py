@@ -81,9 +81,10 @@ class EpisodeLog(BaseCallback):
 
 class MheEvalCallback(EvalCallback):
     """SB3's ``EvalCallback`` (logging to ``run_dir/eval``) on fixed episodes, that also writes
-    ``eval/mhe_error.csv``: per evaluation, the steps trained, the wall-clock seconds since training
-    started and the mean over its episodes of their MHE RMSE over slaves and steps (m, from the step
-    infos' ``rms_errors["mhe"]``: what ``coop-auv evaluate`` reports of the same episodes).
+    ``eval/mhe_error.csv``: per evaluation, the steps trained, the wall-clock seconds since ``start``
+    (``time.perf_counter()`` when the command started; default: when this callback was made) and
+    the mean over its episodes of their MHE RMSE over slaves and steps (m, from the step infos'
+    ``rms_errors["mhe"]``: what ``coop-auv evaluate`` reports of the same episodes).
 
     Every evaluation reseeds ``eval_env`` with ``seed``, so all fly the same episodes: with one
     master, env ``e`` flies the episode of seed ``seed + e`` (:class:`agents.vec_env.MasterVecEnv`),
@@ -95,17 +96,22 @@ class MheEvalCallback(EvalCallback):
     """
 
     def __init__(
-        self, eval_env: VecEnv, run_dir: Path, seed: int, until: int | None = None, **kwargs: Any
+        self,
+        eval_env: VecEnv,
+        run_dir: Path,
+        seed: int,
+        until: int | None = None,
+        start: float | None = None,
+        **kwargs: Any,
     ) -> None:
         super().__init__(eval_env, log_path=str(run_dir / EVALUATIONS.parent), **kwargs)
         self.csv, self.npz, self.seed, self.until = run_dir / MHE_ERROR, run_dir / EVALUATIONS, seed, until
         self.squared: dict[int, list[float]] = {}  # per slot, the running episode's squared errors
         self.episodes: list[float] = []  # the current evaluation's episode RMSEs
-        self.start = time.perf_counter()
+        self.start = time.perf_counter() if start is None else start
 
     def _init_callback(self) -> None:
         super()._init_callback()
-        self.start = time.perf_counter()
         restart_log(self.csv, ("timesteps", "seconds", "mhe_rmse"), self.until)
         if not self.npz.is_file():
             return

@@ -24,6 +24,7 @@ import argparse
 import json
 import re
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -191,10 +192,11 @@ def make_model(args: argparse.Namespace, env: VecEnv, checkpoint: Path | None) -
 
 
 def make_callbacks(
-    args: argparse.Namespace, env: VecEnv, eval_env: VecEnv, until: int | None = None
+    args: argparse.Namespace, env: VecEnv, eval_env: VecEnv, until: int | None = None, start: float | None = None
 ) -> list[BaseCallback]:
-    """Checkpoints every ``--checkpoint-freq`` steps, evaluations every ``--eval-freq``, the training
-    episodes' log; resumed from ``until`` steps, the logs keep their entries up to there."""
+    """Checkpoints every ``--checkpoint-freq`` steps, evaluations every ``--eval-freq`` (their times
+    from ``start``, ``time.perf_counter()`` when the command started), the training episodes' log;
+    resumed from ``until`` steps, the logs keep their entries up to there."""
     per_env = max(env.num_envs, 1)
     return [
         CheckpointCallback(max(args.checkpoint_freq // per_env, 1), str(args.out / "checkpoints"), "model"),
@@ -203,6 +205,7 @@ def make_callbacks(
             args.out,
             EVAL_SEED + args.seed,  # evaluation episodes apart from the training seeds
             until,
+            start,
             n_eval_episodes=eval_env.num_envs,  # every master's episode of every env
             eval_freq=max(args.eval_freq // per_env, 1),
             best_model_save_path=str(args.out / "eval"),
@@ -298,6 +301,7 @@ def learn(
 def train(argv: list[str] | None = None) -> Path:
     """Run the training the arguments describe; returns the saved model's path (with
     ``--engine rllib``: the checkpoint folder)."""
+    start = time.perf_counter()
     engine = CommandParser(add_help=False)
     add_engine_argument(engine)
     chosen, rest = engine.parse_known_args(argv)
@@ -326,7 +330,7 @@ def train(argv: list[str] | None = None) -> Path:
         if target <= model.num_timesteps:
             raise UsageError(f"--resume: {checkpoint} has {model.num_timesteps} >= the run's {target} steps")
         until = model.num_timesteps if checkpoint is not None else None
-        learn(args, overrides, model, target, make_callbacks(args, env, eval_env, until))
+        learn(args, overrides, model, target, make_callbacks(args, env, eval_env, until, start))
     finally:
         env.close()
         eval_env.close()
