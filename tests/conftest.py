@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from stable_baselines3.common.callbacks import BaseCallback
 
 from estimators import FastBackend, SolveResult
 from estimators.kernel import _compiler
@@ -52,3 +53,16 @@ def cli_error(capsys):
         return err.strip()
 
     return run
+
+
+class StopAt(BaseCallback):
+    """Ctrl-C once training has reached ``steps``."""
+
+    def __init__(self, steps: int) -> None:
+        super().__init__()
+        self.steps = steps
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self.steps:
+            raise KeyboardInterrupt
+        return True

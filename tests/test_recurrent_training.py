@@ -6,9 +6,9 @@ import json
 
 import numpy as np
 import pytest
+from conftest import StopAt
 from matplotlib.image import imread
 from sb3_contrib import RecurrentPPO
-from stable_baselines3.common.callbacks import BaseCallback
 
 from agents import train
 from agents.cli import INTERRUPTED, main
@@ -139,19 +139,6 @@ def test_sb3_policy_carries_the_lstm_state_as_predict_with_states_carried_by_han
     assert np.abs(np.subtract(acted, fresh)[1:]).min() > 1e-6  # the memory changes every later action
     policy.reset(config, 3)
     np.testing.assert_array_equal(policy.act(env.reset(seed=3)[0]["master_0"]), acted[0])  # the state cleared
-
-
-class StopAt(BaseCallback):
-    """Ctrl-C once training has reached ``steps``."""
-
-    def __init__(self, steps: int) -> None:
-        super().__init__()
-        self.steps = steps
-
-    def _on_step(self) -> bool:
-        if self.num_timesteps >= self.steps:
-            raise KeyboardInterrupt
-        return True
 
 
 def test_resumed_runs_keep_their_logs_up_to_the_checkpoint(tmp_path, monkeypatch, capsys):

@@ -5,8 +5,8 @@ import json
 
 import numpy as np
 import pytest
+from conftest import StopAt
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback
 
 from agents import evaluate, journal, train
 from agents.cli import INTERRUPTED, main
@@ -115,19 +115,6 @@ def test_record_resumed_after_ctrl_c_writes_the_uninterrupted_file(tmp_path, mon
     for name in ("seeds", "truth", "range", "mask", "online_mhe", "online_mhe_cov", "mhe_status"):
         np.testing.assert_array_equal(getattr(resumed, name), getattr(whole, name), err_msg=name)
     assert resumed.truth.shape[0] == 3
-
-
-class StopAt(BaseCallback):
-    """Ctrl-C once training has reached ``steps``."""
-
-    def __init__(self, steps: int) -> None:
-        super().__init__()
-        self.steps = steps
-
-    def _on_step(self) -> bool:
-        if self.num_timesteps >= self.steps:
-            raise KeyboardInterrupt
-        return True
 
 
 def test_train_interrupted_saves_a_checkpoint_and_run_json_and_resume_finishes_it(tmp_path, monkeypatch, capsys):
