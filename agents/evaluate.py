@@ -231,7 +231,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     parser.add_argument("--out", type=Path, default=None, help="folder for results.json, episodes.csv, plots")
     parser.add_argument(
-        "--engine", default="serial", choices=["serial", "ray"], help="ray: episodes on Ray workers, same results"
+        "--engine",
+        default="serial",
+        choices=["serial", "batched", "ray"],
+        help="batched: each SB3 model's episodes side by side on the batched core, the same episodes much "
+        "faster; ray: episodes on Ray workers, same results",
     )
     parser.add_argument("--workers", type=int, default=None, help="ray: worker actors (default: one per CPU)")
     parser.add_argument("--address", default=None, help="ray: a running Ray cluster (default: start Ray locally)")
@@ -257,6 +261,10 @@ def prepared_runner(args: argparse.Namespace, config: EnvConfig) -> Runner:
         policies = load_policies(specs, config)
     if args.engine == "serial":
         return serial_runner(config, policies)
+    if args.engine == "batched":
+        from agents.batched_eval import batched_runner  # imports this module
+
+        return batched_runner(config, policies)
     from agents.ray_eval import ray_runner  # the workers load their own copies
 
     return ray_runner(config, specs, args.workers, args.address)

@@ -88,12 +88,20 @@ class SB3Policy:
         return scaled if self.max_slaves is None else pad(scaled, self.max_slaves)
 
     def act(self, observation: np.ndarray) -> np.ndarray:
-        scaled = self.scaled(observation)
-        first = self.frames is None  # the episode's first observation
+        return self.act_batch(np.asarray(observation)[None])[0]
+
+    def act_batch(self, observations: np.ndarray) -> np.ndarray:
+        """``(B, dim)`` raw observations of ``B`` episodes run side by side (the same ``B`` every
+        step since :meth:`reset`) -> ``(B, 2)`` actions; each row keeps its own frames and state."""
+        scaled = self.scaled(observations)
+        first = self.frames is None  # the episodes' first observations
         if first:
-            self.frames = np.zeros((self.stack, scaled.size), np.float32)
-        self.frames = np.concatenate([self.frames[1:], scaled[None]])
+            self.frames = np.zeros((len(scaled), self.stack, scaled.shape[-1]), np.float32)
+        self.frames = np.concatenate([self.frames[:, 1:], scaled[:, None]], axis=1)
         action, self.state = self.model.predict(
-            self.frames.ravel(), state=self.state, episode_start=np.array([first]), deterministic=True
+            self.frames.reshape(len(scaled), -1),
+            state=self.state,
+            episode_start=np.full(len(scaled), first),
+            deterministic=True,
         )
         return np.asarray(action, np.float32)
