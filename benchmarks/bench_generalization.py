@@ -5,8 +5,9 @@
 From the default case (realistic preset: lawnmower missions, 3 slaves, 1 master) one factor at a
 time: ``curved`` and ``waypoint`` missions (each slave flies a diamond around its own centre),
 1 and 6 slaves, 2 masters. Each case flies the greedy planner and the model on the same seeded
-episodes (``coop-auv evaluate``'s episode runner); printed per case: their mean MHE RMSE (m) with
-its 95 % half-width, their mean NEES and the paired difference learned - greedy. A model of
+episodes (``coop-auv evaluate --engine batched``: the model's episodes side by side); printed per
+case: their mean MHE RMSE (m) with its 95 % half-width, their mean NEES and the paired difference
+learned - greedy. A model of
 ``--policy mlp`` flies only its own slave count; ``--policy sets`` flies up to its
 ``--max-slaves``. The last line is one JSON object.
 """
@@ -17,7 +18,9 @@ import argparse
 import json
 from pathlib import Path
 
+from agents.batched_eval import batched_runner
 from agents.evaluate import evaluate, paired_difference, summarize
+from agents.policy_spec import load_policies, parse_specs
 from coop_auv_env import make_config
 
 
@@ -56,7 +59,9 @@ def main() -> None:
     for name, overrides in cases().items():
         config = make_config(**overrides)
         try:
-            results = evaluate(config, ["greedy", str(args.model)], args.episodes, args.seed)
+            specs = parse_specs(["greedy", str(args.model)])
+            runner = batched_runner(config, load_policies(specs, config))
+            results = evaluate(config, ["greedy", str(args.model)], args.episodes, args.seed, runner=runner)
         except ValueError as error:  # e.g. an mlp model on another slave count
             rows[name] = {"skipped": str(error)}
             print(f"{name:32s} skipped: {error}", flush=True)
