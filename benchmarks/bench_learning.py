@@ -24,26 +24,20 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 from agents import train
 from agents.config_args import config_from_args
 from agents.curves import MHE_ERROR, read_rows
-from agents.evaluate import evaluate, paired_difference
+from agents.evaluate import evaluate, paired_difference, summarize
 from agents.sb3_policy import run_record
 
 HELD_OUT = 1000  #: the first seed of the final comparison's episodes
-
-
-def mean_rmse(episodes) -> float:
-    return float(np.mean([e.metrics()["mhe_rmse"] for e in episodes]))
 
 
 def run(seed: int, options: list[str], eval_episodes: int, final_episodes: int, out: Path) -> dict:
     """One training seed: greedy on the callback's episodes, the training, the final comparison."""
     argv = [*options, "--seed", str(seed), "--eval-episodes", str(eval_episodes), "--out", str(out), "--no-progress"]
     config, _ = config_from_args(train.build_parser().parse_args(argv))
-    greedy = mean_rmse(evaluate(config, ["greedy"], eval_episodes, train.EVAL_SEED + seed)["greedy"])
+    greedy = summarize(evaluate(config, ["greedy"], eval_episodes, train.EVAL_SEED + seed)["greedy"])["mhe_rmse"]
     start = time.perf_counter()
     model = train.train(argv)
     seconds = time.perf_counter() - start
@@ -62,8 +56,8 @@ def run(seed: int, options: list[str], eval_episodes: int, final_episodes: int, 
         final = evaluate(config, ["greedy", str(model)], final_episodes, HELD_OUT)
         diff, ci = paired_difference(final[str(model)], final["greedy"])
         result |= {
-            "final_greedy": mean_rmse(final["greedy"]),
-            "final_learned": mean_rmse(final[str(model)]),
+            "final_greedy": summarize(final["greedy"])["mhe_rmse"],
+            "final_learned": summarize(final[str(model)])["mhe_rmse"],
             "final_paired": diff,
             "final_paired_ci": ci,
         }
