@@ -130,7 +130,9 @@ class CoopAUVEnv(ParallelEnv):
     DVL scale error and sound-speed error),
     ``measurements`` (speed, heading, depth, the step's ``motion``, each master's ping or
     ``None``: see :mod:`coop_auv_env.logs`), ``solver_status`` (``SolveStatus`` name;
-    not ``OK`` means the MHE fell back to its EKF), ``ranges_used`` (after outlier gating).
+    not ``OK`` means the MHE fell back to its EKF), ``ranges_used`` (after outlier gating),
+    ``information`` (what the step's ranges added to the EKF: ``log det P^- - log det P^+`` of its
+    position covariance, :mod:`estimators.geometry`).
     ``infos[master]``: ``true_position``, ``navigation``, ``mean_errors``, ``mean_nees`` (means over
     the slaves), ``contact_fraction``,
     ``reward_terms``, ``solver_fallbacks``. The infos of ``reset`` hold the truth and, per slave,
@@ -302,6 +304,7 @@ class CoopAUVEnv(ParallelEnv):
                 "measurements": slave_measurements(result, i),
                 "solver_status": SolveStatus(est.status[i]).name,
                 "ranges_used": est.used[i].copy(),
+                "information": float(est.information[i]),
             }
         return infos
 

@@ -41,6 +41,7 @@ from estimators import (
     make_backend,
     paired_ranges,
 )
+from estimators.geometry import information_added
 from estimators.models import bias_covariance
 
 ESTIMATORS = ("dr", "ekf", "mhe")
@@ -117,7 +118,9 @@ class Estimates:
     bias parameters ``(S, P)`` and their standard deviations by estimator (``ekf``, ``mhe``), and
     the range slots' normalized innovations squared ``nis`` ``(S, J)`` by estimator (``ekf``, and
     ``mhe``: its newest node's filter; NaN where nothing was heard; chi-square with 1 dof, mean 1,
-    when consistent)."""
+    when consistent), and the ``information`` ``(S,)`` the last step's ranges added to the EKF,
+    ``log det P^- - log det P^+`` of its position covariance (:func:`estimators.geometry.information_added`;
+    its own, without the consider term; 0 with no range and before any step)."""
 
     mean: dict[str, np.ndarray]
     cov: dict[str, np.ndarray]
@@ -126,6 +129,7 @@ class Estimates:
     parameters: dict[str, np.ndarray]
     parameter_sigma: dict[str, np.ndarray]
     nis: dict[str, np.ndarray]
+    information: np.ndarray
 
 
 class SlavePipeline:
@@ -198,4 +202,5 @@ class SlavePipeline:
                 name: np.full(mhe.used.shape, np.nan) if f.nis is None else f.nis.copy()
                 for name, f in augmented.items()
             },
+            information=information_added(ekf.predicted_cov, ekf.cov),
         )

@@ -406,6 +406,8 @@ class ExtendedKalmanFilter(AugmentedState):
         used: ``(B, J)`` mask of the range slots the last step accepted (``None`` if it had no ranges).
         nis: ``(B, J)`` their normalized innovations squared (NaN where nothing was heard; ``None``
             if the step had no ranges).
+        predicted_cov: ``(B, 2, 2)`` m^2, the last step's predicted position covariance
+            ``P_{k+1,k}`` (eq. 10), before its update (eq. 13); the prior's before any step.
     """
 
     def __init__(
@@ -416,6 +418,7 @@ class ExtendedKalmanFilter(AugmentedState):
         self.state, self.state_cov = augmented_prior(mean, cov, biases)
         self.used: np.ndarray | None = None
         self.nis: np.ndarray | None = None
+        self.predicted_cov = self.cov.copy()
 
     def step(self, motion: Motion, ranges: Ranges | None = None, fixes: Fixes | None = None) -> np.ndarray:
         """Predict with ``motion``, update with ``ranges`` and ``fixes``; return the new ``(B, 2)`` positions."""
@@ -424,8 +427,10 @@ class ExtendedKalmanFilter(AugmentedState):
             if data is not None:
                 check_batch(name, data.batch, self.batch)
         used = nis = None  # no ranges at this node: nothing used, no innovations
+        predicted = predict(self.state, self.state_cov, motion, self.biases)
+        self.predicted_cov = predicted[1][:, :2, :2].copy()
         if ranges is None:
-            mean, cov = predict(self.state, self.state_cov, motion, self.biases)
+            mean, cov = predicted
         else:
             mean, cov, used, nis = predict_update(
                 self.state, self.state_cov, motion, ranges, self.range_model, self.gate, self.biases
