@@ -43,7 +43,7 @@ import json
 import warnings
 import zlib
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any, Protocol
@@ -55,8 +55,8 @@ from tqdm import tqdm
 from coop_auv_env.config import SECTIONS, EnvConfig
 from coop_auv_env.env import CoopAUVEnv
 from coop_auv_env.logs import measurements_from_infos
-from coop_auv_env.pipeline import ESTIMATORS, SlavePipeline, sensor_biases
-from estimators import Motion, Ranges, SolveStatus, pcrlb_covariances
+from coop_auv_env.pipeline import ESTIMATORS, Estimates, SlavePipeline, sensor_biases
+from estimators import Motion, Ranges, SolveStatus, geometry, pcrlb_covariances
 from estimators.biases import PARAMETERS
 from estimators.pcrlb import BiasParameters
 
@@ -380,14 +380,18 @@ class Replay:
     errors: np.ndarray
 
 
-def replay_pipeline(dataset: Dataset, episode: int) -> dict[str, np.ndarray]:
-    """``(K + 1, S, 2)`` DR, EKF and MHE estimates of the env's own pipeline on one episode."""
+def replayed(dataset: Dataset, episode: int) -> Iterator[Estimates]:
+    """The env's own pipeline on one episode: its :class:`Estimates` at the prior, then after each step."""
     pipeline = SlavePipeline(dataset.config)
-    first = pipeline.reset(dataset.prior_mean[episode], dataset.prior_cov[episode])
-    out = [first.mean]
+    yield pipeline.reset(dataset.prior_mean[episode], dataset.prior_cov[episode])
     for k in range(dataset.steps):
         broadcast = dataset.navigation_sigma[episode, k]
-        out.append(pipeline.step(dataset.motion(episode, k), dataset.ranges(episode, k), broadcast).mean)
+        yield pipeline.step(dataset.motion(episode, k), dataset.ranges(episode, k), broadcast)
+
+
+def replay_pipeline(dataset: Dataset, episode: int) -> dict[str, np.ndarray]:
+    """``(K + 1, S, 2)`` DR, EKF and MHE estimates of the env's own pipeline on one episode."""
+    out = [estimates.mean for estimates in replayed(dataset, episode)]
     return {name: np.stack([o[name] for o in out]) for name in ESTIMATORS}
 
 
@@ -475,10 +479,54 @@ def pcrlb(dataset: Dataset) -> np.ndarray:
     motions = [Motion(batch(d.displacement, k), batch(d.process_cov, k)) for k in range(n - 1)]
     ranges = [Ranges(**{f: batch(getattr(d, f), k) for f in RANGE_FIELDS}) for k in range(n - 1)]
     truth = np.swapaxes(d.truth, 1, 2).reshape(e * s, n, 2)
-    sigmas = sensor_biases(d.config)
+    bound = bound_along(d.config, d.prior_cov.reshape(e * s, 2, 2), motions, ranges, truth, d.true_parameters)
+    return np.swapaxes(bound.reshape(e, s, n), 1, 2)
+
+
+def bound_along(
+    config: EnvConfig,
+    prior_cov: np.ndarray,
+    motions: Sequence[Motion],
+    ranges: Sequence[Ranges],
+    truth: np.ndarray,
+    true_parameters: np.ndarray,
+) -> np.ndarray:
+    """``(B, K + 1)`` m, :func:`pcrlb`'s bound of ``B`` slaves from their arrays: ``prior_cov``
+    ``(B, 2, 2)``, the ``K`` steps' motions and raw (unpaired) ranges, ``truth`` ``(B, K + 1, 2)``,
+    ``true_parameters`` ``(B, 3)`` (or ``(..., 3)`` of ``B`` rows). No warning: see :func:`pcrlb`
+    and :func:`bound_assumptions_broken` for when it is approximate."""
+    sigmas = sensor_biases(config)
     parameters = BiasParameters(
-        PARAMETERS, tuple(getattr(sigmas, name) for name in PARAMETERS), d.true_parameters.reshape(e * s, -1)
+        PARAMETERS, tuple(getattr(sigmas, name) for name in PARAMETERS), true_parameters.reshape(len(truth), -1)
     )
-    cov = pcrlb_covariances(d.prior_cov.reshape(e * s, 2, 2), motions, truth, ranges, parameters)[..., :2, :2]
-    bound = np.sqrt(np.trace(cov, axis1=2, axis2=3)).reshape(e, s, n)
-    return np.swapaxes(bound, 1, 2)
+    cov = pcrlb_covariances(prior_cov, list(motions), truth, list(ranges), parameters)[..., :2, :2]
+    return np.sqrt(np.trace(cov, axis1=2, axis2=3))
+
+
+def diagnostics(dataset: Dataset | str | Path) -> dict[str, np.ndarray]:
+    """The ping geometry and information of every slave and step of a recorded dataset
+    (:mod:`estimators.geometry`; what ``coop-auv evaluate`` reports of its episodes).
+
+    Returns ``(E, K, S, M)`` ``bearing`` (rad, from the slave's online MHE estimate at the step's
+    node to the broadcast anchor) and ``range`` (m, NaN where not heard); ``(E, K, S)``
+    ``window_min_eigenvalue`` (m^-2) and ``window_circular_spread`` over the configured MHE
+    window, ``information`` (the EKF's ``log det P^- - log det P^+`` over the step, the pipeline
+    replayed), ``pcrlb`` (m, :func:`pcrlb` at the step's node; it warns when approximate) and
+    ``error`` (m, the online MHE's distance to the truth).
+    """
+    d = dataset if isinstance(dataset, Dataset) else load(dataset)
+    window = d.config.estimator.window
+    parts = [
+        geometry.step_diagnostics(d.online_mhe[e, 1:], d.anchor[e], d.mask[e], d.range[e], d.sigma[e], window)
+        for e in range(d.episodes)
+    ]
+    out = {name: np.stack([p[name] for p in parts]) for name in parts[0]}
+    out["information"] = np.stack([replay_information(d, e) for e in range(d.episodes)])
+    out["pcrlb"] = pcrlb(d)[:, 1:]
+    out["error"] = np.linalg.norm(d.online_mhe - d.truth, axis=-1)[:, 1:]
+    return out
+
+
+def replay_information(dataset: Dataset, episode: int) -> np.ndarray:
+    """``(K, S)``: the information each step's ranges added to the pipeline's EKF, replayed."""
+    return np.stack([estimates.information for estimates in replayed(dataset, episode)][1:])
