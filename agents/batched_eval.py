@@ -13,12 +13,15 @@ from collections.abc import Generator, Mapping, Sequence
 
 import numpy as np
 
+from agents.diagnostics import episode_diagnostics
 from agents.evaluate import Episode, Job, Runner, serial_runner
 from agents.policies import MasterPolicy
 from agents.sb3_policy import SB3Policy
 from coop_auv_env.config import EnvConfig
 from coop_auv_env.core import EnvCore
+from coop_auv_env.dataset import RANGE_FIELDS
 from coop_auv_env.pipeline import ESTIMATORS
+from estimators import Motion, Ranges
 
 BATCH = 100  #: episodes per core: beyond, a step's cost grows with the batch and memory with it
 
@@ -33,8 +36,9 @@ def batched_episodes(config: EnvConfig, policy: SB3Policy, seeds: Sequence[int])
     state = core.sim.state
     masters, slaves = [state.masters.position.copy()], [state.slaves.position.copy()]
     mhe = [core.estimate("mean", "mhe")[..., :2].copy()]
+    prior_cov, true_parameters = core.estimate("cov", "dr").copy(), core.sim.true_parameters()
     errors, nees = {k: [] for k in ESTIMATORS}, {k: [] for k in ESTIMATORS}
-    contact, total = [], np.zeros(e)
+    contact, total, measured, information = [], np.zeros(e), [], []
     for _ in range(config.max_cycles):
         actions = policy.act_batch(master_obs.reshape(e * m, -1)).reshape(e, m, 2)
         step = core.step(actions, np.zeros((e, s, 2)))
@@ -44,6 +48,8 @@ def batched_episodes(config: EnvConfig, policy: SB3Policy, seeds: Sequence[int])
             errors[k].append(step.errors[k])
             nees[k].append(step.nees[k])
         contact.append(result.ranges.mask.reshape(e, s, -1).any(-1))
+        measured.append((result.slave_motion, result.ranges))
+        information.append(core.estimates.information.reshape(e, s))
         masters.append(result.masters.position.copy())
         slaves.append(result.slaves.position.copy())
         mhe.append(core.estimate("mean", "mhe")[..., :2].copy())
@@ -64,9 +70,25 @@ def batched_episodes(config: EnvConfig, policy: SB3Policy, seeds: Sequence[int])
             stacked["slaves"][i],
             stacked["mhe"][i],
             float(total[i]),
+            episode_diagnostics(
+                config,
+                stacked["mhe"][i],
+                stacked["slaves"][i],
+                prior_cov[i],
+                true_parameters[i],
+                *rows_of(measured, slice(i * s, (i + 1) * s)),
+                np.stack(information, 1)[i],
+            ),
         )
         for i in range(e)
     ]
+
+
+def rows_of(steps: Sequence[tuple[Motion, Ranges]], rows: slice) -> tuple[list[Motion], list[Ranges]]:
+    """The motions and ranges of one env's estimator ``rows`` (``env * S + i``) of every step."""
+    motions = [Motion(m.displacement[rows].copy(), m.covariance[rows].copy()) for m, _ in steps]
+    ranges = [Ranges(**{name: getattr(r, name)[rows].copy() for name in RANGE_FIELDS}) for _, r in steps]
+    return motions, ranges
 
 
 def batched_runner(config: EnvConfig, policies: Mapping[str, MasterPolicy]) -> Runner:

@@ -13,6 +13,7 @@ import sys
 COMMANDS = {
     "train": ("agents.train", "train a master policy (SB3, or RLlib with --engine rllib)"),
     "evaluate": ("agents.evaluate", "Monte Carlo evaluation of master policies"),
+    "analyze": ("agents.diagnostics", "redraw an evaluation's ping geometry and information figures"),
     "record": ("agents.record", "record seeded episodes to a dataset file"),
     "reproduce-paper": ("agents.reproduce", "the paper's simulation against the Cramér-Rao bound"),
     "sweep": ("agents.sweep", "EKF and MHE over the bound across conditions"),

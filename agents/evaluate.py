@@ -12,7 +12,11 @@ the fraction of time in acoustic contact and the master's distance travelled, an
 difference of each policy's MHE RMSE to the first policy's on the same seeds. ``--out DIR``
 writes ``results.json``, ``episodes.csv`` (one row per policy and episode, its NEES band that of
 the episode's samples) and PNG plots: trajectories with estimates, error vs time, NEES vs time
-with its band, a bar chart.
+with its band, a bar chart. Every policy also gets the geometry of its pings and what they
+told the slaves (:mod:`agents.diagnostics`: window bearing spread, ranges, information added,
+the bound along the flown path): their means in the table, ``results.json`` and
+``episodes.csv``, the per-step arrays in ``diagnostics.npz`` and three more plots, which
+``coop-auv analyze OUT`` redraws.
 
 ``--policies`` takes ``scripted:NAME``, ``sb3:MODEL.zip`` and ``rllib:CHECKPOINT`` (bare names,
 ``.zip`` paths and other paths too: :mod:`agents.policy_spec`), all checked and loaded, once each,
@@ -35,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents import journal
+from agents import diagnostics, journal
 from agents.config_args import CommandParser, UsageError, add_config_arguments, blame, config_from_args
 from agents.consistency import BAND_NOTE, band_text, nees_fields
 from agents.policies import MasterPolicy
@@ -43,10 +47,13 @@ from agents.policy_spec import load_policies, parse_specs
 from coop_auv_env.config import EnvConfig
 from coop_auv_env.dataset import own_copies
 from coop_auv_env.env import CoopAUVEnv
+from coop_auv_env.logs import measurements_from_infos
 from coop_auv_env.pipeline import ESTIMATORS
+from estimators import PARAMETERS
 
 Z95 = 1.96
 
+GROUPS = ("errors", "nees", "diagnostics")  #: the episode's arrays by name, ``group.name`` in the journal
 Job = tuple[str, int]  #: an episode to run: (policy label, seed)
 Runner = Callable[[Sequence[Job]], Generator["Episode", None, None]]  #: the jobs' episodes, in order
 
@@ -54,7 +61,8 @@ Runner = Callable[[Sequence[Job]], Generator["Episode", None, None]]  #: the job
 @dataclass
 class Episode:
     """One episode's record: errors and NEES ``(T, S)`` by estimator, contact ``(T, S)``, true
-    master ``(T + 1, M, 2)`` and slave ``(T + 1, S, 2)`` positions, MHE estimates ``(T + 1, S, 2)``."""
+    master ``(T + 1, M, 2)`` and slave ``(T + 1, S, 2)`` positions, MHE estimates ``(T + 1, S, 2)``,
+    and the ping geometry and information by name (:func:`agents.diagnostics.episode_diagnostics`)."""
 
     errors: dict[str, np.ndarray]
     nees: dict[str, np.ndarray]
@@ -63,6 +71,7 @@ class Episode:
     slaves: np.ndarray
     mhe: np.ndarray
     master_return: float
+    diagnostics: dict[str, np.ndarray]
 
     def metrics(self) -> dict[str, float]:
         out = {f"{k}_rmse": float(np.sqrt((e**2).mean())) for k, e in self.errors.items()}
@@ -72,22 +81,23 @@ class Episode:
         out["contact_fraction"] = float(self.contact.mean())
         out["distance_travelled"] = float(np.linalg.norm(np.diff(self.masters, axis=0), axis=-1).sum(0).mean())
         out["master_return"] = self.master_return
-        return out
+        return out | diagnostics.episode_metrics(self.diagnostics)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The episode as flat named arrays (:mod:`agents.journal`), inverse of :meth:`from_arrays`."""
-        out = {f"errors.{k}": v for k, v in self.errors.items()} | {f"nees.{k}": v for k, v in self.nees.items()}
+        out = {f"{group}.{k}": v for group in GROUPS for k, v in getattr(self, group).items()}
         out |= {"contact": self.contact, "masters": self.masters, "slaves": self.slaves, "mhe": self.mhe}
         return out | {"master_return": np.array(self.master_return)}
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray]) -> Episode:
         by = {
-            group: {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith(f"{group}.")}
-            for group in ("errors", "nees")
+            group: {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith(f"{group}.")} for group in GROUPS
         }
+        if not by["diagnostics"]:
+            raise ValueError("an episode kept by an older version (no diagnostics): use another --out")
         rest = {k: arrays[k] for k in ("contact", "masters", "slaves", "mhe")}
-        return cls(by["errors"], by["nees"], **rest, master_return=float(arrays["master_return"]))
+        return cls(**by, **rest, master_return=float(arrays["master_return"]))
 
 
 def run_episode(env: CoopAUVEnv, policy: MasterPolicy, seed: int) -> Episode:
@@ -98,7 +108,10 @@ def run_episode(env: CoopAUVEnv, policy: MasterPolicy, seed: int) -> Episode:
     masters = [[infos[a]["true_position"] for a in env.masters]]
     slaves = [[infos[a]["true_position"] for a in env.slaves]]
     mhe = [[infos[a]["estimates"]["mhe"] for a in env.slaves]]
+    prior_cov = np.array([infos[a]["covariances"]["dr"] for a in env.slaves])
+    true_parameters = np.array([[infos[a]["true_parameters"][p] for p in PARAMETERS] for a in env.slaves])
     errors, nees, contact, total = {k: [] for k in ESTIMATORS}, {k: [] for k in ESTIMATORS}, [], 0.0
+    measured, information = [], []
     while env.agents:
         actions = {a: pilot.act(observations[a]) for a, pilot in pilots.items()}
         observations, rewards, _, _, infos = env.step(actions)
@@ -107,6 +120,8 @@ def run_episode(env: CoopAUVEnv, policy: MasterPolicy, seed: int) -> Episode:
             errors[k].append([infos[a]["errors"][k] for a in env.slaves])
             nees[k].append([infos[a]["nees"][k] for a in env.slaves])
         contact.append([any(p is not None for p in infos[a]["measurements"]["ranges"]) for a in env.slaves])
+        measured.append(measurements_from_infos(infos, env.slaves))
+        information.append([infos[a]["information"] for a in env.slaves])
         masters.append([infos[a]["true_position"] for a in env.masters])
         slaves.append([infos[a]["true_position"] for a in env.slaves])
         mhe.append([infos[a]["estimates"]["mhe"] for a in env.slaves])
@@ -118,6 +133,16 @@ def run_episode(env: CoopAUVEnv, policy: MasterPolicy, seed: int) -> Episode:
         np.array(slaves),
         np.array(mhe),
         total,
+        diagnostics.episode_diagnostics(
+            env.config,
+            np.array(mhe),
+            np.array(slaves),
+            prior_cov,
+            true_parameters,
+            [motion for motion, _ in measured],
+            [ranges for _, ranges in measured],
+            np.array(information),
+        ),
     )
 
 
@@ -126,6 +151,7 @@ def summarize(episodes: list[Episode]) -> dict[str, float]:
     ``*_nees*``: the mean NEES over every slave and step of the episodes, and its band."""
     table = [e.metrics() for e in episodes]
     out = {k: float(np.mean([t[k] for t in table])) for k in table[0]}
+    out |= {k: diagnostics.defined_mean(np.array([t[k] for t in table])) for k in diagnostics.METRICS}
     for k in ESTIMATORS:
         values = np.array([t[f"{k}_rmse"] for t in table])
         sd = values.std(ddof=1) if len(values) > 1 else 0.0
@@ -218,6 +244,7 @@ def write_outputs(out: Path, config: EnvConfig, results: dict[str, list[Episode]
     plots.error_vs_time(out / "error_vs_time.png", config, results)
     plots.nees_vs_time(out / "nees_vs_time.png", config, results)
     plots.comparison(out / "comparison.png", summary)
+    diagnostics.write(out, config, results, rows)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -282,10 +309,12 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         results = evaluate(config, args.policies.split(","), args.episodes, args.seed, kept, runner)
     summary = summarize_all(results)
     print_table(summary)
+    diagnostics.print_table(summary)
     if args.out is not None:
         write_outputs(args.out, config, results, summary)
-        figures = "trajectories.png, error_vs_time.png, nees_vs_time.png, comparison.png"
-        print(f"wrote {args.out}/results.json, episodes.csv, {figures}")
+        figures = ", ".join(["trajectories.png", "error_vs_time.png", "nees_vs_time.png", "comparison.png"])
+        figures += ", " + ", ".join(diagnostics.FIGURES)
+        print(f"wrote {args.out}/results.json, episodes.csv, {diagnostics.FILENAME}, {figures}")
     return summary
 
 

@@ -103,3 +103,63 @@ def comparison(path: Path, summary: dict) -> None:
     ax.set_ylabel("slave RMSE (m)")
     ax.legend()
     _save(fig, path)
+
+
+def error_vs_spread(path: Path, data: dict) -> None:
+    """Per episode, its MHE RMSE against the mean window bearing spread, one colour per policy:
+    ``lambda_min`` of the window's range-direction information (left) and the circular spread
+    (right); data of :func:`agents.diagnostics.spread_data`."""
+    fig = Figure(figsize=(11, 4.5))
+    axes = fig.subplots(1, 2, sharey=True)
+    for k, (name, d) in enumerate(data.items()):
+        colour = COLOURS[k % len(COLOURS)]
+        axes[0].scatter(d["min_eigenvalue"], d["mhe_rmse"], s=14, color=colour, label=short_name(name))
+        axes[1].scatter(d["circular_spread"], d["mhe_rmse"], s=14, color=colour)
+    axes[0].set_xlabel("window min eigenvalue of range-direction information (m$^{-2}$), episode mean")
+    axes[1].set_xlabel("window circular spread of bearings, episode mean")
+    axes[0].set_ylabel("slave MHE RMSE (m)")
+    axes[0].set_yscale("log")
+    axes[0].legend(fontsize=7)
+    _save(fig, path)
+
+
+def ping_geometry_polar(path: Path, data: dict) -> None:
+    """One polar panel per policy: where the master was, seen from each slave, at the pings of
+    its first episode (bearing, range), coloured by the information the step added; data of
+    :func:`agents.diagnostics.polar_data`."""
+    cols = min(len(data), 4)
+    rows = -(-len(data) // cols)
+    fig = Figure(figsize=(4.5 * cols, 4.2 * rows))
+    values = np.concatenate([d["information"] for d in data.values()])
+    top = float(values.max()) if values.size else 1.0
+    for k, (name, d) in enumerate(data.items()):
+        ax = fig.add_subplot(rows, cols, k + 1, projection="polar")
+        points = ax.scatter(d["bearing"], d["range"], c=d["information"], s=8, cmap="viridis", vmin=0.0, vmax=top)
+        ax.set_title(f"{short_name(name)}: {len(d['bearing'])} pings", fontsize=9)
+        ax.tick_params(labelsize=7)
+    fig.colorbar(points, ax=fig.axes, shrink=0.8, label="information added (log-det drop)")
+    _save(fig, path)
+
+
+def error_bound_geometry(path: Path, data: dict) -> None:
+    """One column per policy: the MHE and EKF errors with the PCRLB along the flown path (top),
+    the window's min eigenvalue (middle) and the first episode's ping bearings (bottom) vs time;
+    data of :func:`agents.diagnostics.bound_data`."""
+    fig = Figure(figsize=(4.5 * len(data), 8))
+    axes = fig.subplots(3, len(data), sharex=True, squeeze=False)
+    for k, (name, d) in enumerate(data.items()):
+        top, middle, bottom = axes[:, k]
+        top.plot(d["time"], d["mhe"], color="tab:green", label="MHE")
+        top.plot(d["time"], d["ekf"], color="tab:blue", ls="--", label="EKF")
+        top.plot(d["time"], d["pcrlb"], color="black", ls=":", label="PCRLB")
+        top.set_yscale("log")
+        top.set_title(short_name(name), fontsize=9)
+        middle.plot(d["time"], d["min_eigenvalue"], color="tab:purple")
+        bottom.scatter(d["ping_time"], np.degrees(d["ping_bearing"]), s=4, color="tab:orange")
+        bottom.set_ylim(-180, 180)
+        bottom.set_xlabel("time (s)")
+    axes[0, 0].set_ylabel("mean slave error (m)")
+    axes[0, 0].legend(fontsize=7)
+    axes[1, 0].set_ylabel("window min eigenvalue (m$^{-2}$)")
+    axes[2, 0].set_ylabel("ping bearing (deg), episode 1")
+    _save(fig, path)
