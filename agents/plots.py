@@ -129,15 +129,20 @@ def ping_geometry_polar(path: Path, data: dict) -> None:
     :func:`agents.diagnostics.polar_data`."""
     cols = min(len(data), 4)
     rows = -(-len(data) // cols)
-    fig = Figure(figsize=(4.5 * cols, 4.2 * rows))
+    fig = Figure(figsize=(5 * cols, 4.6 * rows))
+    fig.subplots_adjust(wspace=0.45, hspace=0.4)
     values = np.concatenate([d["information"] for d in data.values()])
-    top = float(values.max()) if values.size else 1.0
+    # the colour scale ends at the 95th percentile: the first pings, on a 30 m prior, dwarf the rest
+    top = float(np.quantile(values, 0.95)) if values.size and values.max() > 0 else 1.0
     for k, (name, d) in enumerate(data.items()):
         ax = fig.add_subplot(rows, cols, k + 1, projection="polar")
-        points = ax.scatter(d["bearing"], d["range"], c=d["information"], s=8, cmap="viridis", vmin=0.0, vmax=top)
-        ax.set_title(f"{short_name(name)}: {len(d['bearing'])} pings", fontsize=9)
-        ax.tick_params(labelsize=7)
-    fig.colorbar(points, ax=fig.axes, shrink=0.8, label="information added (log-det drop)")
+        order = np.argsort(d["information"], kind="stable")  # the most informative on top
+        points = ax.scatter(
+            d["bearing"][order], d["range"][order], c=d["information"][order], s=8, cmap="viridis", vmin=0.0, vmax=top
+        )
+        ax.set_title(f"{short_name(name)}: {len(d['bearing'])} pings, range (m) out", fontsize=9)
+        ax.tick_params(labelsize=6)
+    fig.colorbar(points, ax=fig.axes, shrink=0.8, extend="max", label="information added (log-det drop)")
     _save(fig, path)
 
 

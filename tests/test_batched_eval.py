@@ -1,12 +1,13 @@
 """``coop-auv evaluate --engine batched``: an SB3 model's episodes side by side on the batched core
-are the serial runner's episodes (same seeds, same records), for frame-stacked and sets models.
+are the serial runner's episodes (same seeds, same records, the ping geometry and bound among
+them), for frame-stacked and sets models.
 The network's batched float32 rounding moves actions in their last bits, so the records agree to
 0.1 mm and 1e-4 relative (other seeds differ by metres)."""
 
 import numpy as np
 import pytest
 
-from agents import evaluate, train
+from agents import diagnostics, evaluate, train
 from agents.batched_eval import batched_episodes, batched_runner
 from agents.evaluate import run_episode
 from agents.policies import make_policy
@@ -34,6 +35,7 @@ def test_batched_episodes_are_the_serial_episodes(model, counts):
     env = CoopAUVEnv(config=config)
     for seed, episode in zip(seeds, batched, strict=True):
         serial = run_episode(env, SB3Policy(model), seed)
+        assert {f"diagnostics.{name}" for name in diagnostics.STORED[2:]} <= serial.arrays().keys()
         for name, value in serial.arrays().items():
             np.testing.assert_allclose(episode.arrays()[name], value, rtol=1e-4, atol=1e-4, err_msg=name)
 
