@@ -147,8 +147,10 @@ def run_episode(env: CoopAUVEnv, policy: MasterPolicy, seed: int) -> Episode:
 
 
 def summarize(episodes: list[Episode]) -> dict[str, float]:
-    """Mean over episodes of each metric; ``*_ci``: the 95 % half-width of the RMSE means;
-    ``*_nees*``: the mean NEES over every slave and step of the episodes, and its band."""
+    """Mean over episodes of each metric (of the geometry's, :data:`agents.diagnostics.METRICS`,
+    over the episodes where it is defined: a spread or range needs a ping); ``*_ci``: the 95 %
+    half-width of the RMSE means; ``*_nees*``: the mean NEES over every slave and step of the
+    episodes, and its band."""
     table = [e.metrics() for e in episodes]
     out = {k: float(np.mean([t[k] for t in table])) for k in table[0]}
     out |= {k: diagnostics.defined_mean(np.array([t[k] for t in table])) for k in diagnostics.METRICS}
