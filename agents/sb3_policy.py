@@ -30,10 +30,11 @@ def run_record(path: Path) -> dict:
 
 
 def trained_configs(run: dict) -> list[EnvConfig]:
-    """The configurations of a ``run.json``'s training envs (one per combination of its vehicle counts)."""
+    """The configurations of a ``run.json``'s training envs (one per combination of its vehicle
+    counts and mission patterns)."""
     own = make_config(run["preset"], **run["overrides"])
     counts = run.get("slave_counts", [own.n_slaves]), run.get("master_counts", [own.n_masters])
-    return count_configs(run["preset"], run["overrides"], *counts)
+    return count_configs(run["preset"], run["overrides"], *counts, run.get("patterns", ()))
 
 
 class SB3Policy:

@@ -40,7 +40,7 @@ from agents.journal import plain
 from agents.sb3_policy import ALGORITHMS, run_record
 from agents.slots import MAX_SLAVES
 from agents.vec_env import MasterVecEnv, MixedMasterVecEnv, count_configs
-from coop_auv_env.config import EnvConfig
+from coop_auv_env.config import PATTERNS, EnvConfig
 
 CONTINUE = "continue"  #: ``--resume`` without a path (or this word): continue the interrupted run in ``--out``
 CHECKPOINT = re.compile(r"model_(\d+)_steps\.zip")  #: CheckpointCallback's file names
@@ -96,6 +96,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="M,M,...",
         help="and of masters (default: the config's n_masters); --n-envs is split evenly over the combinations",
     )
+    parser.add_argument(
+        "--patterns",
+        metavar="P,P,...",
+        help=f"and of slave mission patterns, of {', '.join(PATTERNS)} (default: the config's pattern)",
+    )
     parser.add_argument("--lstm-hidden", type=int, default=64, help="recurrentppo: the LSTM's hidden units")
     parser.add_argument("--lr", type=float, default=3e-4, help="learning rate (initial, with --lr-schedule linear)")
     parser.add_argument(
@@ -147,6 +152,15 @@ def parse_counts(args: argparse.Namespace, name: str, own: int) -> list[int]:
     return counts
 
 
+def parse_patterns(args: argparse.Namespace, own: str) -> list[str]:
+    if args.patterns is None:
+        return [own]
+    patterns = list(dict.fromkeys(args.patterns.split(",")))
+    if unknown := [p for p in patterns if p not in PATTERNS]:
+        raise UsageError(f"--patterns: must be among {', '.join(PATTERNS)} separated by commas, got {unknown[0]!r}")
+    return patterns
+
+
 def check_counts(args: argparse.Namespace, config: EnvConfig) -> None:
     """:class:`UsageError` unless the policy can fly every slave count trained and evaluated on."""
     if args.policy == "mlp" and args.slave_counts != [config.n_slaves]:
@@ -161,12 +175,15 @@ def check_counts(args: argparse.Namespace, config: EnvConfig) -> None:
 
 
 def training_parts(args: argparse.Namespace, overrides: dict[str, Any]) -> list[tuple[EnvConfig, int]]:
-    """``(config, n_envs)`` per combination of the vehicle counts, ``--n-envs`` split evenly."""
+    """``(config, n_envs)`` per combination of the vehicle counts and mission patterns, ``--n-envs``
+    split evenly."""
     with blame("--slave-counts/--master-counts"):
-        configs = count_configs(args.preset, overrides, args.slave_counts, args.master_counts)
+        configs = count_configs(args.preset, overrides, args.slave_counts, args.master_counts, args.patterns)
     share, extra = divmod(args.n_envs, len(configs))
     if share == 0:
-        raise UsageError(f"--n-envs: must be >= the {len(configs)} combinations of vehicle counts, got {args.n_envs}")
+        raise UsageError(
+            f"--n-envs: must be >= the {len(configs)} combinations of vehicle counts and patterns, got {args.n_envs}"
+        )
     return [(config, share + (k < extra)) for k, config in enumerate(configs)]
 
 
@@ -222,7 +239,7 @@ def settings(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[str, A
         "seed": args.seed,
         "n_envs": args.n_envs,
         "frame_stack": args.frame_stack,
-        **{k: getattr(args, k) for k in ("policy", "max_slaves", "slave_counts", "master_counts")},
+        **{k: getattr(args, k) for k in ("policy", "max_slaves", "slave_counts", "master_counts", "patterns")},
         "hyperparameters": {k: getattr(args, k) for k in ("n_steps", "batch_size", "lr", "lr_schedule")}
         | ({"lstm_hidden": args.lstm_hidden} if args.algo == "recurrentppo" else {}),
         "preset": args.preset,
@@ -316,6 +333,7 @@ def train(argv: list[str] | None = None) -> Path:
             raise UsageError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
     args.slave_counts = parse_counts(args, "slave_counts", config.n_slaves)
     args.master_counts = parse_counts(args, "master_counts", config.n_masters)
+    args.patterns = parse_patterns(args, config.mission.pattern)
     check_counts(args, config)
     parts = training_parts(args, overrides)
     checkpoint, target = resume_point(args, overrides)

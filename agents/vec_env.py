@@ -171,12 +171,21 @@ class MasterVecEnv(VecEnv):
 
 
 def count_configs(
-    preset: str, overrides: dict[str, Any], slave_counts: Sequence[int], master_counts: Sequence[int]
+    preset: str,
+    overrides: dict[str, Any],
+    slave_counts: Sequence[int],
+    master_counts: Sequence[int],
+    patterns: Sequence[str] = (),
 ) -> list[EnvConfig]:
-    """:func:`make_config` of ``preset`` and ``overrides`` for every (slaves, masters) pair of the
-    counts, slave counts outermost (``decision_interval`` follows ``n_masters`` unless overridden)."""
+    """:func:`make_config` of ``preset`` and ``overrides`` for every (slaves, masters, mission
+    pattern) of the counts and ``patterns`` (none: the config's own), slave counts outermost
+    (``decision_interval`` follows ``n_masters`` unless overridden)."""
+    missions = [{"pattern": p} for p in patterns] or [{}]
     return [
-        make_config(preset, **overrides | {"n_slaves": s, "n_masters": m}) for s in slave_counts for m in master_counts
+        make_config(preset, **overrides | {"n_slaves": s, "n_masters": m} | mission)
+        for s in slave_counts
+        for m in master_counts
+        for mission in missions
     ]
 
 

@@ -190,9 +190,29 @@ def test_an_mlp_model_still_flies_only_its_slave_count_and_a_sets_model_is_known
     assert policy.max_slaves == 4 and policy.act(np.zeros(MASTER.size(n_slaves=2), np.float32)).shape == (2,)
 
 
+def test_a_model_trained_on_two_mission_patterns_knows_both(tmp_path):
+    out = tmp_path / "patterns"
+    argv = ["--patterns", "curved,lawnmower", "--timesteps", "256", "--n-envs", "4", "--n-steps", "64"]
+    model = train([*argv, "--batch-size", "64", "--set", "max_cycles=20", *FAST, "--out", str(out)])
+    run = json.loads((out / "run.json").read_text())
+    assert run["patterns"] == ["curved", "lawnmower"]
+    policy = SB3Policy(model)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for pattern in ("lawnmower", "curved"):
+            policy.reset(make_config(pattern=pattern, max_cycles=20), 0)
+    with pytest.warns(UserWarning, match="another configuration than trained on"):
+        policy.reset(make_config(pattern="curved", max_cycles=21), 0)
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
+        (
+            ["--patterns", "curved,spiral"],
+            "--patterns: must be among lawnmower, curved separated by commas, got 'spiral'",
+        ),
+        (["--patterns", "curved,lawnmower", "--n-envs", "1"], "--n-envs: must be >= the 2 combinations"),
         (["--max-slaves", "0"], "--max-slaves: must be >= 1, got 0"),
         (["--policy", "sets", "--slave-counts", "1,9"], "--slave-counts: must be in 1..8 (--max-slaves), got [1, 9]"),
         (["--policy", "sets", "--slave-counts", "1,x"], "--slave-counts: expected integers >= 1 separated by commas"),
