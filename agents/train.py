@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 import sys
 import time
@@ -56,6 +57,7 @@ POSITIVE = (
     "lstm_hidden",
 )
 EVAL_SEED = 10_000  #: the evaluation callback's episodes: seeds EVAL_SEED + --seed + e (one master)
+GAMMA = 0.99  #: the discount of the algorithms and of the reward shaping
 ON_POLICY = ("ppo", "recurrentppo")  #: the algorithms with rollouts of --n-steps
 
 
@@ -101,6 +103,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="P,P,...",
         help=f"and of slave mission patterns, of {', '.join(PATTERNS)} (default: the config's pattern)",
     )
+    parser.add_argument(
+        "--shaping",
+        type=float,
+        default=0.0,
+        metavar="W",
+        help="reward per nat of position information the slaves' MHE gained in a step, potential-based "
+        "(the optimal policies stay those of the unshaped reward); the evaluations stay unshaped",
+    )
     parser.add_argument("--lstm-hidden", type=int, default=64, help="recurrentppo: the LSTM's hidden units")
     parser.add_argument("--lr", type=float, default=3e-4, help="learning rate (initial, with --lr-schedule linear)")
     parser.add_argument(
@@ -130,10 +140,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def master_envs(parts: list[tuple[EnvConfig, int]], frame_stack: int, max_slaves: int | None = None) -> VecEnv:
+def master_envs(
+    parts: list[tuple[EnvConfig, int]], frame_stack: int, max_slaves: int | None = None, shaping: float = 0.0
+) -> VecEnv:
     """Batched master envs of ``parts`` (``(config, n_envs)`` pairs; observations padded to
-    ``max_slaves`` slots unless ``None``), their last ``frame_stack`` observations stacked, monitored."""
-    env = MasterVecEnv(*parts[0], max_slaves) if len(parts) == 1 else MixedMasterVecEnv(parts, max_slaves)
+    ``max_slaves`` slots unless ``None``; rewards shaped by ``shaping``, :class:`agents.vec_env.MasterBatch`),
+    their last ``frame_stack`` observations stacked, monitored."""
+    if len(parts) == 1:
+        env = MasterVecEnv(*parts[0], max_slaves, shaping, GAMMA)
+    else:
+        env = MixedMasterVecEnv(parts, max_slaves, shaping, GAMMA)
     return VecMonitor(VecFrameStack(env, frame_stack) if frame_stack > 1 else env)
 
 
@@ -197,7 +213,7 @@ def make_model(args: argparse.Namespace, env: VecEnv, checkpoint: Path | None) -
     rate = args.lr if args.lr_schedule == "constant" else (lambda remaining: args.lr * remaining)
     options = {"learning_rate": rate, "batch_size": args.batch_size}
     if args.algo in ON_POLICY:  # shorter rollouts than the default 2048 so several updates fit a small budget
-        options |= {"n_steps": args.n_steps, "gae_lambda": 0.95, "gamma": 0.99}
+        options |= {"n_steps": args.n_steps, "gae_lambda": 0.95, "gamma": GAMMA}
     policy, kwargs = "MlpPolicy", {}
     if args.algo == "recurrentppo":
         policy, kwargs = "MlpLstmPolicy", {"lstm_hidden_size": args.lstm_hidden}
@@ -240,7 +256,7 @@ def settings(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[str, A
         "n_envs": args.n_envs,
         "frame_stack": args.frame_stack,
         **{k: getattr(args, k) for k in ("policy", "max_slaves", "slave_counts", "master_counts", "patterns")},
-        "hyperparameters": {k: getattr(args, k) for k in ("n_steps", "batch_size", "lr", "lr_schedule")}
+        "hyperparameters": {k: getattr(args, k) for k in ("n_steps", "batch_size", "lr", "lr_schedule", "shaping")}
         | ({"lstm_hidden": args.lstm_hidden} if args.algo == "recurrentppo" else {}),
         "preset": args.preset,
         "overrides": overrides,
@@ -331,6 +347,8 @@ def train(argv: list[str] | None = None) -> Path:
     for name in POSITIVE:
         if getattr(args, name) < 1:
             raise UsageError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
+    if not (math.isfinite(args.shaping) and args.shaping >= 0):
+        raise UsageError(f"--shaping: must be a finite number >= 0, got {args.shaping}")
     args.slave_counts = parse_counts(args, "slave_counts", config.n_slaves)
     args.master_counts = parse_counts(args, "master_counts", config.n_masters)
     args.patterns = parse_patterns(args, config.mission.pattern)
@@ -340,7 +358,7 @@ def train(argv: list[str] | None = None) -> Path:
     torch.set_num_threads(args.torch_threads)
     args.out.mkdir(parents=True, exist_ok=True)
     slots = args.max_slaves if args.policy == "sets" else None
-    env = master_envs(parts, args.frame_stack, slots)
+    env = master_envs(parts, args.frame_stack, slots, args.shaping)
     eval_env = master_envs([(config, args.eval_episodes)], args.frame_stack, slots)  # an episode per env and master
     try:
         model = make_model(args, env, checkpoint)

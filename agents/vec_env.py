@@ -29,16 +29,33 @@ from coop_auv_env.core import EnvCore, Transition, checked_actions
 MASTER_ACTION = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)  #: a master's action, as in coop_auv_v0
 
 
+def information_potential(cov: np.ndarray) -> np.ndarray:
+    """``(E,)``: the slaves' mean position information, ``-1/2 log det`` of their ``(E, S, n, n)``
+    MHE covariances' position blocks (nats): the potential of :class:`MasterBatch`'s shaping."""
+    return -0.5 * np.linalg.slogdet(cov[..., :2, :2])[1].mean(axis=-1)
+
+
 class MasterBatch:
     """The masters of ``n_envs`` envs on one core: seeding, scaled observations, one step.
 
     ``learners`` masters per env act (the first ones); any others loiter (zero action).
+    ``shaping``: adds ``shaping * (gamma * phi(s') - phi(s))`` to every reward, ``phi`` the
+    slaves' :func:`information_potential`, reward per nat of information the step added.
+    Potential-based shaping (Ng, Harada and Russell, 1999) leaves the optimal policies of the
+    ``gamma``-discounted return unchanged: a return differs from the unshaped one by
+    ``shaping`` times the discounted potential at its end minus the one at its start.
     """
 
-    def __init__(self, config: EnvConfig, n_envs: int, learners: int) -> None:
+    def __init__(self, config: EnvConfig, n_envs: int, learners: int, shaping: float = 0.0, gamma: float = 0.99):
         if n_envs < 1:
             raise ValueError(f"n_envs: must be >= 1, got {n_envs}")
+        if not (np.isfinite(shaping) and shaping >= 0.0):
+            raise ValueError(f"shaping: must be a finite number >= 0, got {shaping}")
+        if not 0.0 < gamma <= 1.0:
+            raise ValueError(f"gamma: must be in (0, 1], got {gamma}")
         self.config, self.n_envs, self.learners = config, n_envs, learners
+        self.shaping, self.gamma = shaping, gamma
+        self.potential = np.zeros(n_envs)
         self.core = EnvCore(config, n_envs)
         self.rngs = [np.random.default_rng() for _ in range(n_envs)]
         self.master_actions = np.zeros((n_envs, config.n_masters, 2))
@@ -54,15 +71,20 @@ class MasterBatch:
         for e, seed in enumerate(seeds):
             if seed is not None:
                 self.rngs[e] = np.random.default_rng(int(seed))
-        return self.observe(self.core.reset(self.rngs)[0])
+        master_obs = self.core.reset(self.rngs)[0]
+        self.potential = information_potential(self.core.estimate("cov", "mhe"))
+        return self.observe(master_obs)
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, Transition]:
         """``(E * learners, 2)`` actions -> scaled observations, ``(E * learners,)`` rewards, the step."""
         actions = checked_actions("actions", actions, (self.n_envs * self.learners, 2))
         self.master_actions[:, : self.learners] = actions.reshape(self.n_envs, self.learners, 2)
         step = self.core.step(self.master_actions, self.slave_actions)
-        rewards = step.master_rewards[:, : self.learners].reshape(-1)
-        return self.observe(step.master_obs), rewards, step
+        rewards = step.master_rewards[:, : self.learners]
+        if self.shaping:
+            before, self.potential = self.potential, information_potential(self.core.estimate("cov", "mhe"))
+            rewards = rewards + self.shaping * (self.gamma * self.potential - before)[:, None]
+        return self.observe(step.master_obs), rewards.reshape(-1), step
 
     def infos(self, step: Transition) -> dict[str, np.ndarray]:
         """Per env: ``mean_errors_<estimator>`` (the mean slave error, m), ``rms_errors_<estimator>``
@@ -95,15 +117,23 @@ class MasterVecEnv(VecEnv):
     ``env_method("state")``: each env's global state).
 
     ``max_slaves``: observations (and terminal observations) padded to that many slave slots
-    (:func:`agents.slots.pad`); ``None``: as scaled.
+    (:func:`agents.slots.pad`); ``None``: as scaled. ``shaping``, ``gamma``: the rewards'
+    potential-based shaping (:class:`MasterBatch`).
     """
 
     render_mode = None
 
-    def __init__(self, config: EnvConfig, n_envs: int = 1, max_slaves: int | None = None) -> None:
+    def __init__(
+        self,
+        config: EnvConfig,
+        n_envs: int = 1,
+        max_slaves: int | None = None,
+        shaping: float = 0.0,
+        gamma: float = 0.99,
+    ) -> None:
         if max_slaves is not None:
             check_slots(max_slaves, config.n_slaves)
-        self.batch = MasterBatch(config, n_envs, config.n_masters)
+        self.batch = MasterBatch(config, n_envs, config.n_masters, shaping, gamma)
         self.config, self.n_envs, self.m, self.max_slaves = config, n_envs, config.n_masters, max_slaves
         self.core = self.batch.core
         space = normalized_space(config) if max_slaves is None else slot_space(max_slaves)
@@ -196,7 +226,8 @@ class MixedMasterVecEnv(VecEnv):
     ``parts``: ``(config, n_envs)`` pairs; their slots follow each other in that order.
     ``max_slaves``: every part's observations padded to that many slave slots (needed when the
     slave counts differ; ``None``: unpadded, all parts must observe as many entries). The configs
-    must share ``max_cycles``: the parts' episodes then end and auto-reset together. ``seed(s)``
+    must share ``max_cycles``: the parts' episodes then end and auto-reset together. ``shaping``
+    and ``gamma`` go to every part. ``seed(s)``
     gives slot ``i`` the seed ``s + i`` as :class:`MasterVecEnv` does, so a part whose slots start
     at ``i`` runs the episodes of a lone ``MasterVecEnv`` seeded ``s + i``. Infos are the parts'.
     ``get_attr``, ``set_attr`` and ``env_method`` go to the parts holding the indices.
@@ -204,13 +235,19 @@ class MixedMasterVecEnv(VecEnv):
 
     render_mode = None
 
-    def __init__(self, parts: Sequence[tuple[EnvConfig, int]], max_slaves: int | None = None) -> None:
+    def __init__(
+        self,
+        parts: Sequence[tuple[EnvConfig, int]],
+        max_slaves: int | None = None,
+        shaping: float = 0.0,
+        gamma: float = 0.99,
+    ) -> None:
         if not parts:
             raise ValueError("parts: need at least one (config, n_envs) pair")
         cycles = sorted({config.max_cycles for config, _ in parts})
         if len(cycles) > 1:
             raise ValueError(f"parts: the configs must share max_cycles (episodes end together), got {cycles}")
-        self.parts = [MasterVecEnv(config, n, max_slaves) for config, n in parts]
+        self.parts = [MasterVecEnv(config, n, max_slaves, shaping, gamma) for config, n in parts]
         space = self.parts[0].observation_space
         if any(p.observation_space != space for p in self.parts):
             sizes = [p.observation_space.shape[0] for p in self.parts]

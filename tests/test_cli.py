@@ -43,6 +43,7 @@ def test_help_exits_0_and_a_bare_command_line_2():
         (["record", "--out", "x.npz", "--policy", "sb3:"], "--policy: 'sb3:': no SB3 model file at ''"),
         (["reproduce-paper", "--master", "teleport"], "allowed names: abeam, circle, curved, greedy"),
         (["train", "--timesteps", "0"], "--timesteps: must be >= 1, got 0"),
+        (["train", "--shaping", "nan"], "--shaping: must be a finite number >= 0, got nan"),
         (["train", "--algo", "recurrentppo", "--lstm-hidden", "0"], "--lstm-hidden: must be >= 1, got 0"),
         (["train", "--resume", "missing.zip"], "--resume: no checkpoint file at missing.zip"),
         (["train", "--algo", "dqn"], "argument --algo: invalid choice: 'dqn'"),

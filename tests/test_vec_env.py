@@ -117,3 +117,32 @@ def test_gymnasium_vector_env_matches_gymnasiums_own_sync_vector_env():
             np.testing.assert_array_equal(infos["contact_fraction"], ref_infos["contact_fraction"])
     with pytest.raises(ValueError, match="seed"):
         native.reset(seed=[1, 2])
+
+
+def test_shaped_rewards_add_the_discounted_change_of_the_slaves_mhe_information():
+    """Potential-based shaping (Ng et al. 1999): reward + W (gamma phi(s') - phi(s)), phi the
+    slaves' mean -1/2 log det of their MHE position covariance, from the single env's own infos;
+    across the auto-reset, the new episode starts from its own potential."""
+    config, n, seed, w, gamma = make_config(max_cycles=4), 2, 11, 0.3, 0.9
+    plain, shaped = MasterVecEnv(config, n), MasterVecEnv(config, n, shaping=w, gamma=gamma)
+    singles = [CoopAUVEnv(config=config) for _ in range(n)]
+    for vec in (plain, shaped):
+        vec.seed(seed)
+        vec.reset()
+
+    def potential(infos: dict, env: CoopAUVEnv) -> float:
+        dets = [np.linalg.det(infos[a]["covariances"]["mhe"][:2, :2]) for a in env.slaves]
+        return -0.5 * float(np.mean(np.log(dets)))
+
+    phi = [potential(env.reset(seed=seed + e)[1], env) for e, env in enumerate(singles)]
+    rng = np.random.default_rng(3)
+    for _ in range(7):
+        actions = rng.uniform(-1, 1, (n, 2))
+        base, got = plain.step(actions)[1], shaped.step(actions)[1]
+        for e, env in enumerate(singles):
+            infos = env.step({"master_0": actions[e]})[4]
+            after = potential(infos, env)
+            np.testing.assert_allclose(got[e] - base[e], w * (gamma * after - phi[e]), rtol=1e-5, atol=1e-6)
+            phi[e] = potential(env.reset()[1], env) if not env.agents else after  # its generator's next
+    with pytest.raises(ValueError, match=r"shaping: must be a finite number >= 0, got -1"):
+        MasterVecEnv(config, 1, shaping=-1.0)
