@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 import sys
 import time
@@ -40,7 +41,7 @@ from agents.journal import plain
 from agents.sb3_policy import ALGORITHMS, run_record
 from agents.slots import MAX_SLAVES
 from agents.vec_env import MasterVecEnv, MixedMasterVecEnv, count_configs
-from coop_auv_env.config import EnvConfig
+from coop_auv_env.config import PATTERNS, EnvConfig
 
 CONTINUE = "continue"  #: ``--resume`` without a path (or this word): continue the interrupted run in ``--out``
 CHECKPOINT = re.compile(r"model_(\d+)_steps\.zip")  #: CheckpointCallback's file names
@@ -56,6 +57,7 @@ POSITIVE = (
     "lstm_hidden",
 )
 EVAL_SEED = 10_000  #: the evaluation callback's episodes: seeds EVAL_SEED + --seed + e (one master)
+GAMMA = 0.99  #: the discount of the algorithms and of the reward shaping
 ON_POLICY = ("ppo", "recurrentppo")  #: the algorithms with rollouts of --n-steps
 
 
@@ -96,6 +98,19 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="M,M,...",
         help="and of masters (default: the config's n_masters); --n-envs is split evenly over the combinations",
     )
+    parser.add_argument(
+        "--patterns",
+        metavar="P,P,...",
+        help=f"and of slave mission patterns, of {', '.join(PATTERNS)} (default: the config's pattern)",
+    )
+    parser.add_argument(
+        "--shaping",
+        type=float,
+        default=0.0,
+        metavar="W",
+        help="reward per nat of position information the slaves' MHE gained in a step, potential-based "
+        "(the optimal policies stay those of the unshaped reward); the evaluations stay unshaped",
+    )
     parser.add_argument("--lstm-hidden", type=int, default=64, help="recurrentppo: the LSTM's hidden units")
     parser.add_argument("--lr", type=float, default=3e-4, help="learning rate (initial, with --lr-schedule linear)")
     parser.add_argument(
@@ -125,10 +140,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def master_envs(parts: list[tuple[EnvConfig, int]], frame_stack: int, max_slaves: int | None = None) -> VecEnv:
+def master_envs(
+    parts: list[tuple[EnvConfig, int]], frame_stack: int, max_slaves: int | None = None, shaping: float = 0.0
+) -> VecEnv:
     """Batched master envs of ``parts`` (``(config, n_envs)`` pairs; observations padded to
-    ``max_slaves`` slots unless ``None``), their last ``frame_stack`` observations stacked, monitored."""
-    env = MasterVecEnv(*parts[0], max_slaves) if len(parts) == 1 else MixedMasterVecEnv(parts, max_slaves)
+    ``max_slaves`` slots unless ``None``; rewards shaped by ``shaping``, :class:`agents.vec_env.MasterBatch`),
+    their last ``frame_stack`` observations stacked, monitored."""
+    if len(parts) == 1:
+        env = MasterVecEnv(*parts[0], max_slaves, shaping, GAMMA)
+    else:
+        env = MixedMasterVecEnv(parts, max_slaves, shaping, GAMMA)
     return VecMonitor(VecFrameStack(env, frame_stack) if frame_stack > 1 else env)
 
 
@@ -147,6 +168,15 @@ def parse_counts(args: argparse.Namespace, name: str, own: int) -> list[int]:
     return counts
 
 
+def parse_patterns(args: argparse.Namespace, own: str) -> list[str]:
+    if args.patterns is None:
+        return [own]
+    patterns = list(dict.fromkeys(args.patterns.split(",")))
+    if unknown := [p for p in patterns if p not in PATTERNS]:
+        raise UsageError(f"--patterns: must be among {', '.join(PATTERNS)} separated by commas, got {unknown[0]!r}")
+    return patterns
+
+
 def check_counts(args: argparse.Namespace, config: EnvConfig) -> None:
     """:class:`UsageError` unless the policy can fly every slave count trained and evaluated on."""
     if args.policy == "mlp" and args.slave_counts != [config.n_slaves]:
@@ -161,12 +191,15 @@ def check_counts(args: argparse.Namespace, config: EnvConfig) -> None:
 
 
 def training_parts(args: argparse.Namespace, overrides: dict[str, Any]) -> list[tuple[EnvConfig, int]]:
-    """``(config, n_envs)`` per combination of the vehicle counts, ``--n-envs`` split evenly."""
+    """``(config, n_envs)`` per combination of the vehicle counts and mission patterns, ``--n-envs``
+    split evenly."""
     with blame("--slave-counts/--master-counts"):
-        configs = count_configs(args.preset, overrides, args.slave_counts, args.master_counts)
+        configs = count_configs(args.preset, overrides, args.slave_counts, args.master_counts, args.patterns)
     share, extra = divmod(args.n_envs, len(configs))
     if share == 0:
-        raise UsageError(f"--n-envs: must be >= the {len(configs)} combinations of vehicle counts, got {args.n_envs}")
+        raise UsageError(
+            f"--n-envs: must be >= the {len(configs)} combinations of vehicle counts and patterns, got {args.n_envs}"
+        )
     return [(config, share + (k < extra)) for k, config in enumerate(configs)]
 
 
@@ -180,7 +213,7 @@ def make_model(args: argparse.Namespace, env: VecEnv, checkpoint: Path | None) -
     rate = args.lr if args.lr_schedule == "constant" else (lambda remaining: args.lr * remaining)
     options = {"learning_rate": rate, "batch_size": args.batch_size}
     if args.algo in ON_POLICY:  # shorter rollouts than the default 2048 so several updates fit a small budget
-        options |= {"n_steps": args.n_steps, "gae_lambda": 0.95, "gamma": 0.99}
+        options |= {"n_steps": args.n_steps, "gae_lambda": 0.95, "gamma": GAMMA}
     policy, kwargs = "MlpPolicy", {}
     if args.algo == "recurrentppo":
         policy, kwargs = "MlpLstmPolicy", {"lstm_hidden_size": args.lstm_hidden}
@@ -222,8 +255,8 @@ def settings(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[str, A
         "seed": args.seed,
         "n_envs": args.n_envs,
         "frame_stack": args.frame_stack,
-        **{k: getattr(args, k) for k in ("policy", "max_slaves", "slave_counts", "master_counts")},
-        "hyperparameters": {k: getattr(args, k) for k in ("n_steps", "batch_size", "lr", "lr_schedule")}
+        **{k: getattr(args, k) for k in ("policy", "max_slaves", "slave_counts", "master_counts", "patterns")},
+        "hyperparameters": {k: getattr(args, k) for k in ("n_steps", "batch_size", "lr", "lr_schedule", "shaping")}
         | ({"lstm_hidden": args.lstm_hidden} if args.algo == "recurrentppo" else {}),
         "preset": args.preset,
         "overrides": overrides,
@@ -314,15 +347,18 @@ def train(argv: list[str] | None = None) -> Path:
     for name in POSITIVE:
         if getattr(args, name) < 1:
             raise UsageError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
+    if not (math.isfinite(args.shaping) and args.shaping >= 0):
+        raise UsageError(f"--shaping: must be a finite number >= 0, got {args.shaping}")
     args.slave_counts = parse_counts(args, "slave_counts", config.n_slaves)
     args.master_counts = parse_counts(args, "master_counts", config.n_masters)
+    args.patterns = parse_patterns(args, config.mission.pattern)
     check_counts(args, config)
     parts = training_parts(args, overrides)
     checkpoint, target = resume_point(args, overrides)
     torch.set_num_threads(args.torch_threads)
     args.out.mkdir(parents=True, exist_ok=True)
     slots = args.max_slaves if args.policy == "sets" else None
-    env = master_envs(parts, args.frame_stack, slots)
+    env = master_envs(parts, args.frame_stack, slots, args.shaping)
     eval_env = master_envs([(config, args.eval_episodes)], args.frame_stack, slots)  # an episode per env and master
     try:
         model = make_model(args, env, checkpoint)
