@@ -14,6 +14,7 @@ COMMANDS = {
     "train": ("agents.train", "train a master policy (SB3, or RLlib with --engine rllib)"),
     "evaluate": ("agents.evaluate", "Monte Carlo evaluation of master policies"),
     "analyze": ("agents.diagnostics", "redraw an evaluation's ping geometry and information figures"),
+    "render": ("agents.render", "write one episode as a video (.gif, or .mp4)"),
     "record": ("agents.record", "record seeded episodes to a dataset file"),
     "reproduce-paper": ("agents.reproduce", "the paper's simulation against the Cramér-Rao bound"),
     "sweep": ("agents.sweep", "EKF and MHE over the bound across conditions"),

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import ast
 import math
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any, NoReturn
@@ -35,6 +36,17 @@ def blame(argument: str) -> Iterator[None]:
         raise
     except ValueError as error:
         raise UsageError(f"{argument}: {error}") from error
+
+
+def add_quiet_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--quiet", action="store_true", help="no progress bar (there is none when stderr is no terminal)"
+    )
+
+
+def shows_progress(args: argparse.Namespace) -> bool:
+    """Whether a command shows its progress bar: not ``--quiet``, and stderr is a terminal."""
+    return not args.quiet and sys.stderr.isatty()
 
 
 def add_config_arguments(parser: argparse.ArgumentParser) -> None:

@@ -38,9 +38,18 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from agents import diagnostics, journal
-from agents.config_args import CommandParser, UsageError, add_config_arguments, blame, config_from_args
+from agents.config_args import (
+    CommandParser,
+    UsageError,
+    add_config_arguments,
+    add_quiet_argument,
+    blame,
+    config_from_args,
+    shows_progress,
+)
 from agents.consistency import BAND_NOTE, band_text, nees_fields
 from agents.policies import MasterPolicy
 from agents.policy_spec import load_policies, parse_specs
@@ -52,6 +61,7 @@ from coop_auv_env.pipeline import ESTIMATORS
 from estimators import PARAMETERS
 
 Z95 = 1.96
+FPS = 10.0  #: frames per second of ``--videos``
 
 GROUPS = ("errors", "nees", "diagnostics")  #: the episode's arrays by name, ``group.name`` in the journal
 Job = tuple[str, int]  #: an episode to run: (policy label, seed)
@@ -198,17 +208,19 @@ def evaluate(
     seed: int,
     kept: journal.Journal | None = None,
     runner: Runner | None = None,
+    progress: bool = False,
 ) -> dict[str, list[Episode]]:
     """Each policy of ``specs`` (:func:`agents.policy_spec.parse_specs`) over the seeds ``seed``,
     ``seed + 1``, ...: its episodes by label. Episodes already ``kept`` are taken from there, the
-    others run by ``runner`` (default: here, each policy loaded once first) and kept as each ends."""
+    others run by ``runner`` (default: here, each policy loaded once first) and kept as each ends
+    (with a progress bar on stderr if ``progress``)."""
     parsed = parse_specs(specs)
     kept = kept or journal.Journal(None, {})
     runner = runner or serial_runner(config, load_policies(parsed, config))
     jobs = [(spec.label, seed + k) for spec in parsed for k in range(episodes)]
     todo = [job for job in jobs if job not in kept]
     with closing(runner(todo)) as stream:  # closed at once: a Ray runner shuts its workers down
-        for job, episode in zip(todo, stream):
+        for job, episode in zip(tqdm(todo, desc="evaluate", unit="episode", disable=not progress), stream):
             kept.write(job, episode.arrays())
     return {s.label: [Episode.from_arrays(kept.done[(s.label, seed + k)]) for k in range(episodes)] for s in parsed}
 
@@ -269,6 +281,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--workers", type=int, default=None, help="ray: worker actors (default: one per CPU)")
     parser.add_argument("--address", default=None, help="ray: a running Ray cluster (default: start Ray locally)")
     parser.add_argument("--resume", action="store_true", help="skip the episodes already kept in OUT/episodes.jsonl")
+    parser.add_argument(
+        "--videos", type=int, default=0, metavar="K", help="write the first K episodes of each policy to OUT/videos"
+    )
+    add_quiet_argument(parser)
     add_config_arguments(parser)
     return parser
 
@@ -281,6 +297,10 @@ def check_arguments(args: argparse.Namespace) -> None:
         raise UsageError(f"--workers: must be >= 1, got {args.workers}")
     if args.resume and args.out is None:
         raise UsageError("--resume: needs --out, the folder of the run to resume")
+    if args.videos < 0:
+        raise UsageError(f"--videos: must be >= 0, got {args.videos}")
+    if args.videos and args.out is None:
+        raise UsageError("--videos: needs --out, the folder to write OUT/videos in")
 
 
 def prepared_runner(args: argparse.Namespace, config: EnvConfig) -> Runner:
@@ -308,7 +328,9 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     with blame("--out"):
         kept = journal.Journal(path, journal.run_description("evaluate", config), args.resume)
     with kept:
-        results = evaluate(config, args.policies.split(","), args.episodes, args.seed, kept, runner)
+        results = evaluate(
+            config, args.policies.split(","), args.episodes, args.seed, kept, runner, shows_progress(args)
+        )
     summary = summarize_all(results)
     print_table(summary)
     diagnostics.print_table(summary)
@@ -317,7 +339,22 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         figures = ", ".join(["trajectories.png", "error_vs_time.png", "nees_vs_time.png", "comparison.png"])
         figures += ", " + ", ".join(diagnostics.FIGURES)
         print(f"wrote {args.out}/results.json, episodes.csv, {diagnostics.FILENAME}, {figures}")
+    if args.videos:
+        write_videos(args.out / "videos", config, args.policies.split(","), min(args.videos, args.episodes), args.seed)
     return summary
+
+
+def write_videos(folder: Path, config: EnvConfig, specs: Sequence[str], count: int, seed: int) -> None:
+    """The first ``count`` episodes of each policy of ``specs`` as ``LABEL_seedS.gif`` in ``folder``
+    (:mod:`agents.render`; the episodes evaluated, flown again with rendering on)."""
+    from agents.render import episode_frames, file_label, write_video  # matplotlib only for videos
+
+    parsed = parse_specs(specs)
+    for label, policy in load_policies(parsed, config).items():
+        for s in range(seed, seed + count):
+            path = folder / f"{file_label(label)}_seed{s}.gif"
+            write_video(path, episode_frames(config, policy, s), FPS)
+            print(f"wrote {path}")
 
 
 if __name__ == "__main__":

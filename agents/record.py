@@ -15,7 +15,15 @@ import argparse
 from pathlib import Path
 
 from agents import journal
-from agents.config_args import CommandParser, UsageError, add_config_arguments, blame, config_from_args
+from agents.config_args import (
+    CommandParser,
+    UsageError,
+    add_config_arguments,
+    add_quiet_argument,
+    blame,
+    config_from_args,
+    shows_progress,
+)
 from agents.policy_spec import load_policy, parse_spec
 from coop_auv_env import dataset
 
@@ -27,6 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     parser.add_argument("--policy", default="circle", help="the master policy: a scripted name, or sb3:/rllib:PATH")
     parser.add_argument("--resume", action="store_true", help="skip the episodes already kept in OUT.episodes.jsonl")
+    add_quiet_argument(parser)
     add_config_arguments(parser)
     return parser
 
@@ -45,7 +54,9 @@ def main(argv: list[str] | None = None) -> dataset.Dataset:
     with blame("--out"):
         kept = journal.Journal(args.out.with_suffix(".episodes.jsonl"), run, args.resume)
     with kept:
-        data = journal.record(kept, config, policy, args.episodes, args.seed, progress="recording")
+        data = journal.record(
+            kept, config, policy, args.episodes, args.seed, progress="recording" if shows_progress(args) else None
+        )
     data.save(args.out)
     print(
         f"wrote {args.out}: {data.episodes} episodes x {data.steps} steps, {config.n_slaves} slaves, "

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from agents import journal
-from agents.config_args import CommandParser, UsageError, blame, parse_overrides
+from agents.config_args import CommandParser, UsageError, add_quiet_argument, blame, parse_overrides, shows_progress
 from agents.consistency import BAND_NOTE, band_text, nees_fields
 from agents.policies import SCRIPTED, MasterPolicy, speed_command
 from agents.policy_spec import PolicySpec, load_policy, parse_spec
@@ -149,7 +149,8 @@ def fig5_errors(path: Path, data: dataset.Dataset) -> None:
 
 
 def add_run_arguments(parser: argparse.ArgumentParser, runs: int, steps: int) -> None:
-    """``--runs``, ``--steps``, ``--seed``, ``--master``, ``--set`` and ``--resume``, shared with ``coop-auv sweep``."""
+    """``--runs``, ``--steps``, ``--seed``, ``--master``, ``--set``, ``--resume`` and ``--quiet``,
+    shared with ``coop-auv sweep``."""
     parser.add_argument("--runs", type=int, default=runs, help="Monte Carlo runs")
     parser.add_argument("--steps", type=int, default=steps, help="steps of 10 s per run")
     parser.add_argument("--seed", type=int, default=0, help="seed of the first run")
@@ -159,6 +160,7 @@ def add_run_arguments(parser: argparse.ArgumentParser, runs: int, steps: int) ->
         "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="a paper-preset override"
     )
     parser.add_argument("--resume", action="store_true", help="skip the runs already kept in OUT/episodes.jsonl")
+    add_quiet_argument(parser)
 
 
 def check_run_arguments(args: argparse.Namespace) -> tuple[dict, PolicySpec]:
@@ -206,7 +208,9 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     config = paper_config(args.steps, master.target, **overrides)
     policy = loaded_master(master, config)
     with kept_runs(args, "reproduce-paper", config, master) as kept:
-        data = journal.record(kept, config, policy, args.runs, args.seed, progress="reproduce-paper")
+        data = journal.record(
+            kept, config, policy, args.runs, args.seed, progress="reproduce-paper" if shows_progress(args) else None
+        )
     summary = summarize(data)
     args.out.mkdir(parents=True, exist_ok=True)
     meta = {"runs": args.runs, "steps": args.steps, "seed": args.seed, "master": args.master, "overrides": overrides}

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from agents import journal
-from agents.config_args import CommandParser, UsageError
+from agents.config_args import CommandParser, UsageError, shows_progress
 from agents.consistency import BAND_NOTE, band_text
 from agents.reproduce import add_run_arguments, check_run_arguments, kept_runs, loaded_master, paper_config, summarize
 
@@ -114,7 +114,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     with kept_runs(args, "sweep", base, master) as kept:
         for k, values in enumerate(grid):
             config = paper_config(args.steps, master.target, **overrides, **cell_overrides(*values))
-            progress = f"cell {k + 1}/{len(grid)}"
+            progress = f"cell {k + 1}/{len(grid)}" if shows_progress(args) else None
             data = journal.record(kept, config, policy, args.runs, args.seed, progress, key=values)
             cell = dict(zip(("prior", "range_sigma", "ping", "loss"), values)) | summarize(data)
             cells.append(cell | {"targets": targets(cell)})

@@ -253,4 +253,5 @@ class Renderer:
         truth = self.slave_track[-1][-1]
         error = {name: np.linalg.norm(self.estimates.mean[name] - truth, axis=-1).mean() for name in ESTIMATORS}
         summary = ", ".join(f"{LAYERS[name]['label']} {error[name]:.1f}" for name in ESTIMATORS)
-        self.title.set_text(f"t = {self.time:.0f} s    mean error (m): {summary}")
+        each = "  ".join(f"{e:.1f}" for e in np.linalg.norm(self.estimates.mean["mhe"] - truth, axis=-1))
+        self.title.set_text(f"t = {self.time:.0f} s    mean error (m): {summary}\nMHE error of each slave (m): {each}")
