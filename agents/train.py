@@ -1,6 +1,6 @@
 """Train a master path policy with Stable-Baselines3: ``coop-auv train`` / ``python -m agents.train``.
 
-    coop-auv train --algo ppo --timesteps 1000000 --n-envs 16 --seed 0 --out runs/ppo
+    coop-auv train --algo ppo --timesteps 1000000 --n-envs 64 --seed 0 --out runs/ppo
 
 Writes to ``--out``: ``model.zip`` and ``run.json`` (algorithm, seed, budget and the environment
 configuration, so evaluation rebuilds the same env), ``checkpoints/`` every ``--checkpoint-freq``
@@ -75,9 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_engine_argument(parser)
     parser.add_argument("--algo", default="ppo", choices=sorted(ALGORITHMS))
     parser.add_argument("--timesteps", type=int, default=1_000_000, help="environment steps (all envs together)")
-    parser.add_argument("--n-envs", type=int, default=16, help="envs stepped together (per master)")
-    parser.add_argument("--n-steps", type=int, default=128, help="PPO: steps per env in each rollout")
-    parser.add_argument("--batch-size", type=int, default=256, help="minibatch size")
+    parser.add_argument("--n-envs", type=int, default=64, help="envs stepped together (per master)")
+    parser.add_argument("--n-steps", type=int, default=64, help="PPO: steps per env in each rollout")
+    parser.add_argument("--batch-size", type=int, default=1024, help="minibatch size")
     parser.add_argument(
         "--frame-stack", type=int, default=1, help="the policy sees its last K observations (SB3's VecFrameStack)"
     )
