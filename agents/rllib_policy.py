@@ -12,16 +12,20 @@ from agents.master_env import normalize_observation, normalized_space
 from agents.sb3_policy import run_record
 from coop_auv_env.config import EnvConfig, make_config
 
-MODULE = "master"
+MODULES = ("default_policy", "master")  #: the master's module id: ``--learn master``, ``--learn all``
 
 
 class RLlibPolicy:
-    """Acts with the ``master`` RLModule of an RLlib checkpoint: deterministic actions (the mean
+    """Acts with the master RLModule of an RLlib checkpoint: deterministic actions (the mean
     of its Gaussian, clipped to ``[-1, 1]``) from the master observation scaled as in training.
     A checkpoint holds pickles: loading it runs their code, so load only checkpoints you trust.
 
     Parameters:
         path: the checkpoint folder (``Algorithm.save_to_path``), e.g. ``runs/rllib/checkpoint``.
+
+    The master module is the one ``run.json`` (next to the checkpoint) names
+    (``master_module``), else the one the checkpoint holds: ``default_policy`` (single-agent,
+    ``--learn master``) or ``master`` (multi-agent, ``--learn all``).
 
     Only the module is loaded (``RLModule.from_checkpoint``), not the algorithm: no Ray cluster
     is started. Needs the ``rllib`` extra.
@@ -39,24 +43,30 @@ class RLlibPolicy:
             raise ValueError(
                 f"policy {self.name}: loading an RLlib checkpoint needs the rllib extra (pip install -e '.[rllib]')"
             ) from error
-        module = self.path / COMPONENT_LEARNER_GROUP / COMPONENT_LEARNER / COMPONENT_RL_MODULE / MODULE
-        if not module.is_dir():
-            raise ValueError(f"policy {self.name}: not an RLlib checkpoint with a {MODULE!r} module (no {module})")
-        self.module = RLModule.from_checkpoint(module)
+        modules = self.path / COMPONENT_LEARNER_GROUP / COMPONENT_LEARNER / COMPONENT_RL_MODULE
+        self.run = run_record(self.path)
+        named = self.run.get("master_module") if self.run else None
+        found = [m for m in ((named,) if named else MODULES) if (modules / m).is_dir()]
+        if not found:
+            wanted = " or ".join(repr(m) for m in ((named,) if named else MODULES))
+            raise ValueError(f"policy {self.name}: not an RLlib checkpoint with a {wanted} module (none in {modules})")
+        self.module_id = found[0]
+        self.module = RLModule.from_checkpoint(modules / self.module_id)
         self.module.eval()
         self.distribution = self.module.get_inference_action_dist_cls()
-        self.run = run_record(self.path)
         self.config: EnvConfig | None = None
 
     def reset(self, config: EnvConfig, seed: int | None = None) -> None:
         trained, given = self.module.observation_space, normalized_space(config)
         if trained.shape != given.shape:
             raise ValueError(
-                f"policy {self.name}: its {MODULE!r} module takes observations of shape {trained.shape}, "
+                f"policy {self.name}: its {self.module_id!r} module takes observations of shape {trained.shape}, "
                 f"this env's master observation has shape {given.shape} (n_slaves={config.n_slaves})"
             )
         if self.module.action_space.shape != (2,):
-            raise ValueError(f"policy {self.name}: its {MODULE!r} module acts in {self.module.action_space}, not (2,)")
+            raise ValueError(
+                f"policy {self.name}: its {self.module_id!r} module acts in {self.module.action_space}, not (2,)"
+            )
         if self.run and make_config(self.run["preset"], **self.run["overrides"]) != config:
             warnings.warn(f"policy {self.name}: evaluated on another configuration than trained on", stacklevel=2)
         self.config = config

@@ -1,19 +1,30 @@
-"""Train master and slave policies on Ray RLlib: ``coop-auv train --engine rllib``.
+"""Train a master policy on Ray RLlib: ``coop-auv train --engine rllib``.
 
-    coop-auv train --engine rllib --iterations 25 --out runs/rllib --set n_masters=2
+    coop-auv train --engine rllib --iterations 25 --out runs/rllib --num-env-runners 2
 
-PPO on RLlib's new API stack with two RLModules, ``master`` and ``slave``, each with its own
-spaces; every agent acts with its role's module (:func:`agents.rllib.env.policy_mapping_fn`),
-so several masters share one policy and so do the slaves. Both are trained: a master is paid for
-the slaves' MHE error, a slave for its own error plus ``progress_weight`` times its mission
-progress. Sampling runs on ``--num-env-runners`` env-runner actors (0: in this process) with
-``--num-envs-per-env-runner`` envs each; updates on ``--num-learners`` learner actors (0: here).
-Ray starts locally, or joins the cluster at ``--address``.
+PPO on RLlib's new API stack, sampled from the batched core (:class:`coop_auv_env.core.EnvCore`:
+every env of an env runner advances in one call). ``--learn`` chooses what is trained:
+
+- ``master`` (default): the master policy alone, RLlib's single-agent default module
+  (``default_policy``) on ``master_0`` of :class:`agents.vec_env.MasterVectorEnv`; the slaves fly
+  their missions and further masters loiter, as ``coop-auv evaluate`` flies them. The fast path
+  (RLlib's single-agent runner steps all ``--num-envs-per-env-runner`` envs as one array).
+- ``all``: two RLModules, ``master`` and ``slave``, each with its own spaces; every agent acts
+  with its role's module (:func:`agents.rllib.env.policy_mapping_fn`), so several masters share
+  one policy and so do the slaves. A master is paid for the slaves' MHE error, a slave for its
+  own error plus ``progress_weight`` times its mission progress. Sampled from
+  :class:`agents.rllib.vector_env.BatchedMultiAgentEnv`; RLlib's per-agent bookkeeping bounds
+  its speed (docs/rllib.md).
+
+Sampling runs on ``--num-env-runners`` env-runner actors (0: in this process) with
+``--num-envs-per-env-runner`` envs each (every env its own seed); updates on ``--num-learners``
+learner actors (0: here). Ray starts locally, or joins the cluster at ``--address``.
 
 Writes to ``--out``: ``checkpoint/`` (``Algorithm.save_to_path``; ``coop-auv evaluate
---policies OUT/checkpoint`` flies its master module) and ``run.json`` (engine, seed, budget,
-the environment configuration and each iteration's mean returns per module). Ctrl-C saves both
-after the last finished iteration (``"finished": false``).
+--policies rllib:OUT/checkpoint`` flies its master module) and ``run.json`` (engine, what was
+learned and the master module's id, seed, budget, the environment configuration and each
+iteration's mean returns per module). Ctrl-C saves both after the last finished iteration
+(``"finished": false``).
 """
 
 from __future__ import annotations
@@ -32,8 +43,15 @@ from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
 from agents.config_args import CommandParser, add_config_arguments, config_from_args
+from agents.master_env import ENV_ID
 from agents.rllib import init_ray
 from agents.rllib.env import ROLES, CoopAUVMultiAgentEnv, policy_mapping_fn
+from agents.rllib.vector_env import BatchedEnvRunner, MasterEnvRunner
+
+LEARN = ("master", "all")
+MASTER_ENV = f"agents:{ENV_ID}"  #: Gymnasium id with the module that registers it (on every runner)
+MASTER_MODULE = {"master": "default_policy", "all": "master"}  #: the module id of the master policy
+ENVS_PER_RUNNER = {"master": 64, "all": 16}  #: default --num-envs-per-env-runner
 
 POSITIVE = (
     "iterations",
@@ -47,13 +65,25 @@ POSITIVE = (
 
 def build_parser() -> argparse.ArgumentParser:
     parser = CommandParser(prog="coop-auv train --engine rllib", description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--learn",
+        default="master",
+        choices=LEARN,
+        help="master: the master policy alone (single-agent, fast); all: master and slave policies (multi-agent)",
+    )
     parser.add_argument("--iterations", type=int, default=25, help="training iterations (one batch each)")
     parser.add_argument("--train-batch-size", type=int, default=4000, help="env steps per iteration and learner")
     parser.add_argument("--minibatch-size", type=int, default=256)
     parser.add_argument("--num-epochs", type=int, default=10, help="passes over each batch")
     parser.add_argument("--lr", type=float, default=3e-4)
     parser.add_argument("--num-env-runners", type=int, default=1, help="sampling actors (0: in this process)")
-    parser.add_argument("--num-envs-per-env-runner", type=int, default=1)
+    parser.add_argument(
+        "--num-envs-per-env-runner",
+        type=int,
+        default=None,
+        help=f"envs each runner steps together (default: {ENVS_PER_RUNNER['master']} with --learn master, "
+        f"{ENVS_PER_RUNNER['all']} with --learn all)",
+    )
     parser.add_argument("--num-learners", type=int, default=0, help="learner actors (0: in this process)")
     parser.add_argument("--address", default=None, help="a running Ray cluster (default: start Ray locally)")
     parser.add_argument("--seed", type=int, default=0)
@@ -64,7 +94,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def check_arguments(args: argparse.Namespace) -> None:
-    """A ``ValueError`` naming the first out-of-range option."""
+    """A ``ValueError`` naming the first out-of-range option; fills in the default envs per runner."""
+    if args.num_envs_per_env_runner is None:
+        args.num_envs_per_env_runner = ENVS_PER_RUNNER[args.learn]
     for name in POSITIVE:
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
@@ -76,14 +108,24 @@ def check_arguments(args: argparse.Namespace) -> None:
 
 
 def build_config(args: argparse.Namespace, env_config: dict[str, Any]) -> PPOConfig:
-    """The PPO configuration: both roles' modules (64x64 tanh MLPs, as SB3's default), one
-    batch of ``--train-batch-size`` env steps per iteration, seeded envs and weights."""
-    modules = MultiRLModuleSpec(rl_module_specs={r: RLModuleSpec() for r in ROLES})
+    """The PPO configuration: the master module (``--learn master``) or both roles' modules
+    (``all``), 64x64 tanh MLPs as SB3's default, one batch of ``--train-batch-size`` env steps
+    per iteration, seeded envs and weights."""
+    config = PPOConfig()
+    if args.learn == "master":
+        config = config.environment(MASTER_ENV, env_config=env_config).env_runners(
+            env_runner_cls=MasterEnvRunner, gym_env_vectorize_mode="vector_entry_point"
+        )
+        modules = RLModuleSpec()
+    else:
+        config = (
+            config.environment(CoopAUVMultiAgentEnv, env_config=env_config)
+            .env_runners(env_runner_cls=BatchedEnvRunner)
+            .multi_agent(policies=set(ROLES), policy_mapping_fn=policy_mapping_fn)
+        )
+        modules = MultiRLModuleSpec(rl_module_specs={r: RLModuleSpec() for r in ROLES})
     return (
-        PPOConfig()
-        .environment(CoopAUVMultiAgentEnv, env_config=env_config)
-        .multi_agent(policies=set(ROLES), policy_mapping_fn=policy_mapping_fn)
-        .rl_module(rl_module_spec=modules, model_config=DefaultModelConfig(fcnet_hiddens=[64, 64]))
+        config.rl_module(rl_module_spec=modules, model_config=DefaultModelConfig(fcnet_hiddens=[64, 64]))
         .env_runners(num_env_runners=args.num_env_runners, num_envs_per_env_runner=args.num_envs_per_env_runner)
         .learners(num_learners=args.num_learners)
         .training(
@@ -110,14 +152,17 @@ def save(algo: Algorithm, args: argparse.Namespace, overrides: dict[str, Any], h
     run = {
         "engine": "rllib",
         "algo": "ppo",
+        "learn": args.learn,
+        "master_module": MASTER_MODULE[args.learn],
         "seed": args.seed,
         "iterations": args.iterations,
         "finished": len(history) == args.iterations,
         "env_steps": steps,
         "train_batch_size": args.train_batch_size,
         "num_env_runners": args.num_env_runners,
+        "num_envs_per_env_runner": args.num_envs_per_env_runner,
         "num_learners": args.num_learners,
-        "modules": list(ROLES),
+        "modules": [MASTER_MODULE["master"]] if args.learn == "master" else list(ROLES),
         "preset": args.preset,
         "overrides": overrides,
         "history": history,

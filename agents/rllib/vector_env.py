@@ -5,7 +5,10 @@ RLlib's ``MultiAgentEnvRunner`` steps its ``num_envs_per_env_runner`` envs one a
 own simulator and estimators. :class:`BatchedMultiAgentEnv` is the same ``VectorMultiAgentEnv``
 contract on one :class:`coop_auv_env.core.EnvCore`: physics, sensors, channel and the DR/EKF/MHE
 of all envs' slaves advance together. :class:`BatchedEnvRunner` is the env runner that builds it
-(``config.env_runners(env_runner_cls=BatchedEnvRunner)``).
+(``config.env_runners(env_runner_cls=BatchedEnvRunner)``); :class:`MasterEnvRunner` is RLlib's
+single-agent runner for the batched Gymnasium vector env of ``master_0``
+(:class:`agents.vec_env.MasterVectorEnv`). Both give every env of every runner its own seed
+(:class:`DisjointSeeds`).
 
 Env ``i`` reset with seed ``s`` runs exactly the episode of ``CoopAUVMultiAgentEnv`` reset with
 ``s + i`` (observations scaled per role, rewards and truncations the same; tested), and later
@@ -24,6 +27,7 @@ import gymnasium as gym
 import numpy as np
 from ray.rllib.env.multi_agent_env import MultiAgentEnv
 from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
+from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
 from ray.rllib.env.vector.vector_multi_agent_env import VectorMultiAgentEnv
 
 from agents.rllib.env import LAYOUTS, CoopAUVMultiAgentEnv
@@ -124,7 +128,10 @@ class BatchedMultiAgentEnv(VectorMultiAgentEnv):
         return out
 
     def _observations(self, master_obs: np.ndarray, slave_obs: np.ndarray) -> AgentDicts:
-        scaled = LAYOUTS["master"].normalize(master_obs, self.config), LAYOUTS["slave"].normalize(slave_obs, self.config)
+        scaled = (
+            LAYOUTS["master"].normalize(master_obs, self.config),
+            LAYOUTS["slave"].normalize(slave_obs, self.config),
+        )
         return self._per_agent(*scaled, cast=False)
 
     def _per_agent(self, masters: np.ndarray, slaves: np.ndarray, cast: bool = True) -> AgentDicts:
@@ -151,9 +158,31 @@ class BatchedMultiAgentEnv(VectorMultiAgentEnv):
         raise NotImplementedError("the batched env does not render; use CoopAUVMultiAgentEnv")
 
 
-class BatchedEnvRunner(MultiAgentEnvRunner):
+class DisjointSeeds:
+    """Env-runner mixin: runner ``w`` seeds its ``E`` envs ``seed + w E`` ... ``seed + w E + E - 1``.
+
+    RLlib seeds runner ``w``'s vector env with ``seed + w`` (``config.debugging(seed=...)``, plus
+    1e6 on evaluation runners) and the vector env seeds its env ``i`` with that plus ``i``: runner
+    2's env ``i`` would run runner 1's env ``i + 1``'s episodes, the same noise and starts, and so
+    on for every later episode (they draw from generators seeded alike). Shifting the runner's
+    seed by ``w (E - 1)`` keeps every env's episodes apart.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        if self._seed is not None:
+            self._seed += (self.worker_index or 0) * (self.config.num_envs_per_env_runner - 1)
+
+
+class MasterEnvRunner(DisjointSeeds, SingleAgentEnvRunner):
+    """RLlib's ``SingleAgentEnvRunner`` with disjoint seeds; with
+    ``config.environment("agents:coop_auv/Master-v0")`` and
+    ``gym_env_vectorize_mode="vector_entry_point"`` it samples ``MasterVectorEnv``."""
+
+
+class BatchedEnvRunner(DisjointSeeds, MultiAgentEnvRunner):
     """RLlib's ``MultiAgentEnvRunner`` sampling a :class:`BatchedMultiAgentEnv` of
-    ``num_envs_per_env_runner`` envs built from the config's ``env_config``."""
+    ``num_envs_per_env_runner`` envs built from the config's ``env_config``, with disjoint seeds."""
 
     def make_env(self) -> None:
         if self.env is not None:
