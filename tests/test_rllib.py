@@ -1,8 +1,17 @@
-"""Ray RLlib (the ``rllib`` extra): the multi-agent env, training the master and slave policies,
-evaluating a trained checkpoint, and evaluation episodes on Ray workers equal to the serial run.
-One local Ray instance (2 CPUs, no dashboard) serves the module."""
+"""Ray RLlib (the ``rllib`` extra): the multi-agent env and its batched version, training the
+master policy alone (two env runners, seeded sampling) or with the slave policy, a run joining an
+existing cluster, evaluating trained checkpoints, and evaluation episodes on Ray workers equal to
+the serial run. One local Ray instance (2 CPUs, no dashboard) serves the module; the cluster test
+starts its own head node in a subprocess."""
 
 import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,13 +24,17 @@ from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv  # noqa:
 from agents.evaluate import main as evaluate_main  # noqa: E402
 from agents.policy_spec import parse_spec  # noqa: E402
 from agents.rllib.env import CoopAUVMultiAgentEnv, role  # noqa: E402
-from agents.rllib.train import build_config, build_parser, train  # noqa: E402
+from agents.rllib.train import build_config, build_parser, check_arguments, train  # noqa: E402
+from agents.rllib.vector_env import BatchedMultiAgentEnv, MasterEnvRunner  # noqa: E402
 from coop_auv_env import make_config  # noqa: E402
 from coop_auv_env.env import CoopAUVEnv  # noqa: E402
 from coop_auv_env.observations import MASTER, SLAVE  # noqa: E402
 
 ENV = ["--set", "max_cycles=10", "--set", "n_masters=2"]  # two masters on the TDMA schedule
 TINY = ["--train-batch-size", "40", "--minibatch-size", "20", "--num-epochs", "1", "--num-env-runners", "0", *ENV]
+ALL = ["--learn", "all", *TINY]  # master and slave modules, multi-agent
+SOLO = [*TINY[:-2], "--num-envs-per-env-runner", "4"]  # the master alone: master_0 learns
+RAY = Path(sys.executable).with_name("ray")  # the ray command of this environment
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +46,14 @@ def local_ray():
 
 @pytest.fixture(scope="module")
 def checkpoint(local_ray, tmp_path_factory):
-    return train(["--iterations", "1", "--out", str(tmp_path_factory.mktemp("rllib")), *TINY])
+    return train(["--iterations", "1", "--out", str(tmp_path_factory.mktemp("rllib")), *ALL])
+
+
+@pytest.fixture(scope="module")
+def master_checkpoint(local_ray, tmp_path_factory):
+    """``--learn master`` on two env runners."""
+    out = tmp_path_factory.mktemp("rllib_master")
+    return train(["--iterations", "1", "--out", str(out), *SOLO, "--num-env-runners", "2"])
 
 
 def test_env_skips_the_constructor_reset_renders_and_scales_per_role():
@@ -60,7 +80,8 @@ def test_env_skips_the_constructor_reset_renders_and_scales_per_role():
 
 
 def test_one_iteration_trains_both_the_master_and_the_slave_policy(local_ray):
-    args = build_parser().parse_args(TINY)
+    args = build_parser().parse_args(ALL)
+    check_arguments(args)
     algo = build_config(args, {"max_cycles": 10, "n_masters": 2}).build_algo()
     weights = {r: {k: v.clone() for k, v in algo.get_module(r).state_dict().items()} for r in ("master", "slave")}
     algo.train()
@@ -72,7 +93,7 @@ def test_one_iteration_trains_both_the_master_and_the_slave_policy(local_ray):
 
 def test_checkpoint_evaluates_and_ray_gives_the_serial_results(checkpoint, tmp_path):
     run = json.loads((checkpoint.parent / "run.json").read_text())
-    assert run["engine"] == "rllib" and run["modules"] == ["master", "slave"]
+    assert run["engine"] == "rllib" and run["learn"] == "all" and run["modules"] == ["master", "slave"]
     assert run["overrides"] == {"max_cycles": 10, "n_masters": 2} and run["env_steps"] >= 40
     argv = ["--policies", f"stationary,greedy,{checkpoint}", "--episodes", "3", *ENV]
     serial = evaluate_main([*argv, "--out", str(tmp_path / "serial")])
@@ -86,7 +107,7 @@ def test_checkpoint_evaluates_and_ray_gives_the_serial_results(checkpoint, tmp_p
 def test_clear_errors_for_a_missing_checkpoint_mismatched_spaces_and_a_bad_policy_on_ray(checkpoint, tmp_path):
     with pytest.raises(ValueError, match="no RLlib checkpoint folder at .*missing"):
         parse_spec(str(tmp_path / "missing"))
-    with pytest.raises(ValueError, match="not an RLlib checkpoint with a 'master' module"):
+    with pytest.raises(ValueError, match="not an RLlib checkpoint with a 'default_policy' or 'master' module"):
         parse_spec(str(tmp_path)).load()
     policy = parse_spec(f"rllib:{checkpoint}").load()
     trained, given = MASTER.size(n_slaves=3), MASTER.size(n_slaves=2)
@@ -95,3 +116,127 @@ def test_clear_errors_for_a_missing_checkpoint_mismatched_spaces_and_a_bad_polic
         policy.reset(make_config(n_slaves=2))
     with pytest.raises(ValueError, match="teleport"):
         evaluate_main(["--policies", "teleport", "--episodes", "1", "--engine", "ray", "--workers", "1"])
+
+
+def test_batched_env_runs_the_multi_agent_env_episodes_bit_for_bit_across_the_autoreset():
+    config, n = {"max_cycles": 6, "n_masters": 2}, 3
+    batched, singles = BatchedMultiAgentEnv(config, n), [CoopAUVMultiAgentEnv(config) for _ in range(n)]
+    observations, _ = batched.reset(seed=5)
+    for i, env in enumerate(singles):  # env i of the batch seeded 5 is the env seeded 5 + i
+        single, _ = env.reset(seed=5 + i)
+        assert single.keys() == observations[i].keys()
+        for agent, obs in single.items():
+            np.testing.assert_array_equal(observations[i][agent], obs)
+    rng, restarts = np.random.default_rng(0), 0
+    for _ in range(14):  # two episodes, their autoresets and most of a third
+        actions = [{a: rng.uniform(-1, 1, 2).astype(np.float32) for a in singles[0].possible_agents} for _ in range(n)]
+        observations, rewards, terminateds, truncateds, infos = batched.step(actions)
+        for i, env in enumerate(singles):
+            if not env.agents:  # the step after the end: the next episode of the env's generator
+                single, _ = env.reset()
+                restarts += 1
+                assert all(r == 0.0 for r in rewards[i].values()) and not truncateds[i]["__all__"]
+            else:
+                single, single_rewards, single_terminateds, single_truncateds, _ = env.step(actions[i])
+                assert rewards[i] == single_rewards
+                assert terminateds[i] == single_terminateds and truncateds[i] == single_truncateds
+                assert set(infos[i]["master_0"]) >= {"rms_error_mhe", "contact_fraction"}
+            for agent, obs in single.items():
+                np.testing.assert_array_equal(observations[i][agent], obs)
+    assert restarts == 2 * n
+
+
+def test_learn_master_on_two_env_runners_records_its_module_and_flies_in_evaluate(master_checkpoint, tmp_path):
+    run = json.loads((master_checkpoint.parent / "run.json").read_text())
+    assert run["learn"] == "master" and run["master_module"] == "default_policy" and run["num_env_runners"] == 2
+    assert run["env_steps"] >= 40 and run["overrides"] == {"max_cycles": 10}
+    policy = parse_spec(f"rllib:{master_checkpoint}").load()
+    assert policy.module_id == "default_policy"
+    spec = f"rllib:{master_checkpoint}"
+    results = evaluate_main(["--policies", f"greedy,{spec}", "--episodes", "2", *ENV[:2], "--out", str(tmp_path)])
+    assert all(np.isfinite(v) for v in results[spec].values())
+
+
+def master_episodes(seed: int) -> list:
+    """The observations and actions of the episodes one env runner (in this process) samples."""
+    args = build_parser().parse_args([*SOLO, "--seed", str(seed)])
+    check_arguments(args)
+    algo = build_config(args, {"max_cycles": 10}).build_algo()
+    episodes = algo.env_runner_group.local_env_runner.sample(num_timesteps=24, random_actions=False)
+    algo.stop()
+    return [(np.asarray(e.get_observations()), np.asarray(e.get_actions())) for e in episodes]
+
+
+def test_the_same_seed_samples_the_same_episodes_and_runners_draw_disjoint_seeds(local_ray):
+    first, again, other = master_episodes(3), master_episodes(3), master_episodes(4)
+    assert len(first) == len(again) >= 4
+    for (obs, actions), (obs_again, actions_again) in zip(first, again, strict=True):
+        np.testing.assert_array_equal(obs, obs_again)
+        np.testing.assert_array_equal(actions, actions_again)
+    assert not np.array_equal(first[0][0], other[0][0])
+    args = build_parser().parse_args([*SOLO, "--seed", "3"])
+    check_arguments(args)
+    config = build_config(args, {"max_cycles": 10})
+    seeds = [MasterEnvRunner(config=config, worker_index=w)._seed for w in (1, 2)]
+    assert seeds == [3 + 4, 3 + 8]  # runner w's 4 envs: 3 + 4 w ... 3 + 4 w + 3, no overlap
+
+
+def no_address() -> dict[str, str]:
+    """This process's environment without ``RAY_ADDRESS`` (which would choose the cluster)."""
+    return {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def ray_cluster(tmp_path):
+    """A head node of 2 CPUs started by ``ray start --head --block`` (stopped by ending that
+    process, which ends the node's processes: not ``ray stop``, which ends every Ray on the
+    machine); skipped when it does not come up."""
+    if not RAY.exists() and shutil.which("ray") is None:
+        pytest.skip("no ray command next to this Python to start a cluster with")
+    ray_command = str(RAY) if RAY.exists() else shutil.which("ray")
+    command = [ray_command, "start", "--head", "--block", "--num-cpus", "2", "--disable-usage-stats"]
+    command += ["--port", str(free_port()), "--include-dashboard", "false"]
+    log = (tmp_path / "head.log").open("w")
+    head = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=no_address())
+    try:
+        deadline = time.monotonic() + 60
+        while "Ray runtime started" not in (tmp_path / "head.log").read_text():
+            if head.poll() is not None or time.monotonic() > deadline:
+                pytest.skip(f"ray start --head did not start a cluster: {(tmp_path / 'head.log').read_text()[-300:]}")
+            time.sleep(0.5)
+        yield
+    finally:
+        head.terminate()
+        try:
+            head.wait(30)
+        except subprocess.TimeoutExpired:
+            head.kill()
+        log.close()
+
+
+def test_a_run_joins_an_existing_cluster_with_address_auto(ray_cluster, tmp_path):
+    out = tmp_path / "run"
+    argv = ["train", "--engine", "rllib", "--address", "auto", "--iterations", "1", "--out", str(out), *SOLO]
+    argv += ["--num-env-runners", "2"]
+    done = subprocess.run([sys.executable, "-m", "agents.cli", *argv], capture_output=True, text=True, env=no_address())
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "Connecting to existing Ray cluster" in done.stderr and "Started a local Ray instance" not in done.stderr
+    assert json.loads((out / "run.json").read_text())["finished"]
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--learn", "foo"], "--learn: invalid choice: 'foo'"),
+        (["--num-envs-per-env-runner", "0"], "--num-envs-per-env-runner: must be >= 1, got 0"),
+        (["--num-env-runners", "-1"], "--num-env-runners: must be >= 0, got -1"),
+    ],
+)
+def test_bad_options_are_one_line_and_status_2(cli_error, argv, message):
+    assert message in cli_error(["train", "--engine", "rllib", *argv])
