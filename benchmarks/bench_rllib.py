@@ -6,14 +6,14 @@ Sampling (``Algorithm.env_runner_group``: every remote env runner samples at onc
 warm-up; env steps over the wall-clock seconds) on one local Ray instance of ``--cpus`` CPUs:
 
 - ``master``: ``coop-auv train --engine rllib --learn master``'s path, RLlib's single-agent runner
-  on :class:`agents.vec_env.MasterVectorEnv` (``--envs`` envs per runner);
+  on :class:`agents.rllib.vector_env.SharedMasterVectorEnv` (``--envs`` envs per runner);
 - ``all_batched``: ``--learn all``'s path, the multi-agent runner on
   :class:`agents.rllib.vector_env.BatchedMultiAgentEnv` (``--ma-envs`` envs per runner);
 - ``all_sync``: RLlib's own multi-agent runner, one :class:`agents.rllib.env.CoopAUVMultiAgentEnv`
   per env, stepped in a loop (``--ma-envs``);
 - ``sb3``: SB3's PPO collecting rollouts (``collect_rollouts``, no update) on
   :class:`agents.vec_env.MasterVecEnv` of ``--envs`` envs, in this process: the same env as
-  ``master``'s (``master_0`` acts, the slaves fly their missions).
+  ``master``'s (every master acts with the one policy, the slaves fly their missions).
 
 Every RLlib runner and SB3 act with a 64x64 MLP on one torch thread each. ``--budget N`` (0:
 skip): ``--learn master`` on 2 runners for about ``N`` env steps, then its checkpoint and greedy

@@ -25,7 +25,8 @@ from agents.evaluate import main as evaluate_main  # noqa: E402
 from agents.policy_spec import parse_spec  # noqa: E402
 from agents.rllib.env import CoopAUVMultiAgentEnv, role  # noqa: E402
 from agents.rllib.train import build_config, build_parser, check_arguments, train  # noqa: E402
-from agents.rllib.vector_env import BatchedMultiAgentEnv, MasterEnvRunner  # noqa: E402
+from agents.rllib.vector_env import BatchedMultiAgentEnv, MasterEnvRunner, SharedMasterVectorEnv  # noqa: E402
+from agents.vec_env import MasterVecEnv, MasterVectorEnv  # noqa: E402
 from coop_auv_env import make_config  # noqa: E402
 from coop_auv_env.env import CoopAUVEnv  # noqa: E402
 from coop_auv_env.observations import MASTER, SLAVE  # noqa: E402
@@ -33,7 +34,7 @@ from coop_auv_env.observations import MASTER, SLAVE  # noqa: E402
 ENV = ["--set", "max_cycles=10", "--set", "n_masters=2"]  # two masters on the TDMA schedule
 TINY = ["--train-batch-size", "40", "--minibatch-size", "20", "--num-epochs", "1", "--num-env-runners", "0", *ENV]
 ALL = ["--learn", "all", *TINY]  # master and slave modules, multi-agent
-SOLO = [*TINY[:-2], "--num-envs-per-env-runner", "4"]  # the master alone: master_0 learns
+SOLO = [*TINY, "--num-envs-per-env-runner", "4"]  # the master alone: 4 master slots, 2 envs of 2 masters
 RAY = Path(sys.executable).with_name("ray")  # the ray command of this environment
 
 
@@ -146,22 +147,51 @@ def test_batched_env_runs_the_multi_agent_env_episodes_bit_for_bit_across_the_au
     assert restarts == 2 * n
 
 
+def test_shared_master_vector_env_is_sb3s_master_vec_env_and_with_one_master_master_vector_env():
+    config, rng = make_config(max_cycles=4, n_masters=2), np.random.default_rng(0)
+    shared, sb3 = SharedMasterVectorEnv(6, config=config), MasterVecEnv(config, 3)  # 6 slots: 3 envs, 2 masters
+    sb3.seed(7)
+    np.testing.assert_array_equal(shared.reset(seed=7)[0], sb3.reset())
+    for _ in range(4):  # to the end of the episode
+        actions = rng.uniform(-1, 1, (6, 2)).astype(np.float32)
+        observations, rewards, _, truncated, info = shared.step(actions)
+        sb3_observations, sb3_rewards, sb3_done, sb3_infos = sb3.step(actions)
+        np.testing.assert_allclose(rewards, sb3_rewards, rtol=1e-6)  # SB3's are float32
+        np.testing.assert_array_equal(truncated, sb3_done)
+        assert info["contact_fraction"].tolist() == [i["contact_fraction"] for i in sb3_infos]
+        assert info["rms_errors_mhe"].tolist() == [i["rms_errors"]["mhe"] for i in sb3_infos]
+    np.testing.assert_array_equal(observations, [i["terminal_observation"] for i in sb3_infos])
+    one, alone = SharedMasterVectorEnv(3, max_cycles=4), MasterVectorEnv(3, max_cycles=4)
+    np.testing.assert_array_equal(one.reset(seed=2)[0], alone.reset(seed=2)[0])
+    for _ in range(6):  # across the next-step autoreset
+        actions = rng.uniform(-1, 1, (3, 2)).astype(np.float32)
+        for got, expected in zip(one.step(actions), alone.step(actions), strict=True):
+            if isinstance(expected, dict):
+                assert got.keys() == expected.keys()
+                for key in expected:
+                    np.testing.assert_array_equal(got[key], expected[key])
+            else:
+                np.testing.assert_array_equal(got, expected)
+    with pytest.raises(ValueError, match="multiple of n_masters"):
+        SharedMasterVectorEnv(3, config=config)
+
+
 def test_learn_master_on_two_env_runners_records_its_module_and_flies_in_evaluate(master_checkpoint, tmp_path):
     run = json.loads((master_checkpoint.parent / "run.json").read_text())
     assert run["learn"] == "master" and run["master_module"] == "default_policy" and run["num_env_runners"] == 2
-    assert run["env_steps"] >= 40 and run["overrides"] == {"max_cycles": 10}
+    assert run["env_steps"] >= 40 and run["overrides"] == {"max_cycles": 10, "n_masters": 2}
     policy = parse_spec(f"rllib:{master_checkpoint}").load()
     assert policy.module_id == "default_policy"
     spec = f"rllib:{master_checkpoint}"
-    results = evaluate_main(["--policies", f"greedy,{spec}", "--episodes", "2", *ENV[:2], "--out", str(tmp_path)])
+    results = evaluate_main(["--policies", f"greedy,{spec}", "--episodes", "2", *ENV, "--out", str(tmp_path)])
     assert all(np.isfinite(v) for v in results[spec].values())
 
 
 def master_episodes(seed: int) -> list:
     """The observations and actions of the episodes one env runner (in this process) samples."""
     args = build_parser().parse_args([*SOLO, "--seed", str(seed)])
-    check_arguments(args)
-    algo = build_config(args, {"max_cycles": 10}).build_algo()
+    check_arguments(args, n_masters=2)
+    algo = build_config(args, {"max_cycles": 10, "n_masters": 2}).build_algo()
     episodes = algo.env_runner_group.local_env_runner.sample(num_timesteps=24, random_actions=False)
     algo.stop()
     return [(np.asarray(e.get_observations()), np.asarray(e.get_actions())) for e in episodes]
@@ -175,10 +205,10 @@ def test_the_same_seed_samples_the_same_episodes_and_runners_draw_disjoint_seeds
         np.testing.assert_array_equal(actions, actions_again)
     assert not np.array_equal(first[0][0], other[0][0])
     args = build_parser().parse_args([*SOLO, "--seed", "3"])
-    check_arguments(args)
-    config = build_config(args, {"max_cycles": 10})
+    check_arguments(args, n_masters=2)
+    config = build_config(args, {"max_cycles": 10, "n_masters": 2})
     seeds = [MasterEnvRunner(config=config, worker_index=w)._seed for w in (1, 2)]
-    assert seeds == [3 + 4, 3 + 8]  # runner w's 4 envs: 3 + 4 w ... 3 + 4 w + 3, no overlap
+    assert seeds == [3 + 4, 3 + 8]  # runner w's 4 slots: 3 + 4 w ... 3 + 4 w + 3, no overlap
 
 
 def no_address() -> dict[str, str]:
@@ -236,6 +266,7 @@ def test_a_run_joins_an_existing_cluster_with_address_auto(ray_cluster, tmp_path
         (["--learn", "foo"], "--learn: invalid choice: 'foo'"),
         (["--num-envs-per-env-runner", "0"], "--num-envs-per-env-runner: must be >= 1, got 0"),
         (["--num-env-runners", "-1"], "--num-env-runners: must be >= 0, got -1"),
+        (["--num-envs-per-env-runner", "3", "--set", "n_masters=2"], "a multiple of n_masters (2), got 3"),
     ],
 )
 def test_bad_options_are_one_line_and_status_2(cli_error, argv, message):

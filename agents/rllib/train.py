@@ -6,9 +6,10 @@ PPO on RLlib's new API stack, sampled from the batched core (:class:`coop_auv_en
 every env of an env runner advances in one call). ``--learn`` chooses what is trained:
 
 - ``master`` (default): the master policy alone, RLlib's single-agent default module
-  (``default_policy``) on ``master_0`` of :class:`agents.vec_env.MasterVectorEnv`; the slaves fly
-  their missions and further masters loiter, as ``coop-auv evaluate`` flies them. The fast path
-  (RLlib's single-agent runner steps all ``--num-envs-per-env-runner`` envs as one array).
+  (``default_policy``), flown by every master (parameter sharing, as SB3's training) of
+  :class:`agents.rllib.vector_env.SharedMasterVectorEnv`; the slaves fly their missions, as
+  ``coop-auv evaluate`` flies them. The fast path: RLlib's single-agent runner steps its
+  ``--num-envs-per-env-runner`` master slots (envs times masters) as one array.
 - ``all``: two RLModules, ``master`` and ``slave``, each with its own spaces; every agent acts
   with its role's module (:func:`agents.rllib.env.policy_mapping_fn`), so several masters share
   one policy and so do the slaves. A master is paid for the slaves' MHE error, a slave for its
@@ -43,15 +44,13 @@ from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
 from agents.config_args import CommandParser, add_config_arguments, config_from_args
-from agents.master_env import ENV_ID
 from agents.rllib import init_ray
 from agents.rllib.env import ROLES, CoopAUVMultiAgentEnv, policy_mapping_fn
-from agents.rllib.vector_env import BatchedEnvRunner, MasterEnvRunner
+from agents.rllib.vector_env import BatchedEnvRunner, MasterEnvRunner, MasterSlotsEnv
 
 LEARN = ("master", "all")
-MASTER_ENV = f"agents:{ENV_ID}"  #: Gymnasium id with the module that registers it (on every runner)
 MASTER_MODULE = {"master": "default_policy", "all": "master"}  #: the module id of the master policy
-ENVS_PER_RUNNER = {"master": 64, "all": 16}  #: default --num-envs-per-env-runner
+ENVS_PER_RUNNER = {"master": 64, "all": 16}  #: default --num-envs-per-env-runner (master: slots)
 
 POSITIVE = (
     "iterations",
@@ -81,8 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--num-envs-per-env-runner",
         type=int,
         default=None,
-        help=f"envs each runner steps together (default: {ENVS_PER_RUNNER['master']} with --learn master, "
-        f"{ENVS_PER_RUNNER['all']} with --learn all)",
+        help="envs each runner steps together; with --learn master, master slots (envs times masters: a "
+        f"multiple of n_masters) (default: {ENVS_PER_RUNNER['master']}, rounded down to a multiple of n_masters, "
+        f"with --learn master; {ENVS_PER_RUNNER['all']} with --learn all)",
     )
     parser.add_argument("--num-learners", type=int, default=0, help="learner actors (0: in this process)")
     parser.add_argument("--address", default=None, help="a running Ray cluster (default: start Ray locally)")
@@ -93,16 +93,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def check_arguments(args: argparse.Namespace) -> None:
+def check_arguments(args: argparse.Namespace, n_masters: int = 1) -> None:
     """A ``ValueError`` naming the first out-of-range option; fills in the default envs per runner."""
     if args.num_envs_per_env_runner is None:
-        args.num_envs_per_env_runner = ENVS_PER_RUNNER[args.learn]
+        default = ENVS_PER_RUNNER[args.learn]
+        args.num_envs_per_env_runner = (
+            max(n_masters, default - default % n_masters) if args.learn == "master" else default
+        )
     for name in POSITIVE:
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
     for name in ("num_env_runners", "num_learners"):
         if getattr(args, name) < 0:
             raise ValueError(f"--{name.replace('_', '-')}: must be >= 0, got {getattr(args, name)}")
+    if args.learn == "master" and args.num_envs_per_env_runner % n_masters:
+        raise ValueError(
+            f"--num-envs-per-env-runner: with --learn master, master slots: a multiple of n_masters ({n_masters}), "
+            f"got {args.num_envs_per_env_runner}"
+        )
     if args.minibatch_size > args.train_batch_size:
         raise ValueError(f"--minibatch-size: must be <= --train-batch-size ({args.train_batch_size})")
 
@@ -113,7 +121,7 @@ def build_config(args: argparse.Namespace, env_config: dict[str, Any]) -> PPOCon
     per iteration, seeded envs and weights."""
     config = PPOConfig()
     if args.learn == "master":
-        config = config.environment(MASTER_ENV, env_config=env_config).env_runners(
+        config = config.environment(MasterSlotsEnv, env_config=env_config).env_runners(
             env_runner_cls=MasterEnvRunner, gym_env_vectorize_mode="vector_entry_point"
         )
         modules = RLModuleSpec()
@@ -175,8 +183,8 @@ def train(argv: list[str] | None = None) -> Path:
     """Run the training the arguments describe; returns the checkpoint folder. On Ctrl-C, the
     checkpoint and ``run.json`` of the finished iterations are saved before re-raising."""
     args = build_parser().parse_args(argv)
-    check_arguments(args)
     config, overrides = config_from_args(args)
+    check_arguments(args, config.n_masters)
     env_config = {"preset": args.preset, **overrides}
     torch.set_num_threads(args.torch_threads)
     args.out.mkdir(parents=True, exist_ok=True)

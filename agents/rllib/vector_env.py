@@ -5,9 +5,10 @@ RLlib's ``MultiAgentEnvRunner`` steps its ``num_envs_per_env_runner`` envs one a
 own simulator and estimators. :class:`BatchedMultiAgentEnv` is the same ``VectorMultiAgentEnv``
 contract on one :class:`coop_auv_env.core.EnvCore`: physics, sensors, channel and the DR/EKF/MHE
 of all envs' slaves advance together. :class:`BatchedEnvRunner` is the env runner that builds it
-(``config.env_runners(env_runner_cls=BatchedEnvRunner)``); :class:`MasterEnvRunner` is RLlib's
-single-agent runner for the batched Gymnasium vector env of ``master_0``
-(:class:`agents.vec_env.MasterVectorEnv`). Both give every env of every runner its own seed
+(``config.env_runners(env_runner_cls=BatchedEnvRunner)``). For the master policy alone,
+:class:`SharedMasterVectorEnv` is a Gymnasium vector env of every master of a batch of envs (one
+policy for all, as SB3's :class:`agents.vec_env.MasterVecEnv`) and :class:`MasterEnvRunner`
+RLlib's single-agent runner of it. Both runners give every env of every runner its own seed
 (:class:`DisjointSeeds`).
 
 Env ``i`` reset with seed ``s`` runs exactly the episode of ``CoopAUVMultiAgentEnv`` reset with
@@ -31,6 +32,7 @@ from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
 from ray.rllib.env.vector.vector_multi_agent_env import VectorMultiAgentEnv
 
 from agents.rllib.env import LAYOUTS, CoopAUVMultiAgentEnv
+from agents.vec_env import MasterBatch, MasterVectorEnv
 from coop_auv_env.config import EnvConfig, make_config
 from coop_auv_env.core import EnvCore
 
@@ -158,6 +160,55 @@ class BatchedMultiAgentEnv(VectorMultiAgentEnv):
         raise NotImplementedError("the batched env does not render; use CoopAUVMultiAgentEnv")
 
 
+class SlotBatch(MasterBatch):
+    """A :class:`agents.vec_env.MasterBatch` whose infos are per learning master (slot
+    ``e * learners + j``): the env's figures repeated for each, ``contact_fraction`` its own, as
+    a ``(slots, 1)`` column."""
+
+    def infos(self, step) -> dict[str, np.ndarray]:
+        info = super().infos(step)
+        contact = info.pop("contact_fraction").reshape(-1, 1)
+        return {k: np.repeat(v, self.learners) for k, v in info.items()} | {"contact_fraction": contact}
+
+
+class SharedMasterVectorEnv(MasterVectorEnv):
+    """:class:`agents.vec_env.MasterVectorEnv` where every master learns: ``num_envs`` slots
+    (a multiple of ``n_masters``), slot ``e * M + j`` master ``j`` of env ``e``, each seeing its
+    own observation (parameter sharing, as :class:`agents.vec_env.MasterVecEnv`). With one master
+    it is ``MasterVectorEnv``. ``reset(seed=s)`` seeds env ``e`` with ``s + e M`` (slot ``i``'s
+    seed ``s + i``; a list gives each slot's, of which each env's first master's counts).
+    Infos per slot (:class:`SlotBatch`).
+    """
+
+    def __init__(self, num_envs: int = 1, preset: str = "realistic", config: EnvConfig | None = None, **overrides):
+        config = config if config is not None else make_config(preset, **overrides)
+        self.m = config.n_masters
+        if num_envs < 1 or num_envs % self.m:
+            raise ValueError(f"num_envs: must be a positive multiple of n_masters ({self.m}), got {num_envs}")
+        super().__init__(num_envs, config=config)  # the spaces of num_envs slots
+        self.batch = SlotBatch(config, num_envs // self.m, learners=self.m)
+
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
+        if seed is None or isinstance(seed, int):
+            slots = [None if seed is None else seed + i for i in range(self.num_envs)]
+        elif len(seed) == self.num_envs:
+            slots = list(seed)
+        else:
+            raise ValueError(f"seed: expected an int or {self.num_envs} seeds, got {len(seed)}")
+        self._ended = False
+        return self.batch.reset(slots[:: self.m]), {}
+
+
+class MasterSlotsEnv(SharedMasterVectorEnv):
+    """:class:`SharedMasterVectorEnv` built from RLlib's env context (``config.environment(
+    MasterSlotsEnv, env_config=...)`` with ``gym_env_vectorize_mode="vector_entry_point"``): the
+    ``env_config`` (``preset`` and ``make_config`` keys) plus the runner's ``num_envs``."""
+
+    def __init__(self, env_context: dict | None = None) -> None:
+        options = dict(env_context or {})
+        super().__init__(options.pop("num_envs", 1), **options)
+
+
 class DisjointSeeds:
     """Env-runner mixin: runner ``w`` seeds its ``E`` envs ``seed + w E`` ... ``seed + w E + E - 1``.
 
@@ -175,9 +226,8 @@ class DisjointSeeds:
 
 
 class MasterEnvRunner(DisjointSeeds, SingleAgentEnvRunner):
-    """RLlib's ``SingleAgentEnvRunner`` with disjoint seeds; with
-    ``config.environment("agents:coop_auv/Master-v0")`` and
-    ``gym_env_vectorize_mode="vector_entry_point"`` it samples ``MasterVectorEnv``."""
+    """RLlib's ``SingleAgentEnvRunner`` with disjoint seeds; on :class:`MasterSlotsEnv` it
+    samples all master slots in one call."""
 
 
 class BatchedEnvRunner(DisjointSeeds, MultiAgentEnvRunner):
