@@ -65,7 +65,7 @@ def rllib_rate(path: str, runners: int, envs: int, steps: int, env_config: dict)
             group.foreach_env_runner(lambda r: sum(len(e) for e in r.sample(num_timesteps=n)), local_env_runner=False)
         )
 
-    sample(envs * 5)  # warm-up: first reset, compiled kernels loaded
+    sample(envs * 10)  # warm-up: first reset, compiled kernels loaded
     start = time.perf_counter()
     done = sample(envs * steps)
     rate = done / (time.perf_counter() - start)
@@ -120,7 +120,7 @@ def main() -> None:
     parser.add_argument("--runners", type=int, nargs="+", default=[1, 2], help="env-runner counts to time")
     parser.add_argument("--envs", type=int, default=64, help="envs per runner: master path and SB3")
     parser.add_argument("--ma-envs", type=int, default=16, help="envs per runner: the multi-agent paths")
-    parser.add_argument("--steps", type=int, default=100, help="timed steps per env (the multi-agent paths: a fifth)")
+    parser.add_argument("--steps", type=int, default=100, help="timed steps per env (the multi-agent paths: half)")
     parser.add_argument("--paths", nargs="+", default=list(PATHS), choices=PATHS)
     parser.add_argument("--budget", type=int, default=20000, help="env steps of the learning run (0: skip)")
     parser.add_argument("--episodes", type=int, default=20, help="held-out episodes against greedy")
@@ -133,7 +133,7 @@ def main() -> None:
     ray.init(address="local", num_cpus=args.cpus, include_dashboard=False, log_to_driver=False)
     sampling: dict[str, dict[str, float]] = {}
     for path in args.paths:
-        envs, steps = (args.envs, args.steps) if path == "master" else (args.ma_envs, max(1, args.steps // 5))
+        envs, steps = (args.envs, args.steps) if path == "master" else (args.ma_envs, max(1, args.steps // 2))
         sampling[path] = {str(n): rllib_rate(path, n, envs, steps, env_config) for n in args.runners}
         rates = ", ".join(f"{n} runners {r:.0f}" for n, r in sampling[path].items())
         print(f"{path} ({envs} envs per runner): {rates} env-steps/s")

@@ -39,6 +39,16 @@ from coop_auv_env.core import EnvCore
 AgentDicts = list[dict[str, Any]]  #: per env, a value per agent
 
 
+def env_seeds(seed: int | list[int | None] | None, n: int) -> list[int | None]:
+    """The seeds of ``n`` envs from a vector env's ``reset(seed=...)``: ``seed + i`` (an int), the
+    list itself (``n`` seeds), or ``None`` each (every env draws its next episode)."""
+    if seed is None or isinstance(seed, int):
+        return [None if seed is None else seed + i for i in range(n)]
+    if len(seed) != n:
+        raise ValueError(f"seed: expected an int or {n} seeds, got {len(seed)}")
+    return list(seed)
+
+
 class AgentSpaces(MultiAgentEnv):
     """What RLlib asks of one env of the batch: its agents and their spaces (no simulation)."""
 
@@ -86,13 +96,7 @@ class BatchedMultiAgentEnv(VectorMultiAgentEnv):
         """Every env restarts: env ``i`` seeded ``seed + i`` (an int), ``seed[i]`` (a list), or its
         generator's next episode (``None``)."""
         super().reset(seed=seed if isinstance(seed, int) else None)
-        if seed is None or isinstance(seed, int):
-            seeds = [None if seed is None else seed + i for i in range(self.num_envs)]
-        elif len(seed) == self.num_envs:
-            seeds = list(seed)
-        else:
-            raise ValueError(f"seed: expected an int or {self.num_envs} seeds, got {len(seed)}")
-        for i, s in enumerate(seeds):
+        for i, s in enumerate(env_seeds(seed, self.num_envs)):
             if s is not None:
                 self.rngs[i] = np.random.default_rng(int(s))
         self._ended = False
@@ -189,14 +193,8 @@ class SharedMasterVectorEnv(MasterVectorEnv):
         self.batch = SlotBatch(config, num_envs // self.m, learners=self.m)
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
-        if seed is None or isinstance(seed, int):
-            slots = [None if seed is None else seed + i for i in range(self.num_envs)]
-        elif len(seed) == self.num_envs:
-            slots = list(seed)
-        else:
-            raise ValueError(f"seed: expected an int or {self.num_envs} seeds, got {len(seed)}")
         self._ended = False
-        return self.batch.reset(slots[:: self.m]), {}
+        return self.batch.reset(env_seeds(seed, self.num_envs)[:: self.m]), {}
 
 
 class MasterSlotsEnv(SharedMasterVectorEnv):
