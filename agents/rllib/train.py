@@ -149,8 +149,11 @@ def build_config(args: argparse.Namespace, env_config: dict[str, Any]) -> PPOCon
 
 
 def module_returns(result: dict) -> dict[str, float]:
-    """Mean episode return per module in an iteration's result (empty before an episode ends)."""
-    returns = result.get("env_runners", {}).get("module_episode_returns_mean", {})
+    """Mean episode return per module in an iteration's result (empty before an episode ends).
+    RLlib's multi-agent runner reports it as ``module_episode_returns_mean``, its single-agent
+    runner as ``module_episode_return_mean``."""
+    runners = result.get("env_runners", {})
+    returns = runners.get("module_episode_returns_mean") or runners.get("module_episode_return_mean") or {}
     return {k: float(v) for k, v in returns.items()}
 
 
