@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -149,12 +150,13 @@ def build_config(args: argparse.Namespace, env_config: dict[str, Any]) -> PPOCon
 
 
 def module_returns(result: dict) -> dict[str, float]:
-    """Mean episode return per module in an iteration's result (empty before an episode ends).
-    RLlib's multi-agent runner reports it as ``module_episode_returns_mean``, its single-agent
-    runner as ``module_episode_return_mean``."""
+    """Mean episode return per module in an iteration's result; a module is left out before its
+    first episode ends and when the iteration's value is NaN (no episode ended in the metrics
+    window of the single-agent runner). RLlib's multi-agent runner reports
+    it as ``module_episode_returns_mean``, its single-agent runner as ``module_episode_return_mean``."""
     runners = result.get("env_runners", {})
     returns = runners.get("module_episode_returns_mean") or runners.get("module_episode_return_mean") or {}
-    return {k: float(v) for k, v in returns.items()}
+    return {k: float(v) for k, v in returns.items() if math.isfinite(v)}
 
 
 def save(algo: Algorithm, args: argparse.Namespace, overrides: dict[str, Any], history: list[dict], steps: int) -> Path:
