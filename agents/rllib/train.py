@@ -51,6 +51,10 @@ from agents.rllib.vector_env import BatchedEnvRunner, MasterEnvRunner, MasterSlo
 
 LEARN = ("master", "all")
 MASTER_MODULE = {"master": "default_policy", "all": "master"}  #: the module id of the master policy
+#: the sampled actions go to the env as they are: the core clips them to its [-1, 1] boxes, which
+#: is what RLlib's unsquash-and-clip connector computes there, at a Python call per env or agent
+#: and step (a fifth of a master runner's time)
+RAW_ACTIONS = {"normalize_actions": False, "clip_actions": False}
 ENVS_PER_RUNNER = {"master": 64, "all": 16}  #: default --num-envs-per-env-runner (master: slots)
 
 POSITIVE = (
@@ -122,13 +126,13 @@ def build_config(args: argparse.Namespace, env_config: dict[str, Any]) -> PPOCon
     per iteration, seeded envs and weights."""
     config = PPOConfig()
     if args.learn == "master":
-        config = config.environment(MasterSlotsEnv, env_config=env_config).env_runners(
+        config = config.environment(MasterSlotsEnv, env_config=env_config, **RAW_ACTIONS).env_runners(
             env_runner_cls=MasterEnvRunner, gym_env_vectorize_mode="vector_entry_point"
         )
         modules = RLModuleSpec()
     else:
         config = (
-            config.environment(CoopAUVMultiAgentEnv, env_config=env_config)
+            config.environment(CoopAUVMultiAgentEnv, env_config=env_config, **RAW_ACTIONS)
             .env_runners(env_runner_cls=BatchedEnvRunner)
             .multi_agent(policies=set(ROLES), policy_mapping_fn=policy_mapping_fn)
         )
