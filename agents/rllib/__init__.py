@@ -1,5 +1,6 @@
-"""``coop_auv_v0`` on Ray RLlib: the multi-agent env (:mod:`agents.rllib.env`) and multi-policy
-training (:mod:`agents.rllib.train`, ``coop-auv train --engine rllib``). Needs the ``rllib``
+"""``coop_auv_v0`` on Ray RLlib: the multi-agent env (:mod:`agents.rllib.env`), the envs and env
+runners that sample it from the batched core (:mod:`agents.rllib.vector_env`) and training
+(:mod:`agents.rllib.train`, ``coop-auv train --engine rllib``; docs/rllib.md). Needs the ``rllib``
 extra (``pip install -e ".[rllib]"``); nothing outside this package imports Ray eagerly.
 """
 
