@@ -1,25 +1,38 @@
-"""Train master and slave policies on Ray RLlib: ``coop-auv train --engine rllib``.
+"""Train a master policy on Ray RLlib: ``coop-auv train --engine rllib``.
 
-    coop-auv train --engine rllib --iterations 25 --out runs/rllib --set n_masters=2
+    coop-auv train --engine rllib --iterations 25 --out runs/rllib --num-env-runners 2
 
-PPO on RLlib's new API stack with two RLModules, ``master`` and ``slave``, each with its own
-spaces; every agent acts with its role's module (:func:`agents.rllib.env.policy_mapping_fn`),
-so several masters share one policy and so do the slaves. Both are trained: a master is paid for
-the slaves' MHE error, a slave for its own error plus ``progress_weight`` times its mission
-progress. Sampling runs on ``--num-env-runners`` env-runner actors (0: in this process) with
-``--num-envs-per-env-runner`` envs each; updates on ``--num-learners`` learner actors (0: here).
-Ray starts locally, or joins the cluster at ``--address``.
+PPO on RLlib's new API stack, sampled from the batched core (:class:`coop_auv_env.core.EnvCore`:
+every env of an env runner advances in one call). ``--learn`` chooses what is trained:
+
+- ``master`` (default): the master policy alone, RLlib's single-agent default module
+  (``default_policy``), flown by every master (parameter sharing, as SB3's training) of
+  :class:`agents.rllib.vector_env.SharedMasterVectorEnv`; the slaves fly their missions, as
+  ``coop-auv evaluate`` flies them. The fast path: RLlib's single-agent runner steps its
+  ``--num-envs-per-env-runner`` master slots (envs times masters) as one array.
+- ``all``: two RLModules, ``master`` and ``slave``, each with its own spaces; every agent acts
+  with its role's module (:func:`agents.rllib.env.policy_mapping_fn`), so several masters share
+  one policy and so do the slaves. A master is paid for the slaves' MHE error, a slave for its
+  own error plus ``progress_weight`` times its mission progress. Sampled from
+  :class:`agents.rllib.vector_env.BatchedMultiAgentEnv`; RLlib's per-agent bookkeeping bounds
+  its speed (docs/rllib.md).
+
+Sampling runs on ``--num-env-runners`` env-runner actors (0: in this process) with
+``--num-envs-per-env-runner`` envs each (every env its own seed); updates on ``--num-learners``
+learner actors (0: here). Ray starts locally, or joins the cluster at ``--address``.
 
 Writes to ``--out``: ``checkpoint/`` (``Algorithm.save_to_path``; ``coop-auv evaluate
---policies OUT/checkpoint`` flies its master module) and ``run.json`` (engine, seed, budget,
-the environment configuration and each iteration's mean returns per module). Ctrl-C saves both
-after the last finished iteration (``"finished": false``).
+--policies rllib:OUT/checkpoint`` flies its master module) and ``run.json`` (engine, what was
+learned and the master module's id, seed, budget, the environment configuration and each
+iteration's mean returns per module). Ctrl-C saves both after the last finished iteration
+(``"finished": false``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -34,6 +47,15 @@ from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from agents.config_args import CommandParser, add_config_arguments, config_from_args
 from agents.rllib import init_ray
 from agents.rllib.env import ROLES, CoopAUVMultiAgentEnv, policy_mapping_fn
+from agents.rllib.vector_env import BatchedEnvRunner, MasterEnvRunner, MasterSlotsEnv
+
+LEARN = ("master", "all")
+MASTER_MODULE = {"master": "default_policy", "all": "master"}  #: the module id of the master policy
+#: the sampled actions go to the env as they are: the core clips them to its [-1, 1] boxes, which
+#: is what RLlib's unsquash-and-clip connector computes there, at a Python call per env or agent
+#: and step (a fifth of a master runner's time)
+RAW_ACTIONS = {"normalize_actions": False, "clip_actions": False}
+ENVS_PER_RUNNER = {"master": 64, "all": 16}  #: default --num-envs-per-env-runner (master: slots)
 
 POSITIVE = (
     "iterations",
@@ -47,13 +69,26 @@ POSITIVE = (
 
 def build_parser() -> argparse.ArgumentParser:
     parser = CommandParser(prog="coop-auv train --engine rllib", description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--learn",
+        default="master",
+        choices=LEARN,
+        help="master: the master policy alone (single-agent, fast); all: master and slave policies (multi-agent)",
+    )
     parser.add_argument("--iterations", type=int, default=25, help="training iterations (one batch each)")
     parser.add_argument("--train-batch-size", type=int, default=4000, help="env steps per iteration and learner")
     parser.add_argument("--minibatch-size", type=int, default=256)
     parser.add_argument("--num-epochs", type=int, default=10, help="passes over each batch")
     parser.add_argument("--lr", type=float, default=3e-4)
     parser.add_argument("--num-env-runners", type=int, default=1, help="sampling actors (0: in this process)")
-    parser.add_argument("--num-envs-per-env-runner", type=int, default=1)
+    parser.add_argument(
+        "--num-envs-per-env-runner",
+        type=int,
+        default=None,
+        help="envs each runner steps together; with --learn master, master slots (envs times masters: a "
+        f"multiple of n_masters) (default: {ENVS_PER_RUNNER['master']}, rounded down to a multiple of n_masters, "
+        f"with --learn master; {ENVS_PER_RUNNER['all']} with --learn all)",
+    )
     parser.add_argument("--num-learners", type=int, default=0, help="learner actors (0: in this process)")
     parser.add_argument("--address", default=None, help="a running Ray cluster (default: start Ray locally)")
     parser.add_argument("--seed", type=int, default=0)
@@ -63,27 +98,47 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def check_arguments(args: argparse.Namespace) -> None:
-    """A ``ValueError`` naming the first out-of-range option."""
+def check_arguments(args: argparse.Namespace, n_masters: int = 1) -> None:
+    """A ``ValueError`` naming the first out-of-range option; fills in the default envs per runner."""
+    if args.num_envs_per_env_runner is None:
+        default = ENVS_PER_RUNNER[args.learn]
+        args.num_envs_per_env_runner = (
+            max(n_masters, default - default % n_masters) if args.learn == "master" else default
+        )
     for name in POSITIVE:
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
     for name in ("num_env_runners", "num_learners"):
         if getattr(args, name) < 0:
             raise ValueError(f"--{name.replace('_', '-')}: must be >= 0, got {getattr(args, name)}")
+    if args.learn == "master" and args.num_envs_per_env_runner % n_masters:
+        raise ValueError(
+            f"--num-envs-per-env-runner: with --learn master, master slots: a multiple of n_masters ({n_masters}), "
+            f"got {args.num_envs_per_env_runner}"
+        )
     if args.minibatch_size > args.train_batch_size:
         raise ValueError(f"--minibatch-size: must be <= --train-batch-size ({args.train_batch_size})")
 
 
 def build_config(args: argparse.Namespace, env_config: dict[str, Any]) -> PPOConfig:
-    """The PPO configuration: both roles' modules (64x64 tanh MLPs, as SB3's default), one
-    batch of ``--train-batch-size`` env steps per iteration, seeded envs and weights."""
-    modules = MultiRLModuleSpec(rl_module_specs={r: RLModuleSpec() for r in ROLES})
+    """The PPO configuration: the master module (``--learn master``) or both roles' modules
+    (``all``), 64x64 tanh MLPs as SB3's default, one batch of ``--train-batch-size`` env steps
+    per iteration, seeded envs and weights."""
+    config = PPOConfig()
+    if args.learn == "master":
+        config = config.environment(MasterSlotsEnv, env_config=env_config, **RAW_ACTIONS).env_runners(
+            env_runner_cls=MasterEnvRunner, gym_env_vectorize_mode="vector_entry_point"
+        )
+        modules = RLModuleSpec()
+    else:
+        config = (
+            config.environment(CoopAUVMultiAgentEnv, env_config=env_config, **RAW_ACTIONS)
+            .env_runners(env_runner_cls=BatchedEnvRunner)
+            .multi_agent(policies=set(ROLES), policy_mapping_fn=policy_mapping_fn)
+        )
+        modules = MultiRLModuleSpec(rl_module_specs={r: RLModuleSpec() for r in ROLES})
     return (
-        PPOConfig()
-        .environment(CoopAUVMultiAgentEnv, env_config=env_config)
-        .multi_agent(policies=set(ROLES), policy_mapping_fn=policy_mapping_fn)
-        .rl_module(rl_module_spec=modules, model_config=DefaultModelConfig(fcnet_hiddens=[64, 64]))
+        config.rl_module(rl_module_spec=modules, model_config=DefaultModelConfig(fcnet_hiddens=[64, 64]))
         .env_runners(num_env_runners=args.num_env_runners, num_envs_per_env_runner=args.num_envs_per_env_runner)
         .learners(num_learners=args.num_learners)
         .training(
@@ -99,9 +154,13 @@ def build_config(args: argparse.Namespace, env_config: dict[str, Any]) -> PPOCon
 
 
 def module_returns(result: dict) -> dict[str, float]:
-    """Mean episode return per module in an iteration's result (empty before an episode ends)."""
-    returns = result.get("env_runners", {}).get("module_episode_returns_mean", {})
-    return {k: float(v) for k, v in returns.items()}
+    """Mean episode return per module in an iteration's result; a module is left out before its
+    first episode ends and when the iteration's value is NaN (no episode ended in the metrics
+    window of the single-agent runner). RLlib's multi-agent runner reports
+    it as ``module_episode_returns_mean``, its single-agent runner as ``module_episode_return_mean``."""
+    runners = result.get("env_runners", {})
+    returns = runners.get("module_episode_returns_mean") or runners.get("module_episode_return_mean") or {}
+    return {k: float(v) for k, v in returns.items() if math.isfinite(v)}
 
 
 def save(algo: Algorithm, args: argparse.Namespace, overrides: dict[str, Any], history: list[dict], steps: int) -> Path:
@@ -110,14 +169,17 @@ def save(algo: Algorithm, args: argparse.Namespace, overrides: dict[str, Any], h
     run = {
         "engine": "rllib",
         "algo": "ppo",
+        "learn": args.learn,
+        "master_module": MASTER_MODULE[args.learn],
         "seed": args.seed,
         "iterations": args.iterations,
         "finished": len(history) == args.iterations,
         "env_steps": steps,
         "train_batch_size": args.train_batch_size,
         "num_env_runners": args.num_env_runners,
+        "num_envs_per_env_runner": args.num_envs_per_env_runner,
         "num_learners": args.num_learners,
-        "modules": list(ROLES),
+        "modules": [MASTER_MODULE["master"]] if args.learn == "master" else list(ROLES),
         "preset": args.preset,
         "overrides": overrides,
         "history": history,
@@ -130,8 +192,8 @@ def train(argv: list[str] | None = None) -> Path:
     """Run the training the arguments describe; returns the checkpoint folder. On Ctrl-C, the
     checkpoint and ``run.json`` of the finished iterations are saved before re-raising."""
     args = build_parser().parse_args(argv)
-    check_arguments(args)
     config, overrides = config_from_args(args)
+    check_arguments(args, config.n_masters)
     env_config = {"preset": args.preset, **overrides}
     torch.set_num_threads(args.torch_threads)
     args.out.mkdir(parents=True, exist_ok=True)
