@@ -14,8 +14,9 @@ Ctrl-C saves a checkpoint (``checkpoints/model_<steps>_steps.zip``) and ``run.js
 (``"finished": false``); the same command with a bare ``--resume`` continues it from its latest
 checkpoint up to the ``--timesteps`` it set out to train (its learning-rate schedule too).
 
-``--engine rllib`` trains master and slave policies on Ray RLlib instead (the ``rllib`` extra;
-options: ``coop-auv train --engine rllib --help``, code: :mod:`agents.rllib.train`).
+``--engine rllib`` trains the master policy (or master and slave policies) on Ray RLlib instead
+(the ``rllib`` extra; options: ``coop-auv train --engine rllib --help``, code:
+:mod:`agents.rllib.train`).
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ def add_engine_argument(parser: argparse.ArgumentParser) -> None:
         "--engine",
         default="sb3",
         choices=["sb3", "rllib"],
-        help="rllib: master and slave policies on Ray RLlib (see coop-auv train --engine rllib --help)",
+        help="rllib: train on Ray RLlib (see coop-auv train --engine rllib --help)",
     )
 
 
