@@ -19,7 +19,7 @@ Every RLlib runner and SB3 act with a 64x64 MLP on one torch thread each. ``--bu
 skip): ``--learn master`` on 2 runners for about ``N`` env steps, then its checkpoint and greedy
 fly ``--episodes`` held-out episodes (seeds ``1000`` ...): their MHE RMSE and the paired
 difference. The default budget is a smoke figure (a few minutes); whether RLlib's master matches
-SB3's needs the budget SB3 trains with (``coop-auv train``'s default 200k steps and more).
+SB3's needs the budget SB3 trains with (``coop-auv train``'s default 1M steps).
 Wall-clock figures move with the machine's other load (``load`` is the 1-minute load average
 before and after). The last line is one JSON object.
 """
