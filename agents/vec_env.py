@@ -46,7 +46,9 @@ class MasterBatch:
     ``shaping`` times the discounted potential at its end minus the one at its start.
     """
 
-    def __init__(self, config: EnvConfig, n_envs: int, learners: int, shaping: float = 0.0, gamma: float = 0.99):
+    def __init__(
+        self, config: EnvConfig, n_envs: int, learners: int, shaping: float = 0.0, gamma: float = 0.99
+    ) -> None:
         if n_envs < 1:
             raise ValueError(f"n_envs: must be >= 1, got {n_envs}")
         if not (np.isfinite(shaping) and shaping >= 0.0):
