@@ -16,7 +16,9 @@ with its band, a bar chart. Every policy also gets the geometry of its pings and
 told the slaves (:mod:`agents.diagnostics`: window bearing spread, ranges, information added,
 the bound along the flown path): their means in the table, ``results.json`` and
 ``episodes.csv``, the per-step arrays in ``diagnostics.npz`` and three more plots, which
-``coop-auv analyze OUT`` redraws.
+``coop-auv analyze OUT`` redraws. ``--videos K`` writes the first ``K`` episodes of each
+policy as GIFs to ``OUT/videos`` (:mod:`agents.render`). A progress bar shows on a terminal
+(``--quiet``: none).
 
 ``--policies`` takes ``scripted:NAME``, ``sb3:MODEL.zip`` and ``rllib:CHECKPOINT`` (bare names,
 ``.zip`` paths and other paths too: :mod:`agents.policy_spec`), all checked and loaded, once each,
