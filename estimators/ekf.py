@@ -257,8 +257,25 @@ def predict_update(
     covariance of ``(x_k, theta)``, the slots used and their NIS (see :func:`update_ranges`).
     """
     theta = None if linearization is None else linearization[1][:, 2:]
-    prior_mean, prior_cov, cross = _predict(mean, cov, motion, biases, theta)
-    prior_cov[:, :2, :2] += floor * np.eye(2)
+    prediction = _predict(mean, cov, motion, biases, theta)
+    prediction[1][:, :2, :2] += floor * np.eye(2)
+    return update_predicted(mean, cov, prediction, motion, ranges, model, gate, biases, linearization)
+
+
+def update_predicted(
+    mean: np.ndarray,
+    cov: np.ndarray,
+    prediction: tuple[np.ndarray, np.ndarray, np.ndarray],
+    motion: Motion,
+    ranges: Ranges,
+    model: str = "range",
+    gate: float | None = None,
+    biases: BiasModel = NO_BIASES,
+    linearization: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`predict_update`'s update, given the previous ``mean``, ``cov`` and their
+    ``prediction`` (``_predict``'s mean, covariance and cross covariance with the previous position)."""
+    prior_mean, prior_cov, cross = prediction
     heard = ranges.mask & (ranges.fraction < 1.0)
     if not heard.any():
         point = None if linearization is None else linearization[1]
@@ -427,13 +444,13 @@ class ExtendedKalmanFilter(AugmentedState):
             if data is not None:
                 check_batch(name, data.batch, self.batch)
         used = nis = None  # no ranges at this node: nothing used, no innovations
-        predicted = predict(self.state, self.state_cov, motion, self.biases)
-        self.predicted_cov = predicted[1][:, :2, :2].copy()
+        prediction = _predict(self.state, self.state_cov, motion, self.biases)  # predicted once, updated below
+        self.predicted_cov = prediction[1][:, :2, :2].copy()
         if ranges is None:
-            mean, cov = predicted
+            mean, cov = prediction[:2]
         else:
-            mean, cov, used, nis = predict_update(
-                self.state, self.state_cov, motion, ranges, self.range_model, self.gate, self.biases
+            mean, cov, used, nis = update_predicted(
+                self.state, self.state_cov, prediction, motion, ranges, self.range_model, self.gate, self.biases
             )
         if fixes is not None:
             mean, cov = update_fixes(mean, cov, fixes)
