@@ -74,7 +74,8 @@ class MasterBatch:
             if seed is not None:
                 self.rngs[e] = np.random.default_rng(int(seed))
         master_obs = self.core.reset(self.rngs)[0]
-        self.potential = information_potential(self.core.estimate("cov", "mhe"))
+        if self.shaping:
+            self.potential = information_potential(self.core.estimate("cov", "mhe"))
         return self.observe(master_obs)
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, Transition]:
