@@ -35,6 +35,16 @@ def information_potential(cov: np.ndarray) -> np.ndarray:
     return -0.5 * np.linalg.slogdet(cov[..., :2, :2])[1].mean(axis=-1)
 
 
+def env_seeds(seed: int | list[int | None] | None, n: int) -> list[int | None]:
+    """The seeds of ``n`` envs from a vector env's ``reset(seed=...)``: ``seed + i`` (an int), the
+    list itself (``n`` seeds), or ``None`` each (every env draws its next episode)."""
+    if seed is None or isinstance(seed, int):
+        return [None if seed is None else seed + i for i in range(n)]
+    if len(seed) != n:
+        raise ValueError(f"seed: expected an int or {n} seeds, got {len(seed)}")
+    return list(seed)
+
+
 class MasterBatch:
     """The masters of ``n_envs`` envs on one core: seeding, scaled observations, one step.
 
@@ -329,14 +339,8 @@ class MasterVectorEnv(GymVectorEnv):
         self._ended = False
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
-        if seed is None or isinstance(seed, int):
-            seeds = [None if seed is None else seed + e for e in range(self.num_envs)]
-        elif len(seed) == self.num_envs:
-            seeds = list(seed)
-        else:
-            raise ValueError(f"seed: expected an int or {self.num_envs} seeds, got {len(seed)}")
         self._ended = False
-        return self.batch.reset(seeds), {}
+        return self.batch.reset(env_seeds(seed, self.num_envs)), {}
 
     def step(self, actions: np.ndarray):
         if self._ended:  # next-step autoreset

@@ -32,21 +32,11 @@ from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
 from ray.rllib.env.vector.vector_multi_agent_env import VectorMultiAgentEnv
 
 from agents.rllib.env import LAYOUTS, CoopAUVMultiAgentEnv
-from agents.vec_env import MasterBatch, MasterVectorEnv
+from agents.vec_env import MasterBatch, MasterVectorEnv, env_seeds
 from coop_auv_env.config import EnvConfig, make_config
 from coop_auv_env.core import EnvCore
 
 AgentDicts = list[dict[str, Any]]  #: per env, a value per agent
-
-
-def env_seeds(seed: int | list[int | None] | None, n: int) -> list[int | None]:
-    """The seeds of ``n`` envs from a vector env's ``reset(seed=...)``: ``seed + i`` (an int), the
-    list itself (``n`` seeds), or ``None`` each (every env draws its next episode)."""
-    if seed is None or isinstance(seed, int):
-        return [None if seed is None else seed + i for i in range(n)]
-    if len(seed) != n:
-        raise ValueError(f"seed: expected an int or {n} seeds, got {len(seed)}")
-    return list(seed)
 
 
 class AgentSpaces(MultiAgentEnv):
