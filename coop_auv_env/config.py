@@ -187,7 +187,7 @@ class MissionConfig(Section):
     """
 
     area: tuple[float, float, float, float] = knob((0.0, 2000.0, 0.0, 2000.0), parse=parse_area)  #: m
-    pattern: str = knob("lawnmower", choices=PATTERNS)
+    pattern: str = knob("lawnmower", choices=PATTERNS)  #: the slaves' survey pattern (without waypoints)
     waypoints: tuple | None = knob(None, parse=parse_waypoints, optional=True)  #: m, overrides pattern
     lane_spacing: float = knob(100.0, 1.0, 1e4)  #: m, between lanes (and slaves' curves, closer if they must)
     cruise_speed: float = knob(1.5, 0.0, 10.0, open_lo=True)  #: m/s, slave mission speed
@@ -217,7 +217,7 @@ class EstimatorConfig(Section):
     """Settings the slave estimator pipeline uses (DR, EKF, MHE of eq. 9-22)."""
 
     window: int = knob(6, 1, 1000, integer=True)  #: MHE window N
-    backend: str = knob("fast", choices=BACKENDS)
+    backend: str = knob("fast", choices=BACKENDS)  #: MHE solver: compiled batched kernel, or CasADi/IPOPT
     range_model: str = knob("range", choices=RANGE_MODELS)  #: "squared": squared ranges, eq. (5)
     paired: bool = knob(False, boolean=True)  #: eq. (4)-(5): each node also reuses the previous ping
     gate: float | None = knob(9.0, 0.0, math.inf, open_lo=True, optional=True)  #: chi2 (1 dof) gate
@@ -237,12 +237,12 @@ class RewardConfig(Section):
     """Reward weights; the error term is ``-error_weight * min(error / error_scale, 1)``."""
 
     error_scale: float = knob(50.0, 0.0, 1e6, open_lo=True)  #: m
-    error_weight: float = knob(1.0, 0.0, 1e3)
-    area_exit_penalty: float = knob(1.0, 0.0, 1e3)
-    contact_loss_penalty: float = knob(0.1, 0.0, 1e3)
+    error_weight: float = knob(1.0, 0.0, 1e3)  #: per step, of the capped MHE error term
+    area_exit_penalty: float = knob(1.0, 0.0, 1e3)  #: per step outside the area (ramped)
+    contact_loss_penalty: float = knob(0.1, 0.0, 1e3)  #: per step, times the fraction of slaves out of range
     safety_distance: float = knob(20.0, 0.0, 1e4)  #: m
-    safety_penalty: float = knob(1.0, 0.0, 1e3)
-    effort_weight: float = knob(0.01, 0.0, 1e3)
+    safety_penalty: float = knob(1.0, 0.0, 1e3)  #: per step closer than safety_distance to a slave
+    effort_weight: float = knob(0.01, 0.0, 1e3)  #: times |action|^2 / 2, per step
     progress_weight: float = knob(0.1, 0.0, 1e3)  #: slave reward per step of mission progress at cruise
 
 
@@ -250,8 +250,8 @@ class RewardConfig(Section):
 class EnvConfig(Section):
     """The whole configuration; ``decision_interval`` is one env step, integrated in sub-steps."""
 
-    n_masters: int = knob(1, 1, 16, integer=True)
-    n_slaves: int = knob(3, 1, 256, integer=True)
+    n_masters: int = knob(1, 1, 16, integer=True)  #: masters, pinging in TDMA slots
+    n_slaves: int = knob(3, 1, 256, integer=True)  #: slaves, each running DR, EKF and MHE
     max_cycles: int = knob(200, 1, 10**7, integer=True)  #: episode length, decision steps
     decision_interval: float = knob(15.0, 0.0, 1e4, open_lo=True)  #: s
     physics_dt: float = knob(2.5, 0.0, 1e4, open_lo=True)  #: s, longest sub-step

@@ -1,0 +1,189 @@
+"""Regenerate the tables and figures of the Results page from the commands that produce them.
+
+    python docs/make_results.py [NAME ...] [--list] [--render]
+
+Each experiment runs its ``coop-auv`` commands in a scratch folder, then writes
+``docs/results/NAME.md`` (the table, then the commands, the commit and the date that produced it),
+``docs/results/NAME.json`` (the command's ``results.json`` with that provenance) and copies its
+figures to ``docs/results/NAME_FIGURE.png``. ``docs/results.md`` includes the ``.md`` files, so
+nothing on it is typed by hand. ``--render`` rewrites the ``.md`` files from the kept ``.json``
+without running anything. With no names, every experiment runs (hours: the learned masters train
+three policies).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime
+import json
+import shutil
+import subprocess
+import sys
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "docs" / "results"
+ESTIMATORS = ("dr", "ekf", "mhe")
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """``commands`` run in order (``{scratch}`` is the scratch folder); the last one's ``--out`` is read."""
+
+    commands: tuple[tuple[str, ...], ...]
+    table: Callable[[dict], str]
+    figures: tuple[str, ...] = ()
+    labels: tuple[tuple[str, str], ...] = ()  #: policy spec -> the name shown in a table
+
+
+def estimator_table(results: dict) -> str:
+    """``reproduce-paper``'s results: RMSE with its 95 % interval, over the bound, mean NEES with its band."""
+    band = f"[{results['mhe_nees_lo']:.2f}, {results['mhe_nees_hi']:.2f}]"
+    rows = ["| estimator | RMSE (m) | ± 95 % | / √PCRLB | NEES |", "|---|---|---|---|---|"]
+    for e in ESTIMATORS:
+        r = {k: results[f"{e}_{k}"] for k in ("rmse", "rmse_ci", "over_pcrlb", "nees")}
+        rows.append(f"| {e.upper()} | {r['rmse']:.2f} | {r['rmse_ci']:.2f} | {r['over_pcrlb']:.2f} | {r['nees']:.3g} |")
+    rows.append(f"| √PCRLB | {results['pcrlb_rmse']:.2f} | | 1 | |")
+    after = f"{results['runs']} runs of {results['steps']} steps, after the first window; NEES band {band}."
+    return "\n".join(rows) + f"\n\n{after}"
+
+
+def policy_table(results: dict) -> str:
+    """``evaluate``'s results: per policy the MHE RMSE and NEES, EKF, DR, contact, distance, paired difference."""
+    labels = dict(results["labels"])
+    first = next(iter(results["policies"]))
+    rows = [
+        "| policy | MHE RMSE (m) / NEES | EKF RMSE / NEES | DR RMSE | contact | distance (km) "
+        f"| MHE − {labels.get(first, first)}, paired (m) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for spec, r in results["policies"].items():
+        paired = "0" if spec == first else f"{r['mhe_rmse_minus_first']:+.2f} ± {r['mhe_rmse_minus_first_ci']:.2f}"
+        rows.append(
+            f"| {labels.get(spec, spec)} | {r['mhe_rmse']:.2f} ± {r['mhe_rmse_ci']:.2f} / {r['mhe_nees']:.2f} | "
+            f"{r['ekf_rmse']:.2f} / {r['ekf_nees']:.2f} | {r['dr_rmse']:.2f} | {r['contact_fraction']:.2f} | "
+            f"{r['distance_travelled'] / 1000:.2f} | {paired} |"
+        )
+    some = next(iter(results["policies"].values()))
+    return "\n".join(rows) + (
+        f"\n\n{results['episodes']} episodes; ± is the 95 % interval over episodes; "
+        f"NEES band [{some['mhe_nees_lo']:.2f}, {some['mhe_nees_hi']:.2f}]."
+    )
+
+
+def sweep_table(results: dict) -> str:
+    """``sweep``'s own Markdown table."""
+    return results["markdown"].strip()
+
+
+PAPER = ("reproduce-paper", "--runs", "100")
+SWEEP = ("sweep", "--runs", "20")
+TRAIN = ("train", "--eval-episodes", "16", "--eval-freq", "100000", "--no-progress")
+MODELS = tuple(f"{{scratch}}/ppo_s{s}/model.zip" for s in range(3))
+
+EXPERIMENTS: dict[str, Experiment] = {
+    "paper": Experiment((PAPER,), estimator_table, ("fig4_trajectories.png", "fig5_errors.png")),
+    "paper_cm": Experiment(((*PAPER, "--set", "range_sigma=0.01"),), estimator_table, ("fig5_errors.png",)),
+    "paper_circle_1m": Experiment(
+        ((*PAPER, "--master", "circle", "--set", "range_sigma=1.0"),), estimator_table, ("fig5_errors.png",)
+    ),
+    "sweep_curved": Experiment((SWEEP,), sweep_table, ("sweep.png",)),
+    "sweep_circle": Experiment(((*SWEEP, "--master", "circle"),), sweep_table, ("sweep.png",)),
+    "scripted_masters": Experiment(
+        (("evaluate", "--policies", "greedy,circle,abeam,stationary", "--episodes", "300", "--seed", "1000"),),
+        policy_table,
+        ("error_vs_time.png",),
+    ),
+    "learned_masters": Experiment(
+        (
+            *((*TRAIN, "--seed", str(s), "--out", f"{{scratch}}/ppo_s{s}") for s in range(3)),
+            (
+                "evaluate",
+                "--engine",
+                "batched",
+                "--policies",
+                ",".join(("greedy", *MODELS)),
+                "--episodes",
+                "300",
+                "--seed",
+                "1000",
+            ),
+        ),
+        policy_table,
+        ("error_vs_time.png",),
+        tuple((m, f"PPO (the default `coop-auv train`), seed {s}") for s, m in enumerate(MODELS)),
+    ),
+}
+
+
+def commit() -> str:
+    """The checkout's short commit, ``+`` if tracked files differ from it."""
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
+    dirty = subprocess.run(["git", "status", "--porcelain", "-uno"], cwd=ROOT, capture_output=True, text=True)
+    return head.stdout.strip() + ("+" if dirty.stdout.strip() else "")
+
+
+def run(name: str, experiment: Experiment) -> dict:
+    """Run ``experiment``'s commands; its results with their provenance, figures copied."""
+    with tempfile.TemporaryDirectory() as scratch:
+        out = Path(scratch) / "out"
+        commands = [[a.replace("{scratch}", scratch) for a in c] for c in experiment.commands]
+        commands[-1] += ["--out", str(out)]
+        for command in commands:
+            print("coop-auv", " ".join(command), flush=True)
+            subprocess.run([sys.executable, "-m", "agents.cli", *command], cwd=ROOT, check=True)
+        if (out / "sweep.md").exists():
+            results = {"markdown": (out / "sweep.md").read_text()}
+        elif commands[-1][0] == "evaluate":
+            policies = json.loads((out / "results.json").read_text())
+            results = {"policies": {spec.replace(scratch, "RUN"): r for spec, r in policies.items()}}
+            with open(out / "episodes.csv") as f:
+                results["episodes"] = len({row["episode"] for row in csv.DictReader(f)})
+        else:
+            results = json.loads((out / "results.json").read_text())
+        for figure in experiment.figures:
+            shutil.copyfile(out / figure, RESULTS / f"{name}_{figure}")
+    shown = [" ".join(c).replace(f" --out {out}", "").replace(scratch, "RUN") for c in commands]
+    date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d")
+    labels = [(spec.replace("{scratch}", "RUN"), label) for spec, label in experiment.labels]
+    return results | {"commands": shown, "commit": commit(), "date": date, "labels": labels}
+
+
+def render(name: str, experiment: Experiment, results: dict) -> str:
+    commands = "\n".join(f"coop-auv {c}" for c in results["commands"])
+    figures = "".join(f"\n![{name}: {f}](results/{name}_{f})\n" for f in experiment.figures)
+    return (
+        f"{experiment.table(results)}\n\nProduced by `python docs/make_results.py {name}` at commit "
+        f"{results['commit']} on {results['date']}, which ran:\n\n```bash\n{commands}\n```\n{figures}"
+    )
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("names", nargs="*", help=f"experiments (default: all): {', '.join(EXPERIMENTS)}")
+    parser.add_argument("--list", action="store_true", help="list the experiments and their commands")
+    parser.add_argument("--render", action="store_true", help="rewrite the pages from the kept results only")
+    args = parser.parse_args(argv)
+    unknown = [n for n in args.names if n not in EXPERIMENTS]
+    if unknown:
+        allowed = ", ".join(EXPERIMENTS)
+        parser.exit(2, f"make_results.py: error: unknown experiment {unknown[0]!r}; allowed: {allowed}\n")
+    if args.list:
+        for name, experiment in EXPERIMENTS.items():
+            print(name, *(f"\n  coop-auv {' '.join(c)}" for c in experiment.commands))
+        return
+    RESULTS.mkdir(exist_ok=True)
+    for name in args.names or EXPERIMENTS:
+        experiment, kept = EXPERIMENTS[name], RESULTS / f"{name}.json"
+        if not args.render:
+            kept.write_text(json.dumps(run(name, experiment), indent=1) + "\n")
+        (RESULTS / f"{name}.md").write_text(render(name, experiment, json.loads(kept.read_text())))
+        print(f"wrote {RESULTS / name}.md")
+
+
+if __name__ == "__main__":
+    main()
