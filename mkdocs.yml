@@ -6,6 +6,7 @@ strict: true
 exclude_docs: |
   *.py
   results/*.json
+  results/*.md
 
 theme:
   name: material

@@ -9,7 +9,8 @@ A page asks for one with a marker on a line of its own, ``<!-- generated: NAME -
   :meth:`coop_auv_env.observations.Layout.table`, tested);
 - ``commands``: the ``coop-auv`` commands of :data:`agents.cli.COMMANDS`.
 
-An unknown name fails the build, so a page cannot silently lose a table.
+An unknown name fails the build, so a page cannot silently lose a table. The docstrings' reST
+roles, which mkdocstrings leaves as text, become plain code spans.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from dataclasses import fields
 
 MARKER = re.compile(r"^<!-- generated: (?P<name>[\w:. -]+) -->$", re.MULTILINE)
 ROLE = re.compile(r":(?:func|class|mod|meth|data|attr):`~?([^`]+)`")
+RENDERED_ROLE = re.compile(r":(?:func|class|mod|meth|data|attr):<code>~?")  #: a role mkdocstrings left in the HTML
 
 
 def field_comments(cls: type) -> dict[str, str]:
@@ -108,3 +110,8 @@ def generated(name: str) -> str:
 
 def on_page_markdown(markdown: str, **kwargs) -> str:
     return MARKER.sub(lambda m: generated(m.group("name")), markdown)
+
+
+def on_page_content(html: str, **kwargs) -> str:
+    """The docstrings' reST roles (``:func:`x```) as plain code spans in the API reference."""
+    return RENDERED_ROLE.sub("<code>", html)

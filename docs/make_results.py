@@ -36,7 +36,7 @@ class Experiment:
 
     commands: tuple[tuple[str, ...], ...]
     table: Callable[[dict], str]
-    figures: tuple[str, ...] = ()
+    figures: tuple[tuple[str, str], ...] = ()  #: (file the last command writes, caption)
     labels: tuple[tuple[str, str], ...] = ()  #: policy spec -> the name shown in a table
 
 
@@ -83,20 +83,27 @@ def sweep_table(results: dict) -> str:
 PAPER = ("reproduce-paper", "--runs", "100")
 SWEEP = ("sweep", "--runs", "20")
 TRAIN = ("train", "--eval-episodes", "16", "--eval-freq", "100000", "--no-progress")
+ERRORS = ("fig5_errors.png", "Fig. 5: RMS error against time, with the bound")
+CELLS = ("sweep.png", "EKF and MHE RMSE over the bound, per cell")
+TIME = ("error_vs_time.png", "Each policy's slaves' MHE error against time, mean over episodes")
 MODELS = tuple(f"{{scratch}}/ppo_s{s}/model.zip" for s in range(3))
 
 EXPERIMENTS: dict[str, Experiment] = {
-    "paper": Experiment((PAPER,), estimator_table, ("fig4_trajectories.png", "fig5_errors.png")),
-    "paper_cm": Experiment(((*PAPER, "--set", "range_sigma=0.01"),), estimator_table, ("fig5_errors.png",)),
-    "paper_circle_1m": Experiment(
-        ((*PAPER, "--master", "circle", "--set", "range_sigma=1.0"),), estimator_table, ("fig5_errors.png",)
+    "paper": Experiment(
+        (PAPER,),
+        estimator_table,
+        (("fig4_trajectories.png", "Fig. 4: true, DR, EKF and MHE tracks"), ERRORS),
     ),
-    "sweep_curved": Experiment((SWEEP,), sweep_table, ("sweep.png",)),
-    "sweep_circle": Experiment(((*SWEEP, "--master", "circle"),), sweep_table, ("sweep.png",)),
+    "paper_cm": Experiment(((*PAPER, "--set", "range_sigma=0.01"),), estimator_table, (ERRORS,)),
+    "paper_circle_1m": Experiment(
+        ((*PAPER, "--master", "circle", "--set", "range_sigma=1.0"),), estimator_table, (ERRORS,)
+    ),
+    "sweep_curved": Experiment((SWEEP,), sweep_table, (CELLS,)),
+    "sweep_circle": Experiment(((*SWEEP, "--master", "circle"),), sweep_table, (CELLS,)),
     "scripted_masters": Experiment(
         (("evaluate", "--policies", "greedy,circle,abeam,stationary", "--episodes", "300", "--seed", "1000"),),
         policy_table,
-        ("error_vs_time.png",),
+        (TIME,),
     ),
     "learned_masters": Experiment(
         (
@@ -114,16 +121,18 @@ EXPERIMENTS: dict[str, Experiment] = {
             ),
         ),
         policy_table,
-        ("error_vs_time.png",),
+        (TIME,),
         tuple((m, f"PPO (the default `coop-auv train`), seed {s}") for s, m in enumerate(MODELS)),
     ),
 }
 
 
 def commit() -> str:
-    """The checkout's short commit, ``+`` if tracked files differ from it."""
+    """The checkout's short commit, ``+`` if tracked files that can change a result (outside the
+    documentation) differ from it."""
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
-    dirty = subprocess.run(["git", "status", "--porcelain", "-uno"], cwd=ROOT, capture_output=True, text=True)
+    status = ["git", "status", "--porcelain", "-uno", "--", ".", ":!docs", ":!README.md"]
+    dirty = subprocess.run(status, cwd=ROOT, capture_output=True, text=True)
     return head.stdout.strip() + ("+" if dirty.stdout.strip() else "")
 
 
@@ -145,7 +154,7 @@ def run(name: str, experiment: Experiment) -> dict:
                 results["episodes"] = len({row["episode"] for row in csv.DictReader(f)})
         else:
             results = json.loads((out / "results.json").read_text())
-        for figure in experiment.figures:
+        for figure, _ in experiment.figures:
             shutil.copyfile(out / figure, RESULTS / f"{name}_{figure}")
     shown = [" ".join(c).replace(f" --out {out}", "").replace(scratch, "RUN") for c in commands]
     date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d")
@@ -155,7 +164,7 @@ def run(name: str, experiment: Experiment) -> dict:
 
 def render(name: str, experiment: Experiment, results: dict) -> str:
     commands = "\n".join(f"coop-auv {c}" for c in results["commands"])
-    figures = "".join(f"\n![{name}: {f}](results/{name}_{f})\n" for f in experiment.figures)
+    figures = "".join(f"\n![{caption}](results/{name}_{f})\n" for f, caption in experiment.figures)
     return (
         f"{experiment.table(results)}\n\nProduced by `python docs/make_results.py {name}` at commit "
         f"{results['commit']} on {results['date']}, which ran:\n\n```bash\n{commands}\n```\n{figures}"
