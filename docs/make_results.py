@@ -80,6 +80,40 @@ def sweep_table(results: dict) -> str:
     return results["markdown"].strip()
 
 
+def consistency_table(results: dict) -> str:
+    """``bench_consistency.py``'s rows: RMSE / mean NEES per world and model, for each master."""
+    rows, masters = results["rows"], list(dict.fromkeys(r["master"] for r in results["rows"]))
+    cell = {(r["master"], r["world"], r["model"]): r for r in rows}
+    head = "| world | model | DR | " + " | ".join(f"{e.upper()} ({m})" for m in masters for e in ("ekf", "mhe")) + " |"
+    lines = [head, "|---" * (3 + 2 * len(masters)) + "|"]
+    for world, model in dict.fromkeys((r["world"], r["model"]) for r in rows):
+        first = cell[masters[0], world, model]
+        cells = [
+            f"{cell[m, world, model][e]['rmse']:.2f} / {cell[m, world, model][e]['nees']:.1f}"
+            for m in masters
+            for e in ("ekf", "mhe")
+        ]
+        dr = f"{first['dr']['rmse']:.2f} / {first['dr']['nees']:.1f}"
+        lines.append(f"| {world} | {model} | {dr} | " + " | ".join(cells) + " |")
+    lo, hi = results["nees_band"]
+    return "\n".join(lines) + (
+        f"\n\nRMSE (m) / mean NEES over the second half of {results['episodes']} episodes of 200 steps; "
+        f"2 is consistent, and the 95 % band of as many independent samples is [{lo:.2f}, {hi:.2f}]. "
+        "`white`: the biases as white covariance and no bias states; `bias`: the default."
+    )
+
+
+def bound_table(results: dict) -> str:
+    """``bench_realistic_bound.py``'s rows: RMSE of each estimator against the bias-aware bound."""
+    lines = ["| master | world | DR | EKF | MHE | √PCRLB | MHE / √PCRLB | MHE NEES |", "|---" * 8 + "|"]
+    for r in results["rows"]:
+        lines.append(
+            f"| {r['master']} | {r['world']} | {r['dr']:.2f} | {r['ekf']:.2f} | {r['mhe']:.2f} | {r['bound']:.2f} | "
+            f"{r['mhe_over_bound']:.2f} | {r['mhe_nees']:.2f} |"
+        )
+    return "\n".join(lines) + f"\n\nRMSE (m) over the second half of {results['episodes']} episodes of 200 steps."
+
+
 PAPER = ("reproduce-paper", "--runs", "100")
 SWEEP = ("sweep", "--runs", "20")
 TRAIN = ("train", "--eval-episodes", "16", "--eval-freq", "100000", "--no-progress")
@@ -100,6 +134,8 @@ EXPERIMENTS: dict[str, Experiment] = {
     ),
     "sweep_curved": Experiment((SWEEP,), sweep_table, (CELLS,)),
     "sweep_circle": Experiment(((*SWEEP, "--master", "circle"),), sweep_table, (CELLS,)),
+    "consistency": Experiment((("benchmarks/bench_consistency.py", "--episodes", "8"),), consistency_table),
+    "realistic_bound": Experiment((("benchmarks/bench_realistic_bound.py", "--episodes", "8"),), bound_table),
     "scripted_masters": Experiment(
         (("evaluate", "--policies", "greedy,circle,abeam,stationary", "--episodes", "300", "--seed", "1000"),),
         policy_table,
@@ -136,16 +172,30 @@ def commit() -> str:
     return head.stdout.strip() + ("+" if dirty.stdout.strip() else "")
 
 
+def shown(command: str) -> str:
+    """A command as a user types it: ``benchmarks/X.py ...`` runs on python, the rest on ``coop-auv``."""
+    return f"python {command}" if command.split()[0].endswith(".py") else f"coop-auv {command}"
+
+
 def run(name: str, experiment: Experiment) -> dict:
-    """Run ``experiment``'s commands; its results with their provenance, figures copied."""
+    """Run ``experiment``'s commands; its results with their provenance, figures copied.
+
+    A benchmark script's results are the JSON object of its last line; a command's, the files of
+    its ``--out`` folder."""
     with tempfile.TemporaryDirectory() as scratch:
         out = Path(scratch) / "out"
         commands = [[a.replace("{scratch}", scratch) for a in c] for c in experiment.commands]
-        commands[-1] += ["--out", str(out)]
+        script = commands[-1][0].endswith(".py")
+        if not script:
+            commands[-1] += ["--out", str(out)]
         for command in commands:
-            print("coop-auv", " ".join(command), flush=True)
-            subprocess.run([sys.executable, "-m", "agents.cli", *command], cwd=ROOT, check=True)
-        if (out / "sweep.md").exists():
+            print(shown(" ".join(command)), flush=True)
+            python = [sys.executable] if command[0].endswith(".py") else [sys.executable, "-m", "agents.cli"]
+            done = subprocess.run([*python, *command], cwd=ROOT, check=True, stdout=subprocess.PIPE, text=True)
+            print(done.stdout, end="", flush=True)
+        if script:
+            results = json.loads(done.stdout.strip().splitlines()[-1])
+        elif (out / "sweep.md").exists():
             results = {"markdown": (out / "sweep.md").read_text()}
         elif commands[-1][0] == "evaluate":
             policies = json.loads((out / "results.json").read_text())
@@ -156,14 +206,14 @@ def run(name: str, experiment: Experiment) -> dict:
             results = json.loads((out / "results.json").read_text())
         for figure, _ in experiment.figures:
             shutil.copyfile(out / figure, RESULTS / f"{name}_{figure}")
-    shown = [" ".join(c).replace(f" --out {out}", "").replace(scratch, "RUN") for c in commands]
+    typed = [" ".join(c).replace(f" --out {out}", "").replace(scratch, "RUN") for c in commands]
     date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d")
     labels = [(spec.replace("{scratch}", "RUN"), label) for spec, label in experiment.labels]
-    return results | {"commands": shown, "commit": commit(), "date": date, "labels": labels}
+    return results | {"commands": typed, "commit": commit(), "date": date, "labels": labels}
 
 
 def render(name: str, experiment: Experiment, results: dict) -> str:
-    commands = "\n".join(f"coop-auv {c}" for c in results["commands"])
+    commands = "\n".join(shown(c) for c in results["commands"])
     figures = "".join(f"\n![{caption}](results/{name}_{f})\n" for f, caption in experiment.figures)
     return (
         f"{experiment.table(results)}\n\nProduced by `python docs/make_results.py {name}` at commit "
@@ -183,7 +233,7 @@ def main(argv: list[str] | None = None) -> None:
         parser.exit(2, f"make_results.py: error: unknown experiment {unknown[0]!r}; allowed: {allowed}\n")
     if args.list:
         for name, experiment in EXPERIMENTS.items():
-            print(name, *(f"\n  coop-auv {' '.join(c)}" for c in experiment.commands))
+            print(name, *(f"\n  {shown(' '.join(c))}" for c in experiment.commands))
         return
     RESULTS.mkdir(exist_ok=True)
     for name in args.names or EXPERIMENTS:
