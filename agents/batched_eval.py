@@ -14,7 +14,7 @@ from collections.abc import Generator, Mapping, Sequence
 import numpy as np
 
 from agents.diagnostics import episode_diagnostics
-from agents.evaluate import Episode, Job, Runner, serial_runner
+from agents.episodes import Episode, Job, Runner, serial_runner
 from agents.policies import MasterPolicy
 from agents.sb3_policy import SB3Policy
 from coop_auv_env.config import EnvConfig
@@ -28,7 +28,7 @@ BATCH = 100  #: episodes per core: beyond, a step's cost grows with the batch an
 
 def batched_episodes(config: EnvConfig, policy: SB3Policy, seeds: Sequence[int]) -> list[Episode]:
     """The episodes of ``seeds`` flown by ``policy`` (every master, each with its own frames and
-    state), side by side on one core; as :func:`agents.evaluate.run_episode` records them."""
+    state), side by side on one core; as :func:`agents.episodes.run_episode` records them."""
     e, m, s = len(seeds), config.n_masters, config.n_slaves
     core = EnvCore(config, e)
     master_obs, _ = core.reset([np.random.default_rng(int(seed)) for seed in seeds])
@@ -93,7 +93,7 @@ def rows_of(steps: Sequence[tuple[Motion, Ranges]], rows: slice) -> tuple[list[M
 
 def batched_runner(config: EnvConfig, policies: Mapping[str, MasterPolicy]) -> Runner:
     """Runs jobs in this process: an SB3 policy's consecutive jobs :data:`BATCH` at a time on the
-    batched core, any other policy's serially (:func:`agents.evaluate.serial_runner`)."""
+    batched core, any other policy's serially (:func:`agents.episodes.serial_runner`)."""
     serial = serial_runner(config, policies)
 
     def run(jobs: Sequence[Job]) -> Generator[Episode, None, None]:

@@ -26,7 +26,8 @@ before the first episode. ``--engine ray`` runs the episodes on ``--workers`` Ra
 Ray, or the cluster at ``--address``) with the same seeds and the same outputs
 (:mod:`agents.ray_eval`). With ``--out``, every finished episode is kept in ``episodes.jsonl``
 as it ends (:mod:`agents.journal`); ``--resume`` skips those, and gives the numbers of an
-uninterrupted run.
+uninterrupted run. Whatever the engine, the episodes and their records are those of
+:mod:`agents.episodes`.
 """
 
 from __future__ import annotations
@@ -34,9 +35,8 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-from collections.abc import Callable, Generator, Mapping, Sequence
+from collections.abc import Sequence
 from contextlib import closing
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -53,109 +53,13 @@ from agents.config_args import (
     shows_progress,
 )
 from agents.consistency import BAND_NOTE, band_text, nees_fields
-from agents.policies import MasterPolicy
+from agents.episodes import Episode, Runner, serial_runner
 from agents.policy_spec import load_policies, parse_specs
 from coop_auv_env.config import EnvConfig
-from coop_auv_env.dataset import own_copies
-from coop_auv_env.env import CoopAUVEnv
-from coop_auv_env.logs import measurements_from_infos
 from coop_auv_env.pipeline import ESTIMATORS
-from estimators import PARAMETERS
 
 Z95 = 1.96
 FPS = 10.0  #: frames per second of ``--videos``
-
-GROUPS = ("errors", "nees", "diagnostics")  #: the episode's arrays by name, ``group.name`` in the journal
-Job = tuple[str, int]  #: an episode to run: (policy label, seed)
-Runner = Callable[[Sequence[Job]], Generator["Episode", None, None]]  #: the jobs' episodes, in order
-
-
-@dataclass
-class Episode:
-    """One episode's record: errors and NEES ``(T, S)`` by estimator, contact ``(T, S)``, true
-    master ``(T + 1, M, 2)`` and slave ``(T + 1, S, 2)`` positions, MHE estimates ``(T + 1, S, 2)``,
-    and the ping geometry and information by name (:func:`agents.diagnostics.episode_diagnostics`)."""
-
-    errors: dict[str, np.ndarray]
-    nees: dict[str, np.ndarray]
-    contact: np.ndarray
-    masters: np.ndarray
-    slaves: np.ndarray
-    mhe: np.ndarray
-    master_return: float
-    diagnostics: dict[str, np.ndarray]
-
-    def metrics(self) -> dict[str, float]:
-        out = {f"{k}_rmse": float(np.sqrt((e**2).mean())) for k, e in self.errors.items()}
-        for k, v in self.nees.items():
-            out |= nees_fields(k, v)
-        out["final_mhe_error"] = float(np.sqrt((self.errors["mhe"][-1] ** 2).mean()))
-        out["contact_fraction"] = float(self.contact.mean())
-        out["distance_travelled"] = float(np.linalg.norm(np.diff(self.masters, axis=0), axis=-1).sum(0).mean())
-        out["master_return"] = self.master_return
-        return out | diagnostics.episode_metrics(self.diagnostics)
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        """The episode as flat named arrays (:mod:`agents.journal`), inverse of :meth:`from_arrays`."""
-        out = {f"{group}.{k}": v for group in GROUPS for k, v in getattr(self, group).items()}
-        out |= {"contact": self.contact, "masters": self.masters, "slaves": self.slaves, "mhe": self.mhe}
-        return out | {"master_return": np.array(self.master_return)}
-
-    @classmethod
-    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> Episode:
-        by = {
-            group: {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith(f"{group}.")} for group in GROUPS
-        }
-        if not by["diagnostics"]:
-            raise ValueError("an episode kept by an older version (no diagnostics): use another --out")
-        rest = {k: arrays[k] for k in ("contact", "masters", "slaves", "mhe")}
-        return cls(**by, **rest, master_return=float(arrays["master_return"]))
-
-
-def run_episode(env: CoopAUVEnv, policy: MasterPolicy, seed: int) -> Episode:
-    observations, infos = env.reset(seed=seed)
-    pilots = own_copies(policy, env.masters)
-    for pilot in pilots.values():
-        pilot.reset(env.config, seed)
-    masters = [[infos[a]["true_position"] for a in env.masters]]
-    slaves = [[infos[a]["true_position"] for a in env.slaves]]
-    mhe = [[infos[a]["estimates"]["mhe"] for a in env.slaves]]
-    prior_cov = np.array([infos[a]["covariances"]["dr"] for a in env.slaves])
-    true_parameters = np.array([[infos[a]["true_parameters"][p] for p in PARAMETERS] for a in env.slaves])
-    errors, nees, contact, total = {k: [] for k in ESTIMATORS}, {k: [] for k in ESTIMATORS}, [], 0.0
-    measured, information = [], []
-    while env.agents:
-        actions = {a: pilot.act(observations[a]) for a, pilot in pilots.items()}
-        observations, rewards, _, _, infos = env.step(actions)
-        total += rewards[env.masters[0]]
-        for k in ESTIMATORS:
-            errors[k].append([infos[a]["errors"][k] for a in env.slaves])
-            nees[k].append([infos[a]["nees"][k] for a in env.slaves])
-        contact.append([any(p is not None for p in infos[a]["measurements"]["ranges"]) for a in env.slaves])
-        measured.append(measurements_from_infos(infos, env.slaves))
-        information.append([infos[a]["information"] for a in env.slaves])
-        masters.append([infos[a]["true_position"] for a in env.masters])
-        slaves.append([infos[a]["true_position"] for a in env.slaves])
-        mhe.append([infos[a]["estimates"]["mhe"] for a in env.slaves])
-    return Episode(
-        {k: np.array(v) for k, v in errors.items()},
-        {k: np.array(v) for k, v in nees.items()},
-        np.array(contact),
-        np.array(masters),
-        np.array(slaves),
-        np.array(mhe),
-        total,
-        diagnostics.episode_diagnostics(
-            env.config,
-            np.array(mhe),
-            np.array(slaves),
-            prior_cov,
-            true_parameters,
-            [motion for motion, _ in measured],
-            [ranges for _, ranges in measured],
-            np.array(information),
-        ),
-    )
 
 
 def summarize(episodes: list[Episode]) -> dict[str, float]:
@@ -190,17 +94,6 @@ def summarize_all(results: dict[str, list[Episode]]) -> dict[str, dict[str, floa
         diff, ci = paired_difference(episodes, results[reference])
         summary[name] = summarize(episodes) | {"mhe_rmse_minus_first": diff, "mhe_rmse_minus_first_ci": ci}
     return summary
-
-
-def serial_runner(config: EnvConfig, policies: Mapping[str, MasterPolicy]) -> Runner:
-    """Runs jobs in this process, with the ``policies`` loaded (by label)."""
-
-    def run(jobs: Sequence[Job]) -> Generator[Episode, None, None]:
-        env = CoopAUVEnv(config=config)
-        for label, seed in jobs:
-            yield run_episode(env, policies[label], seed)
-
-    return run
 
 
 def evaluate(
@@ -313,7 +206,7 @@ def prepared_runner(args: argparse.Namespace, config: EnvConfig) -> Runner:
     if args.engine == "serial":
         return serial_runner(config, policies)
     if args.engine == "batched":
-        from agents.batched_eval import batched_runner  # imports this module
+        from agents.batched_eval import batched_runner  # SB3 (torch) only for this engine
 
         return batched_runner(config, policies)
     from agents.ray_eval import ray_runner  # the workers load their own copies

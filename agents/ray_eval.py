@@ -2,9 +2,9 @@
 
 Each worker is an actor with one env and the policies it has loaded; the ``(policy, seed)``
 episodes go to whichever worker is free and come back in seed order, so the episodes, and every
-number computed from them, are those of the serial :func:`agents.evaluate.evaluate`: an
-episode depends only on its seed and the policy (both are reset per episode). Policy paths are
-made absolute for the workers; on a remote cluster they must exist on every node.
+number computed from them, are those of :func:`agents.episodes.serial_runner`: an episode
+depends only on its seed and the policy (both are reset per episode). Policy paths are made
+absolute for the workers; on a remote cluster they must exist on every node.
 """
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ from collections.abc import Generator, Sequence
 import ray
 from ray.util import ActorPool
 
-from agents.evaluate import Episode, Job, Runner, evaluate, run_episode
+from agents.episodes import Episode, Job, Runner, run_episode
 from agents.policies import MasterPolicy
-from agents.policy_spec import PolicySpec, parse_specs
+from agents.policy_spec import PolicySpec
 from agents.rllib import init_ray
 from coop_auv_env.config import EnvConfig
 from coop_auv_env.env import CoopAUVEnv
@@ -62,15 +62,3 @@ def ray_runner(
                 ray.shutdown()
 
     return run
-
-
-def evaluate_on_ray(
-    config: EnvConfig,
-    specs: Sequence[str],
-    episodes: int,
-    seed: int,
-    workers: int | None = None,
-    address: str | None = None,
-) -> dict[str, list[Episode]]:
-    """:func:`agents.evaluate.evaluate` on Ray workers (:func:`ray_runner`): the same episodes in the same order."""
-    return evaluate(config, specs, episodes, seed, runner=ray_runner(config, parse_specs(specs), workers, address))

@@ -18,7 +18,8 @@ import time
 import ray
 
 from agents.evaluate import evaluate
-from agents.ray_eval import evaluate_on_ray
+from agents.policy_spec import parse_specs
+from agents.ray_eval import ray_runner
 from agents.rllib import init_ray
 from coop_auv_env import make_config
 
@@ -46,7 +47,8 @@ def main() -> None:
     identical = True
     for workers in (1, 2):
         start = time.perf_counter()
-        on_ray = metrics(evaluate_on_ray(config, specs, args.episodes, seed=0, workers=workers))
+        runner = ray_runner(config, parse_specs(specs), workers)
+        on_ray = metrics(evaluate(config, specs, args.episodes, seed=0, runner=runner))
         rates[f"ray_{workers}"] = total / (time.perf_counter() - start)
         identical &= on_ray == serial
     ray.shutdown()

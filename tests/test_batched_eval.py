@@ -9,7 +9,7 @@ import pytest
 
 from agents import diagnostics, evaluate, train
 from agents.batched_eval import batched_episodes, batched_runner
-from agents.evaluate import run_episode
+from agents.episodes import run_episode, serial_runner
 from agents.policies import make_policy
 from agents.sb3_policy import SB3Policy
 from coop_auv_env import make_config
@@ -45,7 +45,7 @@ def test_the_batched_runner_keeps_the_jobs_order_and_runs_scripted_policies_seri
     policies = {"sb3": SB3Policy(model), "stationary": make_policy("stationary")}
     jobs = [("sb3", 0), ("sb3", 1), ("stationary", 0), ("sb3", 2)]
     episodes = list(batched_runner(config, policies)(jobs))
-    serial = list(evaluate.serial_runner(config, policies)(jobs))
+    serial = list(serial_runner(config, policies)(jobs))
     for got, want in zip(episodes, serial, strict=True):
         np.testing.assert_allclose(got.errors["mhe"], want.errors["mhe"], rtol=1e-4, atol=1e-4)
     assert not np.allclose(episodes[0].errors["mhe"], episodes[1].errors["mhe"])  # other seeds, other episodes

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from agents import evaluate
+from agents import episodes
 from agents.cli import main
 from agents.config_args import UsageError, parse_overrides
 from agents.policies import Greedy
@@ -64,7 +64,7 @@ def test_bad_policies_fail_before_any_episode(monkeypatch, cli_error, tmp_path):
     def no_episode(*args):
         raise AssertionError("an episode ran")
 
-    monkeypatch.setattr(evaluate, "run_episode", no_episode)
+    monkeypatch.setattr(episodes, "run_episode", no_episode)
     line = cli_error(["evaluate", "--policies", "greedy,stationary,missing.zip", "--out", str(tmp_path / "eval")])
     assert "missing.zip" in line and not (tmp_path / "eval").exists()
 

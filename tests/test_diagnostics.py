@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from agents import diagnostics, evaluate
-from agents.evaluate import run_episode
+from agents.episodes import Episode, run_episode
 from agents.policies import make_policy
 from coop_auv_env import dataset, make_config
 from coop_auv_env.env import CoopAUVEnv
@@ -136,7 +136,7 @@ def test_episode_metrics_are_the_means_of_the_per_step_arrays(episode_and_datase
     assert m["mean_ping_range"] == pytest.approx(np.nanmean(d["range"]))
     assert m["information_per_slave"] == pytest.approx(d["information"].sum() / d["information"].shape[1])
     assert m["pcrlb_rmse"] == pytest.approx(np.sqrt(np.mean(d["pcrlb"] ** 2)))
-    again = evaluate.Episode.from_arrays(episode.arrays())  # the journal's round trip
+    again = Episode.from_arrays(episode.arrays())  # the journal's round trip
     assert again.metrics() == m
 
 

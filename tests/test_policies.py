@@ -4,7 +4,7 @@ and a small Monte Carlo showing the greedy information planner beats the trivial
 import numpy as np
 import pytest
 
-from agents.evaluate import run_episode
+from agents.episodes import run_episode
 from agents.policies import (
     SCRIPTED,
     Greedy,

@@ -13,7 +13,7 @@ from sb3_contrib import RecurrentPPO
 from agents import train
 from agents.cli import INTERRUPTED, main
 from agents.curves import plot_learning_curves
-from agents.evaluate import run_episode
+from agents.episodes import run_episode
 from agents.master_env import normalize_observation
 from agents.policies import make_policy
 from agents.sb3_policy import SB3Policy

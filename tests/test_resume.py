@@ -8,7 +8,7 @@ import pytest
 from conftest import StopAt
 from stable_baselines3 import PPO
 
-from agents import evaluate, journal, train
+from agents import episodes, journal, train
 from agents.cli import INTERRUPTED, main
 from coop_auv_env import dataset
 
@@ -60,11 +60,11 @@ def test_evaluate_resumed_after_ctrl_c_gives_the_uninterrupted_results(tmp_path,
     main(["evaluate", *TINY_EVAL, "--out", str(tmp_path / "whole")])
     argv = ["evaluate", *TINY_EVAL, "--out", str(tmp_path / "cut")]
     with monkeypatch.context() as patch:
-        interrupt_after(patch, evaluate, "run_episode", 4)
+        interrupt_after(patch, episodes, "run_episode", 4)
         assert "kept 4 finished episodes" in interrupted(argv, capsys)
     assert len((tmp_path / "cut" / journal.FILENAME).read_text().splitlines()) == 1 + 4
     assert not (tmp_path / "cut" / "results.json").exists()
-    ran = interrupt_after(monkeypatch, evaluate, "run_episode", 100)
+    ran = interrupt_after(monkeypatch, episodes, "run_episode", 100)
     main([*argv, "--resume"])
     assert len(ran) == 2  # only the two episodes not kept
     for name in ("results.json", "episodes.csv"):

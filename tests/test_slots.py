@@ -10,7 +10,7 @@ import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecFrameStack
 
-from agents.evaluate import run_episode
+from agents.episodes import run_episode
 from agents.extractors import SlaveSetExtractor, sets_policy_kwargs
 from agents.sb3_policy import SB3Policy
 from agents.slots import BLOCK, OWN, pad, padded_size, slot_space, split
