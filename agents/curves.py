@@ -21,7 +21,7 @@ from matplotlib.figure import Figure
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.vec_env import VecEnv
 
-from agents.plots import _save
+from agents.plots import save_figure
 
 EVALUATIONS = Path("eval") / "evaluations.npz"
 MHE_ERROR = Path("eval") / "mhe_error.csv"
@@ -181,5 +181,5 @@ def plot_learning_curves(run_dir: Path) -> Path:
         else:
             ax.text(0.5, 0.5, "no data yet", ha="center", va="center", transform=ax.transAxes, color="0.5")
     path = run_dir / FIGURE
-    _save(fig, path)
+    save_figure(fig, path)
     return path

@@ -24,7 +24,8 @@ def short_name(policy: str) -> str:
     return str(Path(*(parts[1:] if parts[0] == "runs" and len(parts) > 1 else parts)))
 
 
-def _save(fig: Figure, path: Path) -> None:
+def save_figure(fig: Figure, path: Path) -> None:
+    """Write ``fig`` (a bare :class:`~matplotlib.figure.Figure`, no pyplot) to ``path`` as a PNG at 100 dpi."""
     FigureCanvasAgg(fig)
     fig.savefig(path, dpi=100, bbox_inches="tight")
 
@@ -48,7 +49,7 @@ def trajectories(path: Path, config: EnvConfig, episodes: dict) -> None:
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         ax.legend(loc="upper right", fontsize=7)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def error_vs_time(path: Path, config: EnvConfig, results: dict) -> None:
@@ -65,7 +66,7 @@ def error_vs_time(path: Path, config: EnvConfig, results: dict) -> None:
     ax.set_ylabel("mean slave position error (m)")
     ax.set_yscale("log")
     ax.legend(fontsize=7)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def nees_vs_time(path: Path, config: EnvConfig, results: dict) -> None:
@@ -86,7 +87,7 @@ def nees_vs_time(path: Path, config: EnvConfig, results: dict) -> None:
         ax.set_yscale("log")
     axes[0].set_ylabel("mean slave NEES (2-D position)")
     axes[0].legend(fontsize=7)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def comparison(path: Path, summary: dict) -> None:
@@ -102,7 +103,7 @@ def comparison(path: Path, summary: dict) -> None:
     ax.set_xticks(x, [short_name(n) for n in names], rotation=20)
     ax.set_ylabel("slave RMSE (m)")
     ax.legend()
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def error_vs_spread(path: Path, data: dict) -> None:
@@ -120,7 +121,7 @@ def error_vs_spread(path: Path, data: dict) -> None:
     axes[0].set_ylabel("slave MHE RMSE (m)")
     axes[0].set_yscale("log")
     axes[0].legend(fontsize=7)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def ping_geometry_polar(path: Path, data: dict) -> None:
@@ -143,7 +144,7 @@ def ping_geometry_polar(path: Path, data: dict) -> None:
         ax.set_title(f"{short_name(name)}: {len(d['bearing'])} pings, range (m) out", fontsize=9)
         ax.tick_params(labelsize=6)
     fig.colorbar(points, ax=fig.axes, shrink=0.8, extend="max", label="information added (log-det drop)")
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def error_bound_geometry(path: Path, data: dict) -> None:
@@ -167,4 +168,4 @@ def error_bound_geometry(path: Path, data: dict) -> None:
     axes[0, 0].legend(fontsize=7)
     axes[1, 0].set_ylabel("window min eigenvalue (m$^{-2}$)")
     axes[2, 0].set_ylabel("ping bearing (deg), episode 1")
-    _save(fig, path)
+    save_figure(fig, path)

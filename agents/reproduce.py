@@ -106,7 +106,7 @@ def fig4_trajectories(path: Path, data: dataset.Dataset) -> None:
     """Fig. 4: the first run's true slave track, its DR, EKF and MHE estimates, the master's path."""
     from matplotlib.figure import Figure
 
-    from agents.plots import _save
+    from agents.plots import save_figure
 
     fig = Figure(figsize=(7, 6))
     ax = fig.add_subplot(1, 1, 1)
@@ -120,14 +120,14 @@ def fig4_trajectories(path: Path, data: dataset.Dataset) -> None:
     ax.set_ylabel("y (m)")
     ax.set_title(f"Trajectories, run 1 of {data.episodes} (start: dot)")
     ax.legend(fontsize=8)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def fig5_errors(path: Path, data: dataset.Dataset) -> None:
     """Fig. 5: each estimator's error vs time (RMS over runs, 10-90 % band) and the PCRLB."""
     from matplotlib.figure import Figure
 
-    from agents.plots import _save
+    from agents.plots import save_figure
 
     fig = Figure(figsize=(8, 4.5))
     ax = fig.add_subplot(1, 1, 1)
@@ -145,7 +145,7 @@ def fig5_errors(path: Path, data: dataset.Dataset) -> None:
     ax.set_ylabel("position error (m)")
     ax.set_title(f"Localization error, {data.episodes} Monte Carlo runs (band: {BAND[0]}-{BAND[1]} %)")
     ax.legend(fontsize=8, ncol=2)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def add_run_arguments(parser: argparse.ArgumentParser, runs: int, steps: int) -> None:

@@ -76,7 +76,7 @@ def plot(path: Path, cells: list[dict]) -> None:
     """EKF and MHE RMSE over the bound per cell (log scale), with the 1.1 and 1.5 target lines."""
     from matplotlib.figure import Figure
 
-    from agents.plots import _save
+    from agents.plots import save_figure
 
     fig = Figure(figsize=(11, 4.5))
     ax = fig.add_subplot(1, 1, 1)
@@ -91,7 +91,7 @@ def plot(path: Path, cells: list[dict]) -> None:
     ax.set_ylabel("RMSE / √PCRLB")
     ax.set_xlabel("prior (m) / range σ (m) / ping interval (s) / loss")
     ax.legend()
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def build_parser() -> argparse.ArgumentParser:
