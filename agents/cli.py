@@ -15,9 +15,9 @@ COMMANDS = {
     "evaluate": ("agents.evaluate", "Monte Carlo evaluation of master policies"),
     "analyze": ("agents.diagnostics", "redraw an evaluation's ping geometry and information figures"),
     "render": ("agents.render", "write one episode as a video (.gif, or .mp4)"),
-    "record": ("agents.record", "record seeded episodes to a dataset file"),
-    "reproduce-paper": ("agents.reproduce", "the paper's simulation against the Cramér-Rao bound"),
-    "sweep": ("agents.sweep", "EKF and MHE over the bound across conditions"),
+    "record": ("agents.experiments.record", "record seeded episodes to a dataset file"),
+    "reproduce-paper": ("agents.experiments.reproduce", "the paper's simulation against the Cramér-Rao bound"),
+    "sweep": ("agents.experiments.sweep", "EKF and MHE over the bound across conditions"),
 }
 USAGE = f"usage: coop-auv [--debug] {{{','.join(COMMANDS)}}} [options]   (coop-auv COMMAND --help)"
 INTERRUPTED = 130  #: exit status after Ctrl-C (128 + SIGINT)

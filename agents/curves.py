@@ -21,7 +21,7 @@ from matplotlib.figure import Figure
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.vec_env import VecEnv
 
-from agents.plots import save_figure
+from agents.experiments.plots import save_figure
 
 EVALUATIONS = Path("eval") / "evaluations.npz"
 MHE_ERROR = Path("eval") / "mhe_error.csv"

@@ -168,7 +168,7 @@ def figure_data(rows: Sequence[Mapping[str, float]], store: Store, decision_inte
 
 def draw(out: Path, data: Mapping[str, dict]) -> None:
     """Draw :data:`FIGURES` into ``out`` from :func:`figure_data`."""
-    from agents import plots  # matplotlib only when drawing
+    from agents.experiments import plots  # matplotlib only when drawing
 
     drawers = (plots.error_vs_spread, plots.ping_geometry_polar, plots.error_bound_geometry)
     for name, drawer in zip(FIGURES, drawers):

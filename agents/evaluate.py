@@ -138,7 +138,7 @@ def print_table(summary: dict[str, dict[str, float]]) -> None:
 
 
 def write_outputs(out: Path, config: EnvConfig, results: dict[str, list[Episode]], summary: dict) -> None:
-    from agents import plots  # matplotlib only when writing files
+    from agents.experiments import plots  # matplotlib only when writing files
 
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(summary, indent=2))

@@ -8,13 +8,13 @@ it makes, for use on your own configuration.
 
 import sys
 
-from agents.reproduce import CurvedMaster, paper_config, summarize
+from agents.experiments.reproduce import CurvedMaster, paper_config, summarize
 from coop_auv_env import dataset
 
 
 def main() -> None:
     if len(sys.argv) > 1:  # the full command, with its figures and results.json
-        from agents.reproduce import main as command
+        from agents.experiments.reproduce import main as command
 
         command(sys.argv[1:])
         return

@@ -97,7 +97,7 @@ def test_mhe_warm_started_in_a_mirror_minimum_still_equals_full_information():
     from node 3's solution, which is 127-137 m off in a mirror minimum of the ranges, stays there
     (155-317 m from the full-information solution without a second start); its cost fails the
     chi-square test, and solved again from dead reckoning it is the full-information solution."""
-    from agents.reproduce import master_policy, paper_config
+    from agents.experiments.reproduce import master_policy, paper_config
     from coop_auv_env import dataset
 
     data = dataset.record(paper_config(10, range_sigma=0.01), master_policy("curved"), 1, seed=13)

@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import pytest
 
-from agents import evaluate, reproduce
+from agents import evaluate
+from agents.experiments import reproduce
 
 #: statistic -> (golden value, tolerance); the comment: a regression it would catch
 PAPER = {

@@ -6,8 +6,8 @@ import re
 import numpy as np
 import pytest
 
-from agents import reproduce, sweep
-from agents.reproduce import MASTER_RADIUS, MASTER_SPEED, CurvedMaster, paper_config
+from agents.experiments import reproduce, sweep
+from agents.experiments.reproduce import MASTER_RADIUS, MASTER_SPEED, CurvedMaster, paper_config
 from coop_auv_env import dataset
 from coop_auv_env.pipeline import SlavePipeline
 from estimators import Motion, PosteriorCRLB, Ranges

@@ -106,7 +106,7 @@ def fig4_trajectories(path: Path, data: dataset.Dataset) -> None:
     """Fig. 4: the first run's true slave track, its DR, EKF and MHE estimates, the master's path."""
     from matplotlib.figure import Figure
 
-    from agents.plots import save_figure
+    from agents.experiments.plots import save_figure
 
     fig = Figure(figsize=(7, 6))
     ax = fig.add_subplot(1, 1, 1)
@@ -127,7 +127,7 @@ def fig5_errors(path: Path, data: dataset.Dataset) -> None:
     """Fig. 5: each estimator's error vs time (RMS over runs, 10-90 % band) and the PCRLB."""
     from matplotlib.figure import Figure
 
-    from agents.plots import save_figure
+    from agents.experiments.plots import save_figure
 
     fig = Figure(figsize=(8, 4.5))
     ax = fig.add_subplot(1, 1, 1)

@@ -26,7 +26,14 @@ import numpy as np
 from agents import journal
 from agents.config_args import CommandParser, UsageError, shows_progress
 from agents.consistency import BAND_NOTE, band_text
-from agents.reproduce import add_run_arguments, check_run_arguments, kept_runs, loaded_master, paper_config, summarize
+from agents.experiments.reproduce import (
+    add_run_arguments,
+    check_run_arguments,
+    kept_runs,
+    loaded_master,
+    paper_config,
+    summarize,
+)
 
 PRIORS = (5.0, 30.0)  #: m, initial_sigma
 RANGE_SIGMAS = (1.0, 10.0)  #: m
@@ -76,7 +83,7 @@ def plot(path: Path, cells: list[dict]) -> None:
     """EKF and MHE RMSE over the bound per cell (log scale), with the 1.1 and 1.5 target lines."""
     from matplotlib.figure import Figure
 
-    from agents.plots import save_figure
+    from agents.experiments.plots import save_figure
 
     fig = Figure(figsize=(11, 4.5))
     ax = fig.add_subplot(1, 1, 1)

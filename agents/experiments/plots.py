@@ -1,4 +1,5 @@
-"""PNG plots of an evaluation (matplotlib's Agg canvas; no display needed)."""
+"""PNG figures of an evaluation and its diagnostics, and :func:`save_figure`, which writes every
+command's figures (matplotlib's Agg canvas; no display needed)."""
 
 from __future__ import annotations
 
