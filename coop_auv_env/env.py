@@ -132,7 +132,9 @@ class CoopAUVEnv(ParallelEnv):
     ``None``: see :mod:`coop_auv_env.logs`), ``solver_status`` (``SolveStatus`` name;
     not ``OK`` means the MHE fell back to its EKF), ``ranges_used`` (after outlier gating),
     ``information`` (what the step's ranges added to the EKF: ``log det P^- - log det P^+`` of its
-    position covariance, :mod:`estimators.geometry`).
+    position covariance, :mod:`estimators.geometry`), ``mission_progress`` (m along its mission
+    path since the episode began, as the slave reward counts it: a slave surveying at cruise
+    speed makes ``cruise_speed * decision_interval`` a step).
     ``infos[master]``: ``true_position``, ``navigation``, ``mean_errors``, ``mean_nees`` (means over
     the slaves), ``contact_fraction``,
     ``reward_terms``, ``solver_fallbacks``. The infos of ``reset`` hold the truth and, per slave,
@@ -305,6 +307,7 @@ class CoopAUVEnv(ParallelEnv):
                 "solver_status": SolveStatus(est.status[i]).name,
                 "ranges_used": est.used[i].copy(),
                 "information": float(est.information[i]),
+                "mission_progress": float(result.mission_progress[0, i]),
             }
         return infos
 

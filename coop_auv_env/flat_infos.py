@@ -20,6 +20,7 @@ heard. A nested level becomes an array axis in a fixed order:
 | slave | ``true_parameters`` | (3,) | :data:`estimators.biases.PARAMETERS` |
 | slave | ``solver_status`` | () | :class:`estimators.SolveStatus` value |
 | slave | ``ranges_used`` | (J,) | the MHE's range slot (J = M, 2 M with ``paired``): 1 used, 0 not |
+| slave | ``mission_progress`` | () | m along its mission path |
 
 The nested infos of the same step stay on ``env.rich_infos`` (with ``measurements``, which has
 no fixed shape and is left out of the flat infos).
@@ -76,6 +77,7 @@ def layout(masters: Sequence[str], bias_names: Sequence[str], slots: int) -> dic
         "true_parameters": Field((PARAMETERS,)),
         "solver_status": Field(encode=lambda name: SolveStatus[name].value),
         "ranges_used": Field(leaf=(slots,)),
+        "mission_progress": Field(),
     }
     return {"master": master, "slave": slave}
 

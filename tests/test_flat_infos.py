@@ -37,6 +37,7 @@ def test_keys_and_shapes_are_fixed_from_reset_on(episode):
 def test_reset_leaves_what_it_does_not_know_nan(episode):
     reset = episode[1][0][0]
     assert np.isnan(reset["master_0"]["reward_terms"]).all() and np.isnan(reset["slave_0"]["errors"]).all()
+    assert np.isnan(reset["slave_0"]["mission_progress"])
     assert np.isfinite(reset["slave_0"]["estimates"]).all()
 
 
@@ -47,6 +48,7 @@ def test_flat_values_are_the_rich_ones(episode):
     np.testing.assert_allclose(flat["slave_1"]["covariances"][2], slave["covariances"]["mhe"], rtol=1e-6)
     np.testing.assert_allclose(flat["slave_1"]["errors"], [slave["errors"][k] for k in ESTIMATORS], rtol=1e-6)
     assert flat["slave_1"]["solver_status"] == SolveStatus[slave["solver_status"]].value
+    assert flat["slave_1"]["mission_progress"] == np.float32(slave["mission_progress"]) > 0
     heard = slave["nis"]["mhe"]
     assert np.isnan(flat["slave_1"]["nis"][1, 0]) != ("master_0" in heard)
 
