@@ -1,5 +1,6 @@
 """Master policies named on the command line: ``scripted:NAME``, ``sb3:PATH`` and ``rllib:PATH``,
-parsed and checked before any episode runs, and each loaded once.
+parsed and checked before any episode runs, and each loaded once; and the slaves' policy
+(``--slaves``): ``mission`` or the slave module of an RLlib checkpoint (:func:`parse_slaves`).
 
 A spec without a kind is read from its text alone, never from the file system: one ending in
 ``.zip`` is an SB3 model, another with a ``/`` an RLlib checkpoint folder, anything else a
@@ -21,6 +22,8 @@ from coop_auv_env.config import EnvConfig
 
 KINDS = ("scripted", "sb3", "rllib")
 FORMS = "NAME, scripted:NAME, sb3:PATH.zip or rllib:PATH"
+MISSION = "mission"  #: the ``--slaves`` of slaves on their missions (the zero action)
+SLAVE_FORMS = f"{MISSION} or rllib:CHECKPOINT"
 
 Factory = Callable[[], MasterPolicy]
 
@@ -28,12 +31,14 @@ Factory = Callable[[], MasterPolicy]
 @dataclass(frozen=True)
 class PolicySpec:
     """A checked policy spec: its ``kind`` (one of :data:`KINDS`), ``target`` (the scripted name or
-    the path) and ``label`` (the text given: the policy's name in results)."""
+    the path), ``label`` (the text given: the policy's name in results) and the ``role`` it flies
+    (an RLlib checkpoint's ``"master"`` or ``"slave"`` module)."""
 
     kind: str
     target: str
     label: str
     factory: Factory | None = field(default=None, compare=False)  #: builds a scripted policy
+    role: str = "master"
 
     def load(self) -> MasterPolicy:
         """A new policy; a file that cannot be loaded raises ``ValueError`` naming it."""
@@ -46,7 +51,7 @@ class PolicySpec:
                 return SB3Policy(self.target)
             from agents.rllib_policy import RLlibPolicy  # Ray only for RLlib checkpoints
 
-            return RLlibPolicy(self.target)
+            return RLlibPolicy(self.target, self.role)
         except ValueError:
             raise
         except Exception as error:  # a corrupt or foreign file fails in whatever unpickling it runs
@@ -97,6 +102,17 @@ def parse_specs(texts: Sequence[str], scripted: Mapping[str, Factory] = SCRIPTED
             raise ValueError(f"{spec.label!r}: the same policy as {seen[key]!r}; give each once")
         seen[key] = spec.label
     return specs
+
+
+def parse_slaves(text: str) -> PolicySpec | None:
+    """``--slaves``: ``None`` for :data:`MISSION` (every slave on its mission), else the spec of the
+    ``slave`` module of the RLlib checkpoint ``rllib:CHECKPOINT``; ``ValueError`` otherwise."""
+    label = text.strip()
+    if label == MISSION:
+        return None
+    if not label.startswith("rllib:"):
+        raise ValueError(f"{label!r}: allowed: {SLAVE_FORMS}")
+    return replace(parse_spec(label), role="slave")
 
 
 def load_policy(spec: PolicySpec, config: EnvConfig) -> MasterPolicy:

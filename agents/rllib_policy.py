@@ -1,4 +1,4 @@
-"""A master module trained on RLlib (``coop-auv train --engine rllib``) as a master policy."""
+"""A module trained on RLlib (``coop-auv train --engine rllib``) as a master or a slave policy."""
 
 from __future__ import annotations
 
@@ -8,20 +8,24 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from agents.master_env import normalize_observation, normalized_space
 from agents.sb3_policy import run_record
 from coop_auv_env.config import EnvConfig, make_config
 
-MODULES = ("default_policy", "master")  #: the master's module id: ``--learn master``, ``--learn all``
+MODULES = {  #: the module ids a role's policy may have: the master's of ``--learn master`` or ``all``
+    "master": ("default_policy", "master"),
+    "slave": ("slave",),
+}
 
 
 class RLlibPolicy:
-    """Acts with the master RLModule of an RLlib checkpoint: deterministic actions (the mean
-    of its Gaussian, clipped to ``[-1, 1]``) from the master observation scaled as in training.
+    """Acts with the master (or slave) RLModule of an RLlib checkpoint: deterministic actions (the
+    mean of its Gaussian, clipped to ``[-1, 1]``) from the role's own observation scaled as in
+    training (:data:`agents.rllib.env.LAYOUTS`).
     A checkpoint holds pickles: loading it runs their code, so load only checkpoints you trust.
 
     Parameters:
         path: the checkpoint folder (``Algorithm.save_to_path``), e.g. ``runs/rllib/checkpoint``.
+        role: ``"master"`` or ``"slave"`` (the ``slave`` module of a ``--learn all`` checkpoint).
 
     The master module is the one ``run.json`` (next to the checkpoint) names
     (``master_module``), else the one the checkpoint holds: ``default_policy`` (single-agent,
@@ -31,37 +35,42 @@ class RLlibPolicy:
     is started. Needs the ``rllib`` extra.
     """
 
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
+    def __init__(self, path: str | Path, role: str = "master") -> None:
+        self.path, self.role = Path(path), role
         self.name = str(path)
         if not self.path.is_dir():
             raise ValueError(f"policy: no RLlib checkpoint folder at {self.path}")
         try:
             from ray.rllib.core import COMPONENT_LEARNER, COMPONENT_LEARNER_GROUP, COMPONENT_RL_MODULE
             from ray.rllib.core.rl_module.rl_module import RLModule
+
+            from agents.rllib.env import LAYOUTS
         except ImportError as error:
             raise ValueError(
                 f"policy {self.name}: loading an RLlib checkpoint needs the rllib extra (pip install -e '.[rllib]')"
             ) from error
         modules = self.path / COMPONENT_LEARNER_GROUP / COMPONENT_LEARNER / COMPONENT_RL_MODULE
         self.run = run_record(self.path)
-        named = self.run.get("master_module") if self.run else None
-        found = [m for m in ((named,) if named else MODULES) if (modules / m).is_dir()]
+        named = self.run.get("master_module") if self.run and role == "master" else None
+        candidates = (named,) if named else MODULES[role]
+        found = [m for m in candidates if (modules / m).is_dir()]
         if not found:
-            wanted = " or ".join(repr(m) for m in ((named,) if named else MODULES))
+            wanted = " or ".join(repr(m) for m in candidates)
             raise ValueError(f"policy {self.name}: not an RLlib checkpoint with a {wanted} module (none in {modules})")
         self.module_id = found[0]
         self.module = RLModule.from_checkpoint(modules / self.module_id)
         self.module.eval()
         self.distribution = self.module.get_inference_action_dist_cls()
+        self.layout = LAYOUTS[role]  # the training env's scaling of this role's observation
         self.config: EnvConfig | None = None
 
     def reset(self, config: EnvConfig, seed: int | None = None) -> None:
-        trained, given = self.module.observation_space, normalized_space(config)
+        trained, given = self.module.observation_space, self.layout.normalized_space(config)
         if trained.shape != given.shape:
             raise ValueError(
                 f"policy {self.name}: its {self.module_id!r} module takes observations of shape {trained.shape}, "
-                f"this env's master observation has shape {given.shape} (n_slaves={config.n_slaves})"
+                f"this env's {self.role} observation has shape {given.shape} "
+                f"(n_masters={config.n_masters}, n_slaves={config.n_slaves})"
             )
         if self.module.action_space.shape != (2,):
             raise ValueError(
@@ -72,7 +81,7 @@ class RLlibPolicy:
         self.config = config
 
     def act(self, observation: np.ndarray) -> np.ndarray:
-        obs = torch.from_numpy(normalize_observation(observation, self.config)[None])
+        obs = torch.from_numpy(self.layout.normalize(observation, self.config)[None])
         with torch.no_grad():
             inputs = self.module.forward_inference({"obs": obs})["action_dist_inputs"]
             action = self.distribution.from_logits(inputs).to_deterministic().sample()[0]
