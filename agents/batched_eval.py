@@ -38,7 +38,7 @@ def batched_episodes(config: EnvConfig, policy: SB3Policy, seeds: Sequence[int])
     mhe = [core.estimate("mean", "mhe")[..., :2].copy()]
     prior_cov, true_parameters = core.estimate("cov", "dr").copy(), core.sim.true_parameters()
     errors, nees = {k: [] for k in ESTIMATORS}, {k: [] for k in ESTIMATORS}
-    contact, total, measured, information = [], np.zeros(e), [], []
+    contact, total, measured, information, progress = [], np.zeros(e), [], [], []
     for _ in range(config.max_cycles):
         actions = policy.act_batch(master_obs.reshape(e * m, -1)).reshape(e, m, 2)
         step = core.step(actions, np.zeros((e, s, 2)))
@@ -53,6 +53,7 @@ def batched_episodes(config: EnvConfig, policy: SB3Policy, seeds: Sequence[int])
         masters.append(result.masters.position.copy())
         slaves.append(result.slaves.position.copy())
         mhe.append(core.estimate("mean", "mhe")[..., :2].copy())
+        progress.append(result.mission_progress.copy())
     stacked = {
         "errors": {k: np.stack(v, 1) for k, v in errors.items()},
         "nees": {k: np.stack(v, 1) for k, v in nees.items()},
@@ -60,6 +61,7 @@ def batched_episodes(config: EnvConfig, policy: SB3Policy, seeds: Sequence[int])
         "masters": np.stack(masters, 1),
         "slaves": np.stack(slaves, 1),
         "mhe": np.stack(mhe, 1),
+        "progress": np.stack(progress, 1),
     }
     return [
         Episode(
@@ -69,6 +71,7 @@ def batched_episodes(config: EnvConfig, policy: SB3Policy, seeds: Sequence[int])
             stacked["masters"][i],
             stacked["slaves"][i],
             stacked["mhe"][i],
+            stacked["progress"][i],
             float(total[i]),
             episode_diagnostics(
                 config,

@@ -22,6 +22,7 @@ from coop_auv_env.pipeline import ESTIMATORS
 from estimators import PARAMETERS
 
 GROUPS = ("errors", "nees", "diagnostics")  #: the episode's arrays by name, ``group.name`` in the journal
+RECORDS = ("contact", "masters", "slaves", "mhe", "progress")  #: the episode's other arrays
 Job = tuple[str, int]  #: an episode to run: (policy label, seed)
 Runner = Callable[[Sequence[Job]], Generator["Episode", None, None]]  #: the jobs' episodes, in order
 
@@ -30,7 +31,9 @@ Runner = Callable[[Sequence[Job]], Generator["Episode", None, None]]  #: the job
 class Episode:
     """One episode's record: errors and NEES ``(T, S)`` by estimator, contact ``(T, S)``, true
     master ``(T + 1, M, 2)`` and slave ``(T + 1, S, 2)`` positions, MHE estimates ``(T + 1, S, 2)``,
-    and the ping geometry and information by name (:func:`agents.diagnostics.episode_diagnostics`)."""
+    the slaves' mission progress ``(T, S)`` (m along their mission paths, the env's
+    ``infos[slave]["mission_progress"]``) and the ping geometry and information by name
+    (:func:`agents.diagnostics.episode_diagnostics`)."""
 
     errors: dict[str, np.ndarray]
     nees: dict[str, np.ndarray]
@@ -38,6 +41,7 @@ class Episode:
     masters: np.ndarray
     slaves: np.ndarray
     mhe: np.ndarray
+    progress: np.ndarray
     master_return: float
     diagnostics: dict[str, np.ndarray]
 
@@ -48,13 +52,14 @@ class Episode:
         out["final_mhe_error"] = float(np.sqrt((self.errors["mhe"][-1] ** 2).mean()))
         out["contact_fraction"] = float(self.contact.mean())
         out["distance_travelled"] = float(np.linalg.norm(np.diff(self.masters, axis=0), axis=-1).sum(0).mean())
+        out["survey_progress"] = float(self.progress[-1].mean())  # m along the path, mean over slaves
         out["master_return"] = self.master_return
         return out | diagnostics.episode_metrics(self.diagnostics)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The episode as flat named arrays (:mod:`agents.journal`), inverse of :meth:`from_arrays`."""
         out = {f"{group}.{k}": v for group in GROUPS for k, v in getattr(self, group).items()}
-        out |= {"contact": self.contact, "masters": self.masters, "slaves": self.slaves, "mhe": self.mhe}
+        out |= {k: getattr(self, k) for k in RECORDS}
         return out | {"master_return": np.array(self.master_return)}
 
     @classmethod
@@ -64,24 +69,34 @@ class Episode:
         }
         if not by["diagnostics"]:
             raise ValueError("an episode kept by an older version (no diagnostics): use another --out")
-        rest = {k: arrays[k] for k in ("contact", "masters", "slaves", "mhe")}
+        rest = {k: arrays[k] for k in RECORDS}
         return cls(**by, **rest, master_return=float(arrays["master_return"]))
 
 
-def run_episode(env: CoopAUVEnv, policy: MasterPolicy, seed: int) -> Episode:
-    observations, infos = env.reset(seed=seed)
-    pilots = own_copies(policy, env.masters)
-    for pilot in pilots.values():
+def pilots(env: CoopAUVEnv, policy: MasterPolicy, seed: int, slaves: MasterPolicy | None = None) -> dict:
+    """By agent, the controllers of the episode of ``seed``, reset: every master its own copy of
+    ``policy`` and, with a ``slaves`` policy, every slave its own copy of that (without, the slaves
+    are left out: they take the zero action, their missions)."""
+    out = own_copies(policy, env.masters) | (own_copies(slaves, env.slaves) if slaves is not None else {})
+    for pilot in out.values():
         pilot.reset(env.config, seed)
+    return out
+
+
+def run_episode(env: CoopAUVEnv, policy: MasterPolicy, seed: int, slaves: MasterPolicy | None = None) -> Episode:
+    """The episode of ``seed`` with the masters flying ``policy`` and the slaves ``slaves`` (default:
+    their missions), :func:`pilots`."""
+    observations, infos = env.reset(seed=seed)
+    controllers = pilots(env, policy, seed, slaves)
     masters = [[infos[a]["true_position"] for a in env.masters]]
     slaves = [[infos[a]["true_position"] for a in env.slaves]]
     mhe = [[infos[a]["estimates"]["mhe"] for a in env.slaves]]
     prior_cov = np.array([infos[a]["covariances"]["dr"] for a in env.slaves])
     true_parameters = np.array([[infos[a]["true_parameters"][p] for p in PARAMETERS] for a in env.slaves])
     errors, nees, contact, total = {k: [] for k in ESTIMATORS}, {k: [] for k in ESTIMATORS}, [], 0.0
-    measured, information = [], []
+    measured, information, progress = [], [], []
     while env.agents:
-        actions = {a: pilot.act(observations[a]) for a, pilot in pilots.items()}
+        actions = {a: pilot.act(observations[a]) for a, pilot in controllers.items()}
         observations, rewards, _, _, infos = env.step(actions)
         total += rewards[env.masters[0]]
         for k in ESTIMATORS:
@@ -93,6 +108,7 @@ def run_episode(env: CoopAUVEnv, policy: MasterPolicy, seed: int) -> Episode:
         masters.append([infos[a]["true_position"] for a in env.masters])
         slaves.append([infos[a]["true_position"] for a in env.slaves])
         mhe.append([infos[a]["estimates"]["mhe"] for a in env.slaves])
+        progress.append([infos[a]["mission_progress"] for a in env.slaves])
     return Episode(
         {k: np.array(v) for k, v in errors.items()},
         {k: np.array(v) for k, v in nees.items()},
@@ -100,6 +116,7 @@ def run_episode(env: CoopAUVEnv, policy: MasterPolicy, seed: int) -> Episode:
         np.array(masters),
         np.array(slaves),
         np.array(mhe),
+        np.array(progress),
         total,
         diagnostics.episode_diagnostics(
             env.config,
@@ -114,12 +131,15 @@ def run_episode(env: CoopAUVEnv, policy: MasterPolicy, seed: int) -> Episode:
     )
 
 
-def serial_runner(config: EnvConfig, policies: Mapping[str, MasterPolicy]) -> Runner:
-    """Runs jobs in this process, with the ``policies`` loaded (by label)."""
+def serial_runner(
+    config: EnvConfig, policies: Mapping[str, MasterPolicy], slaves: MasterPolicy | None = None
+) -> Runner:
+    """Runs jobs in this process, with the ``policies`` loaded (by label) and the ``slaves`` policy
+    (default: the slaves fly their missions)."""
 
     def run(jobs: Sequence[Job]) -> Generator[Episode, None, None]:
         env = CoopAUVEnv(config=config)
         for label, seed in jobs:
-            yield run_episode(env, policies[label], seed)
+            yield run_episode(env, policies[label], seed, slaves)
 
     return run

@@ -1,6 +1,7 @@
 """Monte Carlo evaluation of master policies: ``coop-auv evaluate`` / ``python -m agents.evaluate``.
 
     coop-auv evaluate --policies stationary,greedy,runs/ppo/model.zip --episodes 100 --out DIR
+    coop-auv evaluate --policies greedy,rllib:runs/all/checkpoint --slaves rllib:runs/all/checkpoint
 
 Every policy flies the same ``--episodes`` seeded episodes (seeds ``--seed``, ``--seed + 1``,
 ...); with several masters each master runs the policy on its own observation. Prints per
@@ -8,8 +9,9 @@ policy the slaves' DR, EKF and MHE RMSE (mean over episodes and 95 % confidence 
 normal approximation) and mean NEES (over all slaves and steps of all episodes, with the 95 %
 chi-square band of the mean of as many independent samples: the samples are correlated in time,
 so the band is a reference, not an exact test; :mod:`agents.consistency`), the final MHE error,
-the fraction of time in acoustic contact and the master's distance travelled, and the paired
-difference of each policy's MHE RMSE to the first policy's on the same seeds. ``--out DIR``
+the fraction of time in acoustic contact, the master's distance travelled, the slaves' survey
+progress (below), and the paired difference of each policy's MHE RMSE to the first policy's on
+the same seeds. ``--out DIR``
 writes ``results.json``, ``episodes.csv`` (one row per policy and episode, its NEES band that of
 the episode's samples) and PNG plots: trajectories with estimates, error vs time, NEES vs time
 with its band, a bar chart. Every policy also gets the geometry of its pings and what they
@@ -28,6 +30,19 @@ Ray, or the cluster at ``--address``) with the same seeds and the same outputs
 as it ends (:mod:`agents.journal`); ``--resume`` skips those, and gives the numbers of an
 uninterrupted run. Whatever the engine, the episodes and their records are those of
 :mod:`agents.episodes`.
+
+``--slaves`` chooses what the slaves fly, the same for every policy: ``mission`` (default: the
+zero action, each on its mission) or ``rllib:CHECKPOINT``, the ``slave`` module of a ``coop-auv
+train --engine rllib --learn all`` checkpoint, every slave acting deterministically on its own
+observation scaled as in training (:class:`agents.rllib_policy.RLlibPolicy`). A checkpoint
+without a ``slave`` module, or one trained for another observation size (another ``n_masters``),
+is refused before the first episode. ``--engine serial`` and ``ray`` fly it; ``batched`` only
+mission-following slaves. Survey progress (``survey_progress``, ``survey m`` in the table) is
+how far the slaves got along their mission paths by the episode's end, in metres, the mean over
+slaves (the env's ``infos[slave]["mission_progress"]``, what the slave reward pays for: a slave
+on its mission at cruise speed makes ``cruise_speed * decision_interval`` a step); it is
+reported for mission-following slaves too, so both compare on the same seeds. The journal
+records ``--slaves``: ``--resume`` continues only a run of the same slaves.
 """
 
 from __future__ import annotations
@@ -54,7 +69,7 @@ from agents.config_args import (
 )
 from agents.consistency import BAND_NOTE, band_text, nees_fields
 from agents.episodes import Episode, Runner, serial_runner
-from agents.policy_spec import load_policies, parse_specs
+from agents.policy_spec import MISSION, SLAVE_FORMS, load_policies, load_policy, parse_slaves, parse_specs
 from coop_auv_env.config import EnvConfig
 from coop_auv_env.pipeline import ESTIMATORS
 
@@ -120,19 +135,21 @@ def evaluate(
     return {s.label: [Episode.from_arrays(kept.done[(s.label, seed + k)]) for k in range(episodes)] for s in parsed}
 
 
-def print_table(summary: dict[str, dict[str, float]]) -> None:
+def print_table(summary: dict[str, dict[str, float]], slaves: str = MISSION) -> None:
     estimators = ("mhe", "ekf", "dr")
     head = "".join(f"{f'{k.upper()} RMSE':>16}{'NEES':>8}" for k in estimators)
-    head = f"{'policy':<28}{head}{'NEES band':>15}{'final MHE':>11}{'contact':>9}{'dist km':>9}"
+    head = f"{'policy':<28}{head}{'NEES band':>15}{'final MHE':>11}{'contact':>9}{'dist km':>9}{'survey m':>10}"
     print(head + f"{'MHE - first':>17}")
     for name, s in summary.items():
         cells = "".join(f"{s[f'{k}_rmse']:>9.2f} ±{s[f'{k}_rmse_ci']:>5.2f}{s[f'{k}_nees']:>8.3g}" for k in estimators)
         label = name if len(name) <= 27 else "…" + name[-26:]
         tail = f"{s['final_mhe_error']:>11.2f}{s['contact_fraction']:>9.2f}{s['distance_travelled'] / 1000:>9.2f}"
+        tail += f"{s['survey_progress']:>10.0f}"
         paired = f"{s['mhe_rmse_minus_first']:>10.2f} ±{s['mhe_rmse_minus_first_ci']:>5.2f}"
         print(f"{label:<28}{cells}{band_text(s, 'mhe'):>15}{tail}{paired}")
     print("RMSE in metres (mean over episodes ± 95 % CI); contact: fraction of slave-steps with a range;")
     print("MHE - first: per-episode MHE RMSE minus the first policy's on the same seed (mean ± 95 % CI);")
+    print(f"survey m: the slaves' progress along their mission paths by the episode's end (slaves: {slaves});")
     print("NEES: the mean over all slaves and steps of all episodes (as many for each estimator: one band);")
     print(BAND_NOTE)
 
@@ -162,6 +179,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--policies",
         default="stationary,greedy",
         help="comma-separated NAME, scripted:NAME, sb3:MODEL.zip or rllib:CHECKPOINT (a bare .zip: SB3)",
+    )
+    parser.add_argument(
+        "--slaves",
+        type=str.strip,
+        default=MISSION,
+        help=f"{SLAVE_FORMS}: what every slave flies (the slave module of a --learn all checkpoint; "
+        "engines serial and ray)",
     )
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0, help="seed of the first episode")
@@ -196,22 +220,28 @@ def check_arguments(args: argparse.Namespace) -> None:
         raise UsageError(f"--videos: must be >= 0, got {args.videos}")
     if args.videos and args.out is None:
         raise UsageError("--videos: needs --out, the folder to write OUT/videos in")
+    if args.engine == "batched" and args.slaves != MISSION:
+        raise UsageError("--slaves: --engine batched flies mission-following slaves only; use --engine serial or ray")
 
 
 def prepared_runner(args: argparse.Namespace, config: EnvConfig) -> Runner:
-    """The ``--engine``'s runner, every ``--policies`` spec checked and loaded (once) first."""
+    """The ``--engine``'s runner, every ``--policies`` spec and ``--slaves`` checked and loaded
+    (once) first."""
     with blame("--policies"):
         specs = parse_specs(args.policies.split(","))
         policies = load_policies(specs, config)
+    with blame("--slaves"):
+        slaves = parse_slaves(args.slaves)
+        slave_policy = None if slaves is None else load_policy(slaves, config)
     if args.engine == "serial":
-        return serial_runner(config, policies)
+        return serial_runner(config, policies, slave_policy)
     if args.engine == "batched":
         from agents.batched_eval import batched_runner  # SB3 (torch) only for this engine
 
         return batched_runner(config, policies)
     from agents.ray_eval import ray_runner  # the workers load their own copies
 
-    return ray_runner(config, specs, args.workers, args.address)
+    return ray_runner(config, specs, args.workers, args.address, slaves)
 
 
 def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
@@ -221,13 +251,13 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     runner = prepared_runner(args, config)
     path = None if args.out is None else args.out / journal.FILENAME
     with blame("--out"):
-        kept = journal.Journal(path, journal.run_description("evaluate", config), args.resume)
+        kept = journal.Journal(path, journal.run_description("evaluate", config, slaves=args.slaves), args.resume)
     with kept:
         results = evaluate(
             config, args.policies.split(","), args.episodes, args.seed, kept, runner, shows_progress(args)
         )
     summary = summarize_all(results)
-    print_table(summary)
+    print_table(summary, args.slaves)
     diagnostics.print_table(summary)
     if args.out is not None:
         write_outputs(args.out, config, results, summary)
@@ -235,20 +265,25 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         figures += ", " + ", ".join(diagnostics.FIGURES)
         print(f"wrote {args.out}/results.json, episodes.csv, {diagnostics.FILENAME}, {figures}")
     if args.videos:
-        write_videos(args.out / "videos", config, args.policies.split(","), min(args.videos, args.episodes), args.seed)
+        count = min(args.videos, args.episodes)
+        write_videos(args.out / "videos", config, args.policies.split(","), count, args.seed, args.slaves)
     return summary
 
 
-def write_videos(folder: Path, config: EnvConfig, specs: Sequence[str], count: int, seed: int) -> None:
+def write_videos(
+    folder: Path, config: EnvConfig, specs: Sequence[str], count: int, seed: int, slaves: str = MISSION
+) -> None:
     """The first ``count`` episodes of each policy of ``specs`` as ``LABEL_seedS.gif`` in ``folder``
-    (:mod:`agents.render`; the episodes evaluated, flown again with rendering on)."""
+    (:mod:`agents.render`; the episodes evaluated, flown again with rendering on, the slaves
+    flying ``slaves``)."""
     from agents.render import episode_frames, file_label, write_video  # matplotlib only for videos
 
-    parsed = parse_specs(specs)
+    parsed, slave_spec = parse_specs(specs), parse_slaves(slaves)
+    slave_policy = None if slave_spec is None else load_policy(slave_spec, config)
     for label, policy in load_policies(parsed, config).items():
         for s in range(seed, seed + count):
             path = folder / f"{file_label(label)}_seed{s}.gif"
-            write_video(path, episode_frames(config, policy, s), FPS)
+            write_video(path, episode_frames(config, policy, s, slaves=slave_policy), FPS)
             print(f"wrote {path}")
 
 

@@ -24,26 +24,34 @@ from coop_auv_env.env import CoopAUVEnv
 
 @ray.remote(num_cpus=1)
 class EpisodeWorker:
-    """Runs seeded episodes of ``config``, loading each policy once."""
+    """Runs seeded episodes of ``config``, loading each policy once (the ``slaves`` policy, if
+    any, at the start)."""
 
-    def __init__(self, config: EnvConfig, specs: Sequence[PolicySpec]) -> None:
+    def __init__(self, config: EnvConfig, specs: Sequence[PolicySpec], slaves: PolicySpec | None = None) -> None:
         self.env = CoopAUVEnv(config=config)
         self.specs = {spec.label: spec for spec in specs}
         self.policies: dict[str, MasterPolicy] = {}
+        self.slaves = None if slaves is None else slaves.load()
 
     def run(self, label: str, seed: int) -> Episode:
         if label not in self.policies:
             self.policies[label] = self.specs[label].load()
-        return run_episode(self.env, self.policies[label], seed)
+        return run_episode(self.env, self.policies[label], seed, self.slaves)
 
 
 def ray_runner(
-    config: EnvConfig, specs: Sequence[PolicySpec], workers: int | None = None, address: str | None = None
+    config: EnvConfig,
+    specs: Sequence[PolicySpec],
+    workers: int | None = None,
+    address: str | None = None,
+    slaves: PolicySpec | None = None,
 ) -> Runner:
     """Runs jobs on ``workers`` Ray actors (default: one per CPU of the cluster), started locally
-    or on the cluster at ``address``; the episodes come back in the jobs' order. Policy paths are
-    made absolute for the workers (on a remote cluster they must exist on every node)."""
+    or on the cluster at ``address``, the slaves flying ``slaves`` (default: their missions); the
+    episodes come back in the jobs' order. Policy paths are made absolute for the workers (on a
+    remote cluster they must exist on every node)."""
     located = [spec.resolved() for spec in specs]
+    slaves = None if slaves is None else slaves.resolved()
 
     def run(jobs: Sequence[Job]) -> Generator[Episode, None, None]:
         started = init_ray(address, num_cpus=workers)
@@ -51,7 +59,7 @@ def ray_runner(
             cpus = max(int(ray.cluster_resources().get("CPU", 1)), 1)
             if workers is not None and workers > cpus:  # an actor beyond the CPUs would wait forever
                 raise ValueError(f"--workers: at most the cluster's {cpus} CPUs, got {workers}")
-            actors = [EpisodeWorker.remote(config, located) for _ in range(min(workers or cpus, len(jobs)))]
+            actors = [EpisodeWorker.remote(config, located, slaves) for _ in range(min(workers or cpus, len(jobs)))]
             try:
                 yield from ActorPool(actors).map(lambda actor, job: actor.run.remote(*job), jobs)
             finally:  # free their CPUs on a cluster that outlives this call (a worker's error is raised as it is)

@@ -23,29 +23,29 @@ from pathlib import Path
 import numpy as np
 
 from agents.config_args import CommandParser, UsageError, add_config_arguments, blame, config_from_args
+from agents.episodes import pilots
 from agents.policies import MasterPolicy
 from agents.policy_spec import load_policies, parse_specs
 from coop_auv_env.config import EnvConfig
-from coop_auv_env.dataset import own_copies
 from coop_auv_env.env import CoopAUVEnv
 
 FORMATS = (".gif", ".mp4")  #: the video files written
 
 
-def episode_frames(config: EnvConfig, policy: MasterPolicy, seed: int, every: int = 1) -> list[np.ndarray]:
+def episode_frames(
+    config: EnvConfig, policy: MasterPolicy, seed: int, every: int = 1, slaves: MasterPolicy | None = None
+) -> list[np.ndarray]:
     """The ``(H, W, 3)`` uint8 frames of the episode of ``seed`` flown by ``policy`` (every master
-    its own copy, as ``coop-auv evaluate``): the initial state, then every ``every``-th step and
-    the last."""
+    its own copy, and every slave its own of ``slaves`` if given, as ``coop-auv evaluate``:
+    :func:`agents.episodes.pilots`): the initial state, then every ``every``-th step and the last."""
     if every < 1:
         raise ValueError(f"every: must be >= 1, got {every}")
     env = CoopAUVEnv(config=config, render_mode="rgb_array")
     observations, _ = env.reset(seed=seed)
-    pilots = own_copies(policy, env.masters)
-    for pilot in pilots.values():
-        pilot.reset(env.config, seed)
+    controllers = pilots(env, policy, seed, slaves)
     frames, step = [env.render()], 0
     while env.agents:
-        observations = env.step({a: pilot.act(observations[a]) for a, pilot in pilots.items()})[0]
+        observations = env.step({a: pilot.act(observations[a]) for a, pilot in controllers.items()})[0]
         step += 1
         if step % every == 0 or not env.agents:
             frames.append(env.render())

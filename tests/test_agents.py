@@ -129,6 +129,32 @@ def test_evaluate_writes_results_and_is_reproducible(tmp_path, capsys):
     assert "MHE RMSE" in out and "NEES band" in out and "correlated in time" in out
 
 
+def test_slaves_mission_is_the_default_and_survey_progress_is_the_mission_slaves_path_length(tmp_path):
+    argv = ["--policies", "stationary,greedy", "--episodes", "2", "--seed", "4", "--set", "max_cycles=10"]
+    default = evaluate_main([*argv, "--out", str(tmp_path / "default")])
+    mission = evaluate_main([*argv, "--slaves", "mission", "--out", str(tmp_path / "mission")])
+    assert mission == default
+    for name in ("results.json", "episodes.csv"):
+        assert (tmp_path / "mission" / name).read_text() == (tmp_path / "default" / name).read_text()
+    env = CoopAUVEnv(max_cycles=10)
+    m, s = env.config.n_masters, env.config.n_slaves
+    lengths = []
+    for seed in (4, 5):  # each slave's true track from state() (vehicle v at 6 v, masters first)
+        env.reset(seed=seed)
+        track = [env.state()]
+        while env.agents:
+            env.step({})
+            track.append(env.state())
+        positions = np.array([[state[6 * v : 6 * v + 2] for v in range(m, m + s)] for state in track])
+        lengths.append(np.linalg.norm(np.diff(positions, axis=0), axis=-1).sum(0).mean())
+    rows = list(csv.DictReader(open(tmp_path / "default" / "episodes.csv")))
+    for policy in ("stationary", "greedy"):  # the masters do not move the slaves on their missions
+        progress = [float(r["survey_progress"]) for r in rows if r["policy"] == policy]
+        np.testing.assert_allclose(progress, lengths, rtol=1e-3)
+    cruise = env.config.mission.cruise_speed * env.config.decision_interval * 10
+    assert default["greedy"]["survey_progress"] == pytest.approx(cruise, rel=0.02)
+
+
 def test_bad_policy_and_override_arguments():
     with pytest.raises(ValueError, match="policy"):
         evaluate_main(["--policies", "teleport", "--episodes", "1"])

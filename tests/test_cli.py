@@ -40,6 +40,12 @@ def test_help_exits_0_and_a_bare_command_line_2():
         (["evaluate", "--episodes", "two"], "argument --episodes: invalid int value: 'two'"),
         (["evaluate", "--engine", "dask"], "argument --engine: invalid choice: 'dask'"),
         (["evaluate", "--resume"], "--resume: needs --out"),
+        (["evaluate", "--slaves", "greedy"], "--slaves: 'greedy': allowed: mission or rllib:CHECKPOINT"),
+        (
+            ["evaluate", "--slaves", "rllib:missing"],
+            "--slaves: 'rllib:missing': no RLlib checkpoint folder at 'missing'",
+        ),
+        (["evaluate", "--slaves", "rllib:x", "--engine", "batched"], "--slaves: --engine batched flies mission-"),
         (["record", "--out", "x.npz", "--policy", "sb3:"], "--policy: 'sb3:': no SB3 model file at ''"),
         (["reproduce-paper", "--master", "teleport"], "allowed names: abeam, circle, curved, greedy"),
         (["train", "--timesteps", "0"], "--timesteps: must be >= 1, got 0"),

@@ -1,8 +1,8 @@
 """Ray RLlib (the ``rllib`` extra): the multi-agent env and its batched version, training the
 master policy alone (two env runners, seeded sampling) or with the slave policy, a run joining an
-existing cluster, evaluating trained checkpoints, and evaluation episodes on Ray workers equal to
-the serial run. One local Ray instance (2 CPUs, no dashboard) serves the module; the cluster test
-starts its own head node in a subprocess."""
+existing cluster, evaluating trained checkpoints (masters, and slaves with ``--slaves``), and
+evaluation episodes on Ray workers equal to the serial run. One local Ray instance (2 CPUs, no
+dashboard) serves the module; the cluster test starts its own head node in a subprocess."""
 
 import json
 import os
@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 ray = pytest.importorskip("ray", reason="the rllib extra is not installed: pip install -e '.[rllib]'")
 pytest.importorskip("ray.rllib", reason="the rllib extra is not installed: pip install -e '.[rllib]'")
@@ -22,7 +23,7 @@ pytest.importorskip("ray.rllib", reason="the rllib extra is not installed: pip i
 from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv  # noqa: E402
 
 from agents.evaluate import main as evaluate_main  # noqa: E402
-from agents.policy_spec import parse_spec  # noqa: E402
+from agents.policy_spec import parse_slaves, parse_spec  # noqa: E402
 from agents.rllib.env import CoopAUVMultiAgentEnv, role  # noqa: E402
 from agents.rllib.train import build_config, build_parser, check_arguments, train  # noqa: E402
 from agents.rllib.vector_env import BatchedMultiAgentEnv, MasterEnvRunner, SharedMasterVectorEnv  # noqa: E402
@@ -271,3 +272,38 @@ def test_a_run_joins_an_existing_cluster_with_address_auto(ray_cluster, tmp_path
 )
 def test_bad_options_are_one_line_and_status_2(cli_error, argv, message):
     assert message in cli_error(["train", "--engine", "rllib", *argv])
+
+
+def test_slave_module_flies_in_evaluate_on_its_training_view_serial_and_on_ray(checkpoint, tmp_path):
+    policy = parse_slaves(f"rllib:{checkpoint}").load()
+    config = make_config(max_cycles=10, n_masters=2)
+    policy.reset(config)
+    raw, _ = CoopAUVEnv(config=config).reset(seed=3)
+    scaled, _ = CoopAUVMultiAgentEnv({"max_cycles": 10, "n_masters": 2}).reset(seed=3)  # what it trained on
+    module = policy.module
+    inputs = module.forward_inference({"obs": torch.from_numpy(scaled["slave_1"][None])})["action_dist_inputs"]
+    expected = module.get_inference_action_dist_cls().from_logits(inputs).to_deterministic().sample()[0].numpy()
+    np.testing.assert_array_equal(policy.act(raw["slave_1"]), np.clip(expected, -1, 1))
+    argv = ["--policies", "stationary", "--episodes", "2", *ENV]
+    mission = evaluate_main(argv)["stationary"]
+    flown = [*argv, "--slaves", f"rllib:{checkpoint}"]
+    serial = evaluate_main([*flown, "--out", str(tmp_path / "serial")])
+    on_ray = evaluate_main([*flown, "--engine", "ray", "--workers", "2", "--out", str(tmp_path / "ray")])
+    assert on_ray == serial
+    for name in ("results.json", "episodes.csv"):
+        assert (tmp_path / "ray" / name).read_text() == (tmp_path / "serial" / name).read_text()
+    trained = serial["stationary"]
+    assert np.isfinite(trained["mhe_rmse"]) and np.isfinite(trained["survey_progress"])
+    assert trained["survey_progress"] != mission["survey_progress"]  # the slaves left their missions' pace
+    assert "survey_progress" in (tmp_path / "serial" / "episodes.csv").read_text().splitlines()[0]
+
+
+def test_slaves_without_a_slave_module_or_for_another_observation_are_one_line(
+    master_checkpoint, checkpoint, cli_error
+):
+    line = cli_error(["evaluate", "--episodes", "1", *ENV, "--slaves", f"rllib:{master_checkpoint}"])
+    assert "--slaves: policy" in line and "not an RLlib checkpoint with a 'slave' module" in line
+    line = cli_error(["evaluate", "--episodes", "1", "--set", "n_masters=1", "--slaves", f"rllib:{checkpoint}"])
+    trained, given = SLAVE.size(n_masters=2), SLAVE.size(n_masters=1)
+    assert f"--slaves: policy {checkpoint}: its 'slave' module takes observations of shape ({trained},)" in line
+    assert f"this env's slave observation has shape ({given},)" in line
