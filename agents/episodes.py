@@ -73,21 +73,23 @@ class Episode:
         return cls(**by, **rest, master_return=float(arrays["master_return"]))
 
 
-def pilots(env: CoopAUVEnv, policy: MasterPolicy, seed: int, slaves: MasterPolicy | None = None) -> dict:
+def pilots(env: CoopAUVEnv, policy: MasterPolicy, seed: int, slave_policy: MasterPolicy | None = None) -> dict:
     """By agent, the controllers of the episode of ``seed``, reset: every master its own copy of
-    ``policy`` and, with a ``slaves`` policy, every slave its own copy of that (without, the slaves
+    ``policy`` and, with a ``slave_policy``, every slave its own copy of that (without, the slaves
     are left out: they take the zero action, their missions)."""
-    out = own_copies(policy, env.masters) | (own_copies(slaves, env.slaves) if slaves is not None else {})
+    out = own_copies(policy, env.masters)
+    if slave_policy is not None:
+        out |= own_copies(slave_policy, env.slaves)
     for pilot in out.values():
         pilot.reset(env.config, seed)
     return out
 
 
-def run_episode(env: CoopAUVEnv, policy: MasterPolicy, seed: int, slaves: MasterPolicy | None = None) -> Episode:
-    """The episode of ``seed`` with the masters flying ``policy`` and the slaves ``slaves`` (default:
-    their missions), :func:`pilots`."""
+def run_episode(env: CoopAUVEnv, policy: MasterPolicy, seed: int, slave_policy: MasterPolicy | None = None) -> Episode:
+    """The episode of ``seed`` with the masters flying ``policy`` and the slaves ``slave_policy``
+    (default: their missions), :func:`pilots`."""
     observations, infos = env.reset(seed=seed)
-    controllers = pilots(env, policy, seed, slaves)
+    controllers = pilots(env, policy, seed, slave_policy)
     masters = [[infos[a]["true_position"] for a in env.masters]]
     slaves = [[infos[a]["true_position"] for a in env.slaves]]
     mhe = [[infos[a]["estimates"]["mhe"] for a in env.slaves]]
@@ -132,14 +134,14 @@ def run_episode(env: CoopAUVEnv, policy: MasterPolicy, seed: int, slaves: Master
 
 
 def serial_runner(
-    config: EnvConfig, policies: Mapping[str, MasterPolicy], slaves: MasterPolicy | None = None
+    config: EnvConfig, policies: Mapping[str, MasterPolicy], slave_policy: MasterPolicy | None = None
 ) -> Runner:
-    """Runs jobs in this process, with the ``policies`` loaded (by label) and the ``slaves`` policy
+    """Runs jobs in this process, with the ``policies`` loaded (by label) and the ``slave_policy``
     (default: the slaves fly their missions)."""
 
     def run(jobs: Sequence[Job]) -> Generator[Episode, None, None]:
         env = CoopAUVEnv(config=config)
         for label, seed in jobs:
-            yield run_episode(env, policies[label], seed, slaves)
+            yield run_episode(env, policies[label], seed, slave_policy)
 
     return run

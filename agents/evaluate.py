@@ -283,7 +283,7 @@ def write_videos(
     for label, policy in load_policies(parsed, config).items():
         for s in range(seed, seed + count):
             path = folder / f"{file_label(label)}_seed{s}.gif"
-            write_video(path, episode_frames(config, policy, s, slaves=slave_policy), FPS)
+            write_video(path, episode_frames(config, policy, s, slave_policy=slave_policy), FPS)
             print(f"wrote {path}")
 
 

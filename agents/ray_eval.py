@@ -31,12 +31,12 @@ class EpisodeWorker:
         self.env = CoopAUVEnv(config=config)
         self.specs = {spec.label: spec for spec in specs}
         self.policies: dict[str, MasterPolicy] = {}
-        self.slaves = None if slaves is None else slaves.load()
+        self.slave_policy = None if slaves is None else slaves.load()
 
     def run(self, label: str, seed: int) -> Episode:
         if label not in self.policies:
             self.policies[label] = self.specs[label].load()
-        return run_episode(self.env, self.policies[label], seed, self.slaves)
+        return run_episode(self.env, self.policies[label], seed, self.slave_policy)
 
 
 def ray_runner(

@@ -33,16 +33,16 @@ FORMATS = (".gif", ".mp4")  #: the video files written
 
 
 def episode_frames(
-    config: EnvConfig, policy: MasterPolicy, seed: int, every: int = 1, slaves: MasterPolicy | None = None
+    config: EnvConfig, policy: MasterPolicy, seed: int, every: int = 1, slave_policy: MasterPolicy | None = None
 ) -> list[np.ndarray]:
     """The ``(H, W, 3)`` uint8 frames of the episode of ``seed`` flown by ``policy`` (every master
-    its own copy, and every slave its own of ``slaves`` if given, as ``coop-auv evaluate``:
+    its own copy, and every slave its own of ``slave_policy`` if given, as ``coop-auv evaluate``:
     :func:`agents.episodes.pilots`): the initial state, then every ``every``-th step and the last."""
     if every < 1:
         raise ValueError(f"every: must be >= 1, got {every}")
     env = CoopAUVEnv(config=config, render_mode="rgb_array")
     observations, _ = env.reset(seed=seed)
-    controllers = pilots(env, policy, seed, slaves)
+    controllers = pilots(env, policy, seed, slave_policy)
     frames, step = [env.render()], 0
     while env.agents:
         observations = env.step({a: pilot.act(observations[a]) for a, pilot in controllers.items()})[0]

@@ -287,7 +287,7 @@ def test_slave_module_flies_in_evaluate_on_its_training_view_serial_and_on_ray(c
     argv = ["--policies", "stationary", "--episodes", "2", *ENV]
     mission = evaluate_main(argv)["stationary"]
     flown = [*argv, "--slaves", f"rllib:{checkpoint}"]
-    serial = evaluate_main([*flown, "--out", str(tmp_path / "serial")])
+    serial = evaluate_main([*flown, "--out", str(tmp_path / "serial"), "--videos", "1"])
     on_ray = evaluate_main([*flown, "--engine", "ray", "--workers", "2", "--out", str(tmp_path / "ray")])
     assert on_ray == serial
     for name in ("results.json", "episodes.csv"):
@@ -296,6 +296,7 @@ def test_slave_module_flies_in_evaluate_on_its_training_view_serial_and_on_ray(c
     assert np.isfinite(trained["mhe_rmse"]) and np.isfinite(trained["survey_progress"])
     assert trained["survey_progress"] != mission["survey_progress"]  # the slaves left their missions' pace
     assert "survey_progress" in (tmp_path / "serial" / "episodes.csv").read_text().splitlines()[0]
+    assert (tmp_path / "serial" / "videos" / "stationary_seed0.gif").read_bytes()[:3] == b"GIF"
 
 
 def test_slaves_without_a_slave_module_or_for_another_observation_are_one_line(
