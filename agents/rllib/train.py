@@ -2,7 +2,8 @@
 
     coop-auv train --engine rllib --iterations 25 --out runs/rllib --num-env-runners 2
 
-PPO on RLlib's new API stack, sampled from the batched core (:class:`coop_auv_env.core.EnvCore`:
+PPO on RLlib's new API stack, set up as ``coop-auv train``'s SB3 PPO (:data:`PPO`,
+:mod:`agents.rllib.sb3_like`; docs/rllib.md), sampled from the batched core (:class:`coop_auv_env.core.EnvCore`:
 every env of an env runner advances in one call). ``--learn`` chooses what is trained:
 
 - ``master`` (default): the master policy alone, RLlib's single-agent default module
@@ -23,9 +24,9 @@ learner actors (0: here). Ray starts locally, or joins the cluster at ``--addres
 
 Writes to ``--out``: ``checkpoint/`` (``Algorithm.save_to_path``; ``coop-auv evaluate
 --policies rllib:OUT/checkpoint`` flies its master module) and ``run.json`` (engine, what was
-learned and the master module's id, seed, budget, the environment configuration and each
-iteration's mean returns per module). Ctrl-C saves both after the last finished iteration
-(``"finished": false``).
+learned and the master module's id, seed, budget, the PPO settings RLlib ran with (``ppo``), the
+environment configuration and each iteration's mean returns per module). Ctrl-C saves both after
+the last finished iteration (``"finished": false``).
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from agents.config_args import CommandParser, add_config_arguments, config_from_args
 from agents.rllib import init_ray
 from agents.rllib.env import ROLES, CoopAUVMultiAgentEnv, policy_mapping_fn
+from agents.rllib.sb3_like import SB3AdamPPOLearner, SB3InitPPOModule
 from agents.rllib.vector_env import BatchedEnvRunner, MasterEnvRunner, MasterSlotsEnv
 
 LEARN = ("master", "all")
@@ -56,6 +58,24 @@ MASTER_MODULE = {"master": "default_policy", "all": "master"}  #: the module id 
 #: and step (a fifth of a master runner's time)
 RAW_ACTIONS = {"normalize_actions": False, "clip_actions": False}
 ENVS_PER_RUNNER = {"master": 64, "all": 16}  #: default --num-envs-per-env-runner (master: slots)
+#: SB3's PPO defaults where RLlib's differ: no KL penalty, SB3's clip range, value loss unclipped
+#: (RLlib clips the squared error, at 10 by default) at half weight, gradients clipped to norm 0.5
+PPO = {
+    "gamma": 0.99,
+    "lambda_": 0.95,
+    "clip_param": 0.2,
+    "use_kl_loss": False,
+    "vf_clip_param": math.inf,
+    "vf_loss_coeff": 0.5,
+    "entropy_coeff": 0.0,
+    "grad_clip": 0.5,
+    "grad_clip_by": "global_norm",
+}
+#: SB3's MlpPolicy: separate 64x64 tanh actor and critic, a state-independent log-std
+MODEL = DefaultModelConfig(fcnet_hiddens=[64, 64], fcnet_activation="tanh", vf_share_layers=False, free_log_std=True)
+#: what run.json records of the built config (``ppo``) and of its model config
+RECORDED = (*PPO, "lr", "train_batch_size_per_learner", "minibatch_size", "num_epochs", "shuffle_batch_per_epoch")
+RECORDED_MODEL = ("fcnet_hiddens", "fcnet_activation", "vf_share_layers", "free_log_std")
 
 POSITIVE = (
     "iterations",
@@ -76,10 +96,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="master: the master policy alone (single-agent, fast); all: master and slave policies (multi-agent)",
     )
     parser.add_argument("--iterations", type=int, default=25, help="training iterations (one batch each)")
-    parser.add_argument("--train-batch-size", type=int, default=4000, help="env steps per iteration and learner")
-    parser.add_argument("--minibatch-size", type=int, default=256)
-    parser.add_argument("--num-epochs", type=int, default=10, help="passes over each batch")
-    parser.add_argument("--lr", type=float, default=3e-4)
+    parser.add_argument(
+        "--train-batch-size",
+        type=int,
+        default=4096,
+        help="env steps per iteration and learner (default 4096: SB3's 64 envs x 64 steps)",
+    )
+    parser.add_argument("--minibatch-size", type=int, default=1024, help="(default 1024, as SB3's)")
+    parser.add_argument("--num-epochs", type=int, default=10, help="passes over each batch (default 10)")
+    parser.add_argument("--lr", type=float, default=3e-4, help="learning rate (initial, with --lr-schedule linear)")
+    parser.add_argument(
+        "--lr-schedule",
+        choices=("constant", "linear"),
+        default="linear",
+        help="linear (default): decays to 0 at --iterations x --train-batch-size env steps, as SB3's",
+    )
     parser.add_argument("--num-env-runners", type=int, default=1, help="sampling actors (0: in this process)")
     parser.add_argument(
         "--num-envs-per-env-runner",
@@ -122,32 +153,35 @@ def check_arguments(args: argparse.Namespace, n_masters: int = 1) -> None:
 
 def build_config(args: argparse.Namespace, env_config: dict[str, Any]) -> PPOConfig:
     """The PPO configuration: the master module (``--learn master``) or both roles' modules
-    (``all``), 64x64 tanh MLPs as SB3's default, one batch of ``--train-batch-size`` env steps
-    per iteration, seeded envs and weights."""
+    (``all``), SB3's MLP policy and PPO settings (:data:`PPO`, :data:`MODEL`), one batch of
+    ``--train-batch-size`` env steps per iteration, seeded envs and weights."""
     config = PPOConfig()
     if args.learn == "master":
         config = config.environment(MasterSlotsEnv, env_config=env_config, **RAW_ACTIONS).env_runners(
             env_runner_cls=MasterEnvRunner, gym_env_vectorize_mode="vector_entry_point"
         )
-        modules = RLModuleSpec()
+        modules = RLModuleSpec(module_class=SB3InitPPOModule)
     else:
         config = (
             config.environment(CoopAUVMultiAgentEnv, env_config=env_config, **RAW_ACTIONS)
             .env_runners(env_runner_cls=BatchedEnvRunner)
             .multi_agent(policies=set(ROLES), policy_mapping_fn=policy_mapping_fn)
         )
-        modules = MultiRLModuleSpec(rl_module_specs={r: RLModuleSpec() for r in ROLES})
+        modules = MultiRLModuleSpec(rl_module_specs={r: RLModuleSpec(module_class=SB3InitPPOModule) for r in ROLES})
+    lr = args.lr
+    if args.lr_schedule == "linear":  # RLlib interpolates between [env steps, lr] points
+        lr = [[0, args.lr], [args.iterations * args.train_batch_size, 0.0]]
     return (
-        config.rl_module(rl_module_spec=modules, model_config=DefaultModelConfig(fcnet_hiddens=[64, 64]))
+        config.rl_module(rl_module_spec=modules, model_config=MODEL)
         .env_runners(num_env_runners=args.num_env_runners, num_envs_per_env_runner=args.num_envs_per_env_runner)
         .learners(num_learners=args.num_learners)
         .training(
             train_batch_size_per_learner=args.train_batch_size,
             minibatch_size=args.minibatch_size,
             num_epochs=args.num_epochs,
-            lr=args.lr,
-            gamma=0.99,
-            lambda_=0.95,
+            lr=lr,
+            learner_class=SB3AdamPPOLearner,
+            **PPO,
         )
         .debugging(seed=args.seed)
     )
@@ -163,6 +197,17 @@ def module_returns(result: dict) -> dict[str, float]:
     return {k: float(v) for k, v in returns.items() if math.isfinite(v)}
 
 
+def ppo_settings(config: PPOConfig) -> dict[str, Any]:
+    """The PPO settings of a built configuration as ``run.json`` records them (``ppo``)."""
+    spec = config.rl_module_spec
+    specs = spec.rl_module_specs if isinstance(spec, MultiRLModuleSpec) else {MASTER_MODULE["master"]: spec}
+    return {k: getattr(config, k) for k in RECORDED} | {
+        "model_config": {k: config.model_config[k] for k in RECORDED_MODEL},
+        "module_classes": {m: s.module_class.__name__ for m, s in specs.items()},
+        "learner_class": config.learner_class.__name__,
+    }
+
+
 def save(algo: Algorithm, args: argparse.Namespace, overrides: dict[str, Any], history: list[dict], steps: int) -> Path:
     """The checkpoint and ``run.json`` of the iterations in ``history``; returns the checkpoint folder."""
     checkpoint = Path(algo.save_to_path((args.out / "checkpoint").resolve()))
@@ -176,6 +221,7 @@ def save(algo: Algorithm, args: argparse.Namespace, overrides: dict[str, Any], h
         "finished": len(history) == args.iterations,
         "env_steps": steps,
         "train_batch_size": args.train_batch_size,
+        "ppo": ppo_settings(algo.config),
         "num_env_runners": args.num_env_runners,
         "num_envs_per_env_runner": args.num_envs_per_env_runner,
         "num_learners": args.num_learners,
