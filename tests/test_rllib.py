@@ -5,16 +5,20 @@ the serial run. One local Ray instance (2 CPUs, no dashboard) serves the module;
 starts its own head node in a subprocess."""
 
 import json
+import math
 import os
 import shutil
 import socket
 import subprocess
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 ray = pytest.importorskip("ray", reason="the rllib extra is not installed: pip install -e '.[rllib]'")
 pytest.importorskip("ray.rllib", reason="the rllib extra is not installed: pip install -e '.[rllib]'")
@@ -24,8 +28,10 @@ from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv  # noqa:
 from agents.evaluate import main as evaluate_main  # noqa: E402
 from agents.policy_spec import parse_spec  # noqa: E402
 from agents.rllib.env import CoopAUVMultiAgentEnv, role  # noqa: E402
-from agents.rllib.train import build_config, build_parser, check_arguments, train  # noqa: E402
+from agents.rllib.sb3_like import SB3InitPPOModule  # noqa: E402
+from agents.rllib.train import MODEL, build_config, build_parser, check_arguments, train  # noqa: E402
 from agents.rllib.vector_env import BatchedMultiAgentEnv, MasterEnvRunner, SharedMasterVectorEnv  # noqa: E402
+from agents.train import build_parser as sb3_parser  # noqa: E402
 from agents.vec_env import MasterVecEnv, MasterVectorEnv  # noqa: E402
 from coop_auv_env import make_config  # noqa: E402
 from coop_auv_env.env import CoopAUVEnv  # noqa: E402
@@ -185,6 +191,45 @@ def test_learn_master_on_two_env_runners_records_its_module_and_flies_in_evaluat
     spec = f"rllib:{master_checkpoint}"
     results = evaluate_main(["--policies", f"greedy,{spec}", "--episodes", "2", *ENV, "--out", str(tmp_path)])
     assert all(np.isfinite(v) for v in results[spec].values())
+
+
+def test_run_json_holds_the_ppo_settings_rllib_ran_with_sb3s(master_checkpoint):
+    ppo = json.loads((master_checkpoint.parent / "run.json").read_text())["ppo"]
+    assert ppo["use_kl_loss"] is False and ppo["vf_clip_param"] == math.inf and ppo["vf_loss_coeff"] == 0.5
+    assert ppo["clip_param"] == 0.2 and ppo["grad_clip"] == 0.5 and ppo["grad_clip_by"] == "global_norm"
+    assert (ppo["gamma"], ppo["lambda_"], ppo["entropy_coeff"]) == (0.99, 0.95, 0.0)
+    assert ppo["lr"] == [[0, 3e-4], [40, 0.0]]  # linear to 0 over 1 iteration of 40 env steps
+    assert (ppo["train_batch_size_per_learner"], ppo["minibatch_size"], ppo["num_epochs"]) == (40, 20, 1)
+    assert ppo["model_config"] == {
+        "fcnet_hiddens": [64, 64],
+        "fcnet_activation": "tanh",
+        "vf_share_layers": False,
+        "free_log_std": True,
+    }
+    assert ppo["module_classes"] == {"default_policy": "SB3InitPPOModule"}
+    assert ppo["learner_class"] == "SB3AdamPPOLearner"
+
+
+def test_defaults_are_sb3s_batch_minibatch_epochs_and_lr_schedule():
+    rllib, sb3 = build_parser().parse_args([]), sb3_parser().parse_args([])
+    assert rllib.train_batch_size == sb3.n_envs * sb3.n_steps and rllib.minibatch_size == sb3.batch_size
+    assert (rllib.num_epochs, rllib.lr, rllib.lr_schedule) == (10, sb3.lr, sb3.lr_schedule)
+    args = build_parser().parse_args(["--lr-schedule", "constant", "--num-envs-per-env-runner", "4"])
+    assert build_config(args, {}).lr == 3e-4
+
+
+def test_module_has_sb3s_orthogonal_init_and_a_state_independent_log_std_at_zero():
+    space = gym.spaces.Box(-1, 1, (5,))
+    module = SB3InitPPOModule(
+        observation_space=space, action_space=gym.spaces.Box(-1, 1, (2,)), model_config=asdict(MODEL)
+    )
+    for layers, gain in ((module.encoder, 2.0), (module.pi.net, 1e-4), (module.vf.net, 1.0)):  # squared gains
+        for layer in (m for m in layers.modules() if isinstance(m, torch.nn.Linear)):
+            w, n = layer.weight.detach(), min(layer.weight.shape)
+            product = w @ w.T if w.shape[0] == n else w.T @ w
+            np.testing.assert_allclose(product.numpy(), gain * np.eye(n), atol=1e-5 * gain)
+            assert not layer.bias.detach().any()
+    assert module.pi.log_std.tolist() == [0.0, 0.0]
 
 
 def master_episodes(seed: int) -> list:
