@@ -86,8 +86,8 @@ def sb3_rate(envs: int, steps: int, env_config: dict) -> float:
 
 def learned_against_greedy(budget: int, episodes: int, env_config: dict, out: Path) -> dict:
     """``--learn master`` on 2 runners for about ``budget`` env steps, then against greedy."""
-    batch = 4000
-    argv = ["--iterations", str(max(1, round(budget / batch))), "--train-batch-size", str(batch)]
+    iterations = max(1, round(budget / build_parser().get_default("train_batch_size")))
+    argv = ["--iterations", str(iterations)]
     argv += ["--num-env-runners", "2", "--out", str(out), "--seed", "0"]
     argv += [a for k, v in env_config.items() if k != "preset" for a in ("--set", f"{k}={v}")]
     start = time.perf_counter()
