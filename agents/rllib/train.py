@@ -2,9 +2,10 @@
 
     coop-auv train --engine rllib --iterations 25 --out runs/rllib --num-env-runners 2
 
-PPO on RLlib's new API stack, set up as ``coop-auv train``'s SB3 PPO (:data:`PPO`,
-:mod:`agents.rllib.sb3_like`; docs/rllib.md), sampled from the batched core (:class:`coop_auv_env.core.EnvCore`:
-every env of an env runner advances in one call). ``--learn`` chooses what is trained:
+PPO on RLlib's new API stack, set up as ``coop-auv train``'s SB3 PPO (:data:`PPO`, :data:`MODEL`,
+:mod:`agents.rllib.sb3_like`; docs/rllib.md), sampled from the batched core
+(:class:`coop_auv_env.core.EnvCore`: every env of an env runner advances in one call).
+``--learn`` chooses what is trained:
 
 - ``master`` (default): the master policy alone, RLlib's single-agent default module
   (``default_policy``), flown by every master (parameter sharing, as SB3's training) of
@@ -58,8 +59,9 @@ MASTER_MODULE = {"master": "default_policy", "all": "master"}  #: the module id 
 #: and step (a fifth of a master runner's time)
 RAW_ACTIONS = {"normalize_actions": False, "clip_actions": False}
 ENVS_PER_RUNNER = {"master": 64, "all": 16}  #: default --num-envs-per-env-runner (master: slots)
-#: SB3's PPO defaults where RLlib's differ: no KL penalty, SB3's clip range, value loss unclipped
-#: (RLlib clips the squared error, at 10 by default) at half weight, gradients clipped to norm 0.5
+#: SB3's PPO settings (``coop-auv train``'s): among them, where RLlib's defaults differ, no KL
+#: penalty, SB3's clip range, the value loss unclipped (RLlib clips the squared error, at 10 by
+#: default) at half weight, gradients clipped to norm 0.5
 PPO = {
     "gamma": 0.99,
     "lambda_": 0.95,
@@ -95,21 +97,23 @@ def build_parser() -> argparse.ArgumentParser:
         choices=LEARN,
         help="master: the master policy alone (single-agent, fast); all: master and slave policies (multi-agent)",
     )
-    parser.add_argument("--iterations", type=int, default=25, help="training iterations (one batch each)")
+    parser.add_argument("--iterations", type=int, default=25, help="training iterations, one batch each (default 25)")
     parser.add_argument(
         "--train-batch-size",
         type=int,
         default=4096,
         help="env steps per iteration and learner (default 4096: SB3's 64 envs x 64 steps)",
     )
-    parser.add_argument("--minibatch-size", type=int, default=1024, help="(default 1024, as SB3's)")
+    parser.add_argument("--minibatch-size", type=int, default=1024, help="minibatch size (default 1024, as SB3's)")
     parser.add_argument("--num-epochs", type=int, default=10, help="passes over each batch (default 10)")
-    parser.add_argument("--lr", type=float, default=3e-4, help="learning rate (initial, with --lr-schedule linear)")
+    parser.add_argument(
+        "--lr", type=float, default=3e-4, help="learning rate (initial, with --lr-schedule linear; default 3e-4)"
+    )
     parser.add_argument(
         "--lr-schedule",
         choices=("constant", "linear"),
         default="linear",
-        help="linear (default): decays to 0 at --iterations x --train-batch-size env steps, as SB3's",
+        help="linear (default): decays to 0 at the last iteration's env steps, as SB3's",
     )
     parser.add_argument("--num-env-runners", type=int, default=1, help="sampling actors (0: in this process)")
     parser.add_argument(
@@ -169,8 +173,8 @@ def build_config(args: argparse.Namespace, env_config: dict[str, Any]) -> PPOCon
         )
         modules = MultiRLModuleSpec(rl_module_specs={r: RLModuleSpec(module_class=SB3InitPPOModule) for r in ROLES})
     lr = args.lr
-    if args.lr_schedule == "linear":  # RLlib interpolates between [env steps, lr] points
-        lr = [[0, args.lr], [args.iterations * args.train_batch_size, 0.0]]
+    if args.lr_schedule == "linear":  # RLlib interpolates between [env steps sampled, lr] points
+        lr = [[0, args.lr], [args.iterations * args.train_batch_size * max(args.num_learners, 1), 0.0]]
     return (
         config.rl_module(rl_module_spec=modules, model_config=MODEL)
         .env_runners(num_env_runners=args.num_env_runners, num_envs_per_env_runner=args.num_envs_per_env_runner)
