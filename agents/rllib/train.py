@@ -201,11 +201,16 @@ def module_returns(result: dict) -> dict[str, float]:
     return {k: float(v) for k, v in returns.items() if math.isfinite(v)}
 
 
+def json_number(value: Any) -> Any:
+    """``value``, with an infinite float as the string ``"inf"``: standard JSON has no infinity."""
+    return str(value) if isinstance(value, float) and math.isinf(value) else value
+
+
 def ppo_settings(config: PPOConfig) -> dict[str, Any]:
     """The PPO settings of a built configuration as ``run.json`` records them (``ppo``)."""
     spec = config.rl_module_spec
     specs = spec.rl_module_specs if isinstance(spec, MultiRLModuleSpec) else {MASTER_MODULE["master"]: spec}
-    return {k: getattr(config, k) for k in RECORDED} | {
+    return {k: json_number(getattr(config, k)) for k in RECORDED} | {
         "model_config": {k: config.model_config[k] for k in RECORDED_MODEL},
         "module_classes": {m: s.module_class.__name__ for m, s in specs.items()},
         "learner_class": config.learner_class.__name__,
@@ -234,7 +239,7 @@ def save(algo: Algorithm, args: argparse.Namespace, overrides: dict[str, Any], h
         "overrides": overrides,
         "history": history,
     }
-    (args.out / "run.json").write_text(json.dumps(run, indent=2, default=str))
+    (args.out / "run.json").write_text(json.dumps(run, indent=2, default=str, allow_nan=False))
     return checkpoint
 
 
