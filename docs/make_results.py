@@ -2,9 +2,10 @@
 
     python docs/make_results.py [NAME ...] [--list] [--render]
 
-Each experiment runs its ``coop-auv`` commands in a scratch folder, then writes
-``docs/results/NAME.md`` (the table, then the commands, the commit and the date that produced it),
-``docs/results/NAME.json`` (the command's ``results.json`` with that provenance) and copies its
+Each experiment runs its commands (``coop-auv`` commands or benchmark scripts) in a scratch
+folder, then writes ``docs/results/NAME.md`` (the table, then the commands, the commit and the
+date that produced it), ``docs/results/NAME.json`` (the last command's ``results.json``, or a
+benchmark's last JSON line, with that provenance) and copies its
 figures to ``docs/results/NAME_FIGURE.png``. ``docs/results.md`` includes the ``.md`` files, so
 nothing on it is typed by hand. ``--render`` rewrites the ``.md`` files from the kept ``.json``
 without running anything. With no names, every experiment runs (hours: the learned masters train
@@ -25,9 +26,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from coop_auv_env.pipeline import ESTIMATORS
+
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "docs" / "results"
-ESTIMATORS = ("dr", "ekf", "mhe")
 
 
 @dataclass(frozen=True)
