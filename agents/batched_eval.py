@@ -62,6 +62,7 @@ def batched_episodes(config: EnvConfig, policy: SB3Policy, seeds: Sequence[int])
         "slaves": np.stack(slaves, 1),
         "mhe": np.stack(mhe, 1),
         "progress": np.stack(progress, 1),
+        "information": np.stack(information, 1),
     }
     return [
         Episode(
@@ -80,7 +81,7 @@ def batched_episodes(config: EnvConfig, policy: SB3Policy, seeds: Sequence[int])
                 prior_cov[i],
                 true_parameters[i],
                 *rows_of(measured, slice(i * s, (i + 1) * s)),
-                np.stack(information, 1)[i],
+                stacked["information"][i],
             ),
         )
         for i in range(e)
