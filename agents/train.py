@@ -59,6 +59,7 @@ POSITIVE = (
 )
 EVAL_SEED = 10_000  #: the evaluation callback's episodes: seeds EVAL_SEED + --seed + e (one master)
 GAMMA = 0.99  #: the discount of the algorithms and of the reward shaping
+GAE_LAMBDA = 0.95  #: PPO's generalized advantage estimation
 ON_POLICY = ("ppo", "recurrentppo")  #: the algorithms with rollouts of --n-steps
 
 
@@ -214,7 +215,7 @@ def make_model(args: argparse.Namespace, env: VecEnv, checkpoint: Path | None) -
     rate = args.lr if args.lr_schedule == "constant" else (lambda remaining: args.lr * remaining)
     options = {"learning_rate": rate, "batch_size": args.batch_size}
     if args.algo in ON_POLICY:  # shorter rollouts than the default 2048 so several updates fit a small budget
-        options |= {"n_steps": args.n_steps, "gae_lambda": 0.95, "gamma": GAMMA}
+        options |= {"n_steps": args.n_steps, "gae_lambda": GAE_LAMBDA, "gamma": GAMMA}
     policy, kwargs = "MlpPolicy", {}
     if args.algo == "recurrentppo":
         policy, kwargs = "MlpLstmPolicy", {"lstm_hidden_size": args.lstm_hidden}

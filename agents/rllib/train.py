@@ -51,6 +51,7 @@ from agents.rllib import init_ray
 from agents.rllib.env import ROLES, CoopAUVMultiAgentEnv, policy_mapping_fn
 from agents.rllib.sb3_like import SB3AdamPPOLearner, SB3InitPPOModule
 from agents.rllib.vector_env import BatchedEnvRunner, MasterEnvRunner, MasterSlotsEnv
+from agents.train import GAE_LAMBDA, GAMMA
 
 LEARN = ("master", "all")
 MASTER_MODULE = {"master": "default_policy", "all": "master"}  #: the module id of the master policy
@@ -63,8 +64,8 @@ ENVS_PER_RUNNER = {"master": 64, "all": 16}  #: default --num-envs-per-env-runne
 #: penalty, SB3's clip range, the value loss unclipped (RLlib clips the squared error, at 10 by
 #: default) at half weight, gradients clipped to norm 0.5
 PPO = {
-    "gamma": 0.99,
-    "lambda_": 0.95,
+    "gamma": GAMMA,
+    "lambda_": GAE_LAMBDA,
     "clip_param": 0.2,
     "use_kl_loss": False,
     "vf_clip_param": math.inf,
