@@ -18,6 +18,7 @@ from coop_auv_env.config import EnvConfig
 from coop_auv_env.noise import draw_per_env
 from coop_auv_env.pipeline import ESTIMATORS, SlavePipeline
 from coop_auv_env.rewards import master_rewards, slave_rewards
+from coop_auv_env.sensors import navigation_sigma
 from coop_auv_env.simulator import Simulator, StepResult
 from estimators import SolveStatus, consistency
 from estimators.measurements import real_array
@@ -115,7 +116,7 @@ class EnvCore:
         self.progress = np.zeros((e, cfg.n_slaves))
         # before the first step a vehicle knows its plan: mission heading, cruise speed, depths
         masters, slaves = state.masters, state.slaves
-        own = np.stack([masters.heading, masters.speed, masters.depth], -1)
+        own = np.stack([masters.heading, masters.speed, masters.depth, self.master_sigma()], -1)
         self.sensors = np.stack([slaves.speed, slaves.heading, slaves.depth], -1)
         self.reports = obs.Reports.initial(self.estimates, self.measured_velocity(), cfg.n_masters)
         return self.observe(0.0, self.master_nav(), own, self.sensors)
@@ -129,6 +130,10 @@ class EnvCore:
         """``(E, M, 2)`` m, the masters' current navigation estimates."""
         state = self.sim.state
         return state.masters.position + state.nav_error
+
+    def master_sigma(self) -> np.ndarray:
+        """``(E, M)`` m, the per-axis std of the masters' navigation errors their INS report now."""
+        return navigation_sigma(self.sim.state.odometer, self.config.sensors)
 
     def step(self, master_actions: np.ndarray, slave_actions: np.ndarray) -> Transition:
         """Advance every env: actions ``(E, M, 2)`` and ``(E, S, 2)`` in ``[-1, 1]`` (finite values
@@ -152,7 +157,9 @@ class EnvCore:
         r_slave = slave_rewards(cfg, errors["mhe"], result.mission_progress - self.progress)
         self.progress = result.mission_progress
         masters = result.masters
-        own = np.stack([masters.heading, masters.speed, result.master_measured_depth], -1)  # INS + depth
+        own = np.stack(  # INS + depth sensor
+            [masters.heading, masters.speed, result.master_measured_depth, self.master_sigma()], -1
+        )
         self.sensors = np.stack([result.slave_speed, result.slave_heading, result.slave_depth], -1)
         master_obs, slave_obs = self.observe(result.time, result.master_nav, own, self.sensors)
         truncated = self.sim.state.steps >= cfg.max_cycles
@@ -177,7 +184,7 @@ class EnvCore:
         return obs.rows_to_envs(getattr(self.estimates, field)[name], self.n_envs)
 
     def observe(self, time: float, nav: np.ndarray, own: np.ndarray, sensors: np.ndarray) -> tuple[np.ndarray, ...]:
-        """``own``: masters' ``(E, M, 3)`` heading, speed, depth; ``sensors``: slaves' ``(E, S, 3)``
+        """``own``: masters' ``(E, M, 4)`` heading, speed, depth, navigation sigma; ``sensors``: slaves' ``(E, S, 3)``
         DVL speed, compass heading, depth."""
         master = obs.master_observations(time, nav, own, self.reports)
         slave = obs.slave_observations(time, self.estimates, sensors, self.heard)

@@ -77,7 +77,7 @@ class CoopAUVEnv(ParallelEnv):
     | 13+5j | heard this step | 0/1 |
     | 5M+9 | time since the last range from any master | s |
 
-    Master (``6 + 8 S``); a slave reports on each ping it hears (one cycle of latency), so a
+    Master (``8 + 8 S``); a slave reports on each ping it hears (one cycle of latency), so a
     master hears only the slaves in acoustic contact:
 
     | index | meaning | units |

@@ -21,6 +21,7 @@ from gymnasium import spaces
 
 from coop_auv_env.config import EnvConfig
 from coop_auv_env.pipeline import Estimates
+from coop_auv_env.sensors import navigation_sigma
 from coop_auv_env.simulator import StepResult
 
 
@@ -225,6 +226,14 @@ MASTER = Layout(
                 Field("heading", "cos, sin of heading", "-", ("unit", "unit"), ("unit", "unit")),
                 Field("speed", "speed", "m/s", ("speed",), ("master_speed",)),
                 Field("depth", "depth", "m", ("depth",), ("master_depth",)),
+                Field(
+                    "navigation_sigma",
+                    "own navigation error's standard deviation per axis, as the INS reports it",
+                    "m",
+                    ("sigma",),
+                    ("navigation_sigma",),
+                ),
+                Field("clock", "mission clock: time since the episode start", "s", ("time",), ("clock",)),
             )
         ),
         Group(
@@ -278,10 +287,13 @@ STATE = Layout(
 def scales(config: EnvConfig) -> dict[str, tuple[float, float]]:
     """``(centre, half_width)`` of the scaled quantities: positions relative to the area,
     distances by half its size, sigmas by a tenth of it, speeds by the vehicle's maximum, depths
-    around the mission's, times by ten decision intervals."""
+    around the mission's, times by ten decision intervals, the clock over the episode, a master's
+    navigation sigma by the largest it can reach in an episode (at its maximum speed)."""
     x0, x1, y0, y1 = config.mission.area
     half = max(x1 - x0, y1 - y0) / 2
     age = 10 * config.decision_interval
+    duration = config.max_cycles * config.decision_interval
+    largest_sigma = navigation_sigma(config.master.max_speed * duration, config.sensors)
     master_depth, slave_depth = config.mission.master_depth, config.mission.slave_depth
     return {
         "x": ((x0 + x1) / 2, half),
@@ -296,6 +308,8 @@ def scales(config: EnvConfig) -> dict[str, tuple[float, float]]:
         "master_depth": (master_depth, max(master_depth, 10.0)),
         "slave_depth": (slave_depth, max(slave_depth, 10.0)),
         "age": (0.0, age),
+        "clock": (duration / 2, duration / 2),
+        "navigation_sigma": (0.0, max(largest_sigma, 1.0)),
     }
 
 
@@ -397,14 +411,16 @@ def slave_observations(step_time: float, estimates: Estimates, sensors: np.ndarr
 
 def master_observations(step_time: float, nav: np.ndarray, own: np.ndarray, reports: Reports) -> np.ndarray:
     """``(E, M, dim)`` master observations (:data:`MASTER`); ``nav`` is ``(E, M, 2)``, ``own``
-    ``(E, M, 3)`` heading, speed, depth."""
-    heading, speed, depth = own[..., 0:1], own[..., 1:2], own[..., 2:3]
+    ``(E, M, 4)`` heading, speed, depth and navigation sigma."""
+    heading, speed, depth, nav_sigma = (own[..., k : k + 1] for k in range(4))
     return MASTER.pack(
         {
             "navigation": nav,
             "heading": np.concatenate([np.cos(heading), np.sin(heading)], -1),
             "speed": speed,
             "depth": depth,
+            "navigation_sigma": nav_sigma,
+            "clock": np.full(nav.shape[:-1] + (1,), step_time),
             "relative": reports.mean - nav[..., None, :],
             "uncertainty": uncertainty(reports.cov),
             "age": (step_time - reports.time)[..., None],

@@ -33,7 +33,7 @@ def test_master_env_passes_gymnasium_and_sb3_checkers():
 def test_registered_with_gymnasium():
     env = gymnasium.make(agents.ENV_ID, max_cycles=5, n_slaves=2)
     obs, _ = env.reset(seed=0)
-    assert obs.shape == (6 + 8 * 2,)
+    assert obs.shape == (8 + 8 * 2,)
 
 
 def test_master_env_seeded_resets_repeat_episodes():
@@ -59,7 +59,7 @@ def test_parameter_sharing_gives_one_slot_per_master_and_follows_sb3_reset_seman
     assert vec.num_envs == 4
     vec.seed(0)
     obs = vec.reset()
-    assert obs.shape == (4, 6 + 8 * 3)
+    assert obs.shape == (4, 8 + 8 * 3)
     for _ in range(3):
         obs, rewards, dones, infos = vec.step(np.zeros((4, 2)))
     assert rewards.shape == (4,) and dones.all()
@@ -188,7 +188,7 @@ def test_sac_option_trains_and_its_model_is_loaded_as_sac(tmp_path):
     policy = parse_spec(str(path)).load()
     assert isinstance(policy.model, SAC)
     policy.reset(make_config(max_cycles=20))
-    assert policy.act(np.zeros(6 + 8 * 3, np.float32)).shape == (2,)
+    assert policy.act(np.zeros(8 + 8 * 3, np.float32)).shape == (2,)
 
 
 def test_frame_stacked_model_sees_in_evaluation_what_vec_frame_stack_gave_it_in_training(tmp_path):

@@ -90,7 +90,7 @@ def test_spaces_are_the_previous_ones(name):
         space = layout.space(config)
         assert_bitwise(space.low, low)
         assert_bitwise(space.high, high)
-    assert MASTER.size(n_slaves=config.n_slaves) == 6 + 8 * config.n_slaves
+    assert MASTER.size(n_slaves=config.n_slaves) == 8 + 8 * config.n_slaves
     assert SLAVE.size(n_masters=config.n_masters) == 9 + 5 * config.n_masters + 1
     assert (
         STATE.size(n_masters=config.n_masters, n_slaves=config.n_slaves)
@@ -104,7 +104,7 @@ def test_scales_are_the_previous_ones(name):
     for layout, previous in ((MASTER, previous_master_scale), (SLAVE, previous_slave_scale)):
         for got, expected in zip(layout.scale(config), previous(config)):
             assert_bitwise(got, expected)
-    assert normalized_space(config).shape == (6 + 8 * config.n_slaves,)
+    assert normalized_space(config).shape == (8 + 8 * config.n_slaves,)
     assert SLAVE.normalized_space(config).shape == (9 + 5 * config.n_masters + 1,)
 
 
@@ -243,7 +243,7 @@ def test_read_observation_round_trips_a_schema_built_vector():
         "velocity": rng.normal(0, 1, (n, 2)),
     }
     vector = MASTER.pack(fields)
-    assert vector.shape == (6 + 8 * n,)
+    assert vector.shape == (8 + 8 * n,)
     for name, values in MASTER.unpack(vector, n_slaves=n).items():
         np.testing.assert_array_equal(values, fields[name])
     view = read_observation(vector, n)

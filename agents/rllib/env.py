@@ -17,7 +17,7 @@
 
 Agents map to policies by role (:func:`role`): every master acts with the ``"master"`` module
 (parameter sharing across masters and their TDMA slots), every slave with ``"slave"``; the two
-have different observation sizes (``6 + 8 S`` and ``10 + 5 M``: the layouts ``MASTER`` and
+have different observation sizes (``8 + 8 S`` and ``10 + 5 M``: the layouts ``MASTER`` and
 ``SLAVE`` of :mod:`coop_auv_env.observations`).
 """
 
