@@ -12,6 +12,7 @@ from stable_baselines3 import PPO, SAC
 
 from agents.extractors import sets_max_slaves
 from agents.master_env import normalize_observation
+from agents.residual import BasePilots, residual_action
 from agents.slots import check_slots, pad, padded_size
 from agents.vec_env import count_configs
 from coop_auv_env.config import EnvConfig, make_config
@@ -50,6 +51,9 @@ class SB3Policy:
     observation padded to its slots (:func:`agents.slots.pad`).
     A recurrent model (``--algo recurrentppo``) carries its LSTM state from one ``act`` to the
     next (``state``); ``reset`` clears it and the episode's first ``act`` starts it afresh.
+    A residual model (``--residual NAME``) corrects the scripted policy ``NAME``'s action
+    (:mod:`agents.residual`), its copies kept per row like the frames; ``master`` is the TDMA
+    slot of the first row (set per master by :func:`coop_auv_env.dataset.own_copies`).
     """
 
     def __init__(self, path: str | Path) -> None:
@@ -61,6 +65,9 @@ class SB3Policy:
         self.model = ALGORITHMS[self.run.get("algo", "ppo")].load(self.path, device="cpu")
         self.stack = int(self.run.get("frame_stack", 1))
         self.max_slaves = sets_max_slaves(self.model)
+        self.residual: str | None = self.run.get("residual")
+        self.master = 0
+        self.pilots: BasePilots | None = None
         self.config: EnvConfig | None = None
         self.frames: np.ndarray | None = None
         self.state: tuple[np.ndarray, ...] | None = None
@@ -82,6 +89,7 @@ class SB3Policy:
         self.config = config
         self.frames = None
         self.state = None
+        self.pilots = None
 
     def scaled(self, observation: np.ndarray) -> np.ndarray:
         """The observation as the model saw it in training: scaled, padded for a sets model."""
@@ -98,6 +106,8 @@ class SB3Policy:
         first = self.frames is None  # the episodes' first observations
         if first:
             self.frames = np.zeros((len(scaled), self.stack, scaled.shape[-1]), np.float32)
+            if self.residual is not None:
+                self.pilots = BasePilots(self.residual, self.config, len(scaled), self.config.n_masters, self.master)
         self.frames = np.concatenate([self.frames[:, 1:], scaled[:, None]], axis=1)
         action, self.state = self.model.predict(
             self.frames.reshape(len(scaled), -1),
@@ -105,4 +115,6 @@ class SB3Policy:
             episode_start=np.full(len(scaled), first),
             deterministic=True,
         )
+        if self.pilots is not None:
+            return residual_action(self.pilots.act(observations), action)
         return np.asarray(action, np.float32)

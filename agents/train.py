@@ -8,6 +8,7 @@ steps, ``eval/`` (the evaluation callback's log and ``best_model.zip``), and Ten
 ``tb/``, the training episodes' returns (``train_episodes.csv``), the evaluations' mean MHE RMSE
 (``eval/mhe_error.csv``) and their plot, ``learning_curves.png`` (:mod:`agents.curves`).
 ``--algo recurrentppo``: sb3-contrib's PPO with an LSTM policy (``--lstm-hidden`` units).
+``--residual NAME``: the policy learns corrections to a scripted master's actions (:mod:`agents.residual`).
 ``--resume CHECKPOINT.zip`` trains ``--timesteps`` more from a checkpoint.
 
 Ctrl-C saves a checkpoint (``checkpoints/model_<steps>_steps.zip``) and ``run.json``
@@ -39,6 +40,7 @@ from agents.config_args import CommandParser, UsageError, add_config_arguments, 
 from agents.curves import EpisodeLog, MheEvalCallback, plot_learning_curves
 from agents.extractors import sets_policy_kwargs
 from agents.journal import plain
+from agents.policies import SCRIPTED
 from agents.sb3_policy import ALGORITHMS, run_record
 from agents.slots import MAX_SLAVES
 from agents.vec_env import MasterVecEnv, MixedMasterVecEnv, count_configs
@@ -113,6 +115,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="reward per nat of position information the slaves' MHE gained in a step, potential-based "
         "(the optimal policies stay those of the unshaped reward); the evaluations stay unshaped",
     )
+    parser.add_argument(
+        "--residual",
+        choices=sorted(SCRIPTED),
+        metavar="NAME",
+        help="learn corrections to the scripted master NAME's actions (residual policy learning): "
+        "a policy of zero corrections flies NAME; evaluation applies them the same way",
+    )
     parser.add_argument("--lstm-hidden", type=int, default=64, help="recurrentppo: the LSTM's hidden units")
     parser.add_argument("--lr", type=float, default=3e-4, help="learning rate (initial, with --lr-schedule linear)")
     parser.add_argument(
@@ -143,15 +152,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def master_envs(
-    parts: list[tuple[EnvConfig, int]], frame_stack: int, max_slaves: int | None = None, shaping: float = 0.0
+    parts: list[tuple[EnvConfig, int]],
+    frame_stack: int,
+    max_slaves: int | None = None,
+    shaping: float = 0.0,
+    residual: str | None = None,
 ) -> VecEnv:
     """Batched master envs of ``parts`` (``(config, n_envs)`` pairs; observations padded to
-    ``max_slaves`` slots unless ``None``; rewards shaped by ``shaping``, :class:`agents.vec_env.MasterBatch`),
-    their last ``frame_stack`` observations stacked, monitored."""
+    ``max_slaves`` slots unless ``None``; rewards shaped by ``shaping``, actions corrections to the
+    scripted ``residual``'s: :class:`agents.vec_env.MasterBatch`), their last ``frame_stack``
+    observations stacked, monitored."""
     if len(parts) == 1:
-        env = MasterVecEnv(*parts[0], max_slaves, shaping, GAMMA)
+        env = MasterVecEnv(*parts[0], max_slaves, shaping, GAMMA, residual)
     else:
-        env = MixedMasterVecEnv(parts, max_slaves, shaping, GAMMA)
+        env = MixedMasterVecEnv(parts, max_slaves, shaping, GAMMA, residual)
     return VecMonitor(VecFrameStack(env, frame_stack) if frame_stack > 1 else env)
 
 
@@ -257,6 +271,7 @@ def settings(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[str, A
         "seed": args.seed,
         "n_envs": args.n_envs,
         "frame_stack": args.frame_stack,
+        "residual": args.residual,
         **{k: getattr(args, k) for k in ("policy", "max_slaves", "slave_counts", "master_counts", "patterns")},
         "hyperparameters": {k: getattr(args, k) for k in ("n_steps", "batch_size", "lr", "lr_schedule", "shaping")}
         | ({"lstm_hidden": args.lstm_hidden} if args.algo == "recurrentppo" else {}),
@@ -360,8 +375,10 @@ def train(argv: list[str] | None = None) -> Path:
     torch.set_num_threads(args.torch_threads)
     args.out.mkdir(parents=True, exist_ok=True)
     slots = args.max_slaves if args.policy == "sets" else None
-    env = master_envs(parts, args.frame_stack, slots, args.shaping)
-    eval_env = master_envs([(config, args.eval_episodes)], args.frame_stack, slots)  # an episode per env and master
+    env = master_envs(parts, args.frame_stack, slots, args.shaping, args.residual)
+    eval_env = master_envs(  # an episode per env and master
+        [(config, args.eval_episodes)], args.frame_stack, slots, residual=args.residual
+    )
     try:
         model = make_model(args, env, checkpoint)
         target = model.num_timesteps + args.timesteps if target is None else target

@@ -22,6 +22,7 @@ from gymnasium.vector.utils import batch_space
 from stable_baselines3.common.vec_env import VecEnv
 
 from agents.master_env import normalize_observation, normalized_space
+from agents.residual import BasePilots, check_residual, residual_action
 from agents.slots import check_slots, pad, slot_space
 from coop_auv_env.config import EnvConfig, make_config
 from coop_auv_env.core import EnvCore, Transition, checked_actions
@@ -54,10 +55,18 @@ class MasterBatch:
     Potential-based shaping (Ng, Harada and Russell, 1999) leaves the optimal policies of the
     ``gamma``-discounted return unchanged: a return differs from the unshaped one by
     ``shaping`` times the discounted potential at its end minus the one at its start.
+    ``residual``: the actions are corrections to the scripted policy of that name, each learning
+    master its own copy (:mod:`agents.residual`); ``None``: the actions are flown as they are.
     """
 
     def __init__(
-        self, config: EnvConfig, n_envs: int, learners: int, shaping: float = 0.0, gamma: float = 0.99
+        self,
+        config: EnvConfig,
+        n_envs: int,
+        learners: int,
+        shaping: float = 0.0,
+        gamma: float = 0.99,
+        residual: str | None = None,
     ) -> None:
         if n_envs < 1:
             raise ValueError(f"n_envs: must be >= 1, got {n_envs}")
@@ -65,8 +74,11 @@ class MasterBatch:
             raise ValueError(f"shaping: must be a finite number >= 0, got {shaping}")
         if not 0.0 < gamma <= 1.0:
             raise ValueError(f"gamma: must be in (0, 1], got {gamma}")
+        check_residual(residual)
         self.config, self.n_envs, self.learners = config, n_envs, learners
-        self.shaping, self.gamma = shaping, gamma
+        self.shaping, self.gamma, self.residual = shaping, gamma, residual
+        self.pilots: BasePilots | None = None  # the scripted copies of the episodes running (residual)
+        self.base_actions = np.zeros((n_envs * learners, 2), np.float32)
         self.potential = np.zeros(n_envs)
         self.core = EnvCore(config, n_envs)
         self.rngs = [np.random.default_rng() for _ in range(n_envs)]
@@ -74,8 +86,12 @@ class MasterBatch:
         self.slave_actions = np.zeros((n_envs, config.n_slaves, 2))
 
     def observe(self, master_obs: np.ndarray) -> np.ndarray:
-        """``(E, M, dim)`` raw master observations -> ``(E * learners, dim)`` scaled."""
-        return normalize_observation(master_obs[:, : self.learners], self.config).reshape(-1, master_obs.shape[-1])
+        """``(E, M, dim)`` raw master observations -> ``(E * learners, dim)`` scaled; with a
+        ``residual``, the scripted actions for them too."""
+        raw = master_obs[:, : self.learners].reshape(-1, master_obs.shape[-1])
+        if self.pilots is not None:
+            self.base_actions = self.pilots.act(raw)
+        return normalize_observation(raw, self.config)
 
     def reset(self, seeds: list[int | None]) -> np.ndarray:
         """Restart every env; env ``e`` reseeded with ``seeds[e]`` unless ``None`` (it then draws
@@ -84,6 +100,8 @@ class MasterBatch:
             if seed is not None:
                 self.rngs[e] = np.random.default_rng(int(seed))
         master_obs = self.core.reset(self.rngs)[0]
+        if self.residual is not None:  # new episodes: fresh clocks and tracks
+            self.pilots = BasePilots(self.residual, self.config, self.n_envs * self.learners, self.learners)
         if self.shaping:
             self.potential = information_potential(self.core.estimate("cov", "mhe"))
         return self.observe(master_obs)
@@ -91,6 +109,8 @@ class MasterBatch:
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, Transition]:
         """``(E * learners, 2)`` actions -> scaled observations, ``(E * learners,)`` rewards, the step."""
         actions = checked_actions("actions", actions, (self.n_envs * self.learners, 2))
+        if self.pilots is not None:
+            actions = residual_action(self.base_actions, actions)
         self.master_actions[:, : self.learners] = actions.reshape(self.n_envs, self.learners, 2)
         step = self.core.step(self.master_actions, self.slave_actions)
         rewards = step.master_rewards[:, : self.learners]
@@ -131,7 +151,8 @@ class MasterVecEnv(VecEnv):
 
     ``max_slaves``: observations (and terminal observations) padded to that many slave slots
     (:func:`agents.slots.pad`); ``None``: as scaled. ``shaping``, ``gamma``: the rewards'
-    potential-based shaping (:class:`MasterBatch`).
+    potential-based shaping; ``residual``: actions corrected from a scripted policy's
+    (:class:`MasterBatch`).
     """
 
     render_mode = None
@@ -143,10 +164,11 @@ class MasterVecEnv(VecEnv):
         max_slaves: int | None = None,
         shaping: float = 0.0,
         gamma: float = 0.99,
+        residual: str | None = None,
     ) -> None:
         if max_slaves is not None:
             check_slots(max_slaves, config.n_slaves)
-        self.batch = MasterBatch(config, n_envs, config.n_masters, shaping, gamma)
+        self.batch = MasterBatch(config, n_envs, config.n_masters, shaping, gamma, residual)
         self.config, self.n_envs, self.m, self.max_slaves = config, n_envs, config.n_masters, max_slaves
         self.core = self.batch.core
         space = normalized_space(config) if max_slaves is None else slot_space(max_slaves)
@@ -254,13 +276,14 @@ class MixedMasterVecEnv(VecEnv):
         max_slaves: int | None = None,
         shaping: float = 0.0,
         gamma: float = 0.99,
+        residual: str | None = None,
     ) -> None:
         if not parts:
             raise ValueError("parts: need at least one (config, n_envs) pair")
         cycles = sorted({config.max_cycles for config, _ in parts})
         if len(cycles) > 1:
             raise ValueError(f"parts: the configs must share max_cycles (episodes end together), got {cycles}")
-        self.parts = [MasterVecEnv(config, n, max_slaves, shaping, gamma) for config, n in parts]
+        self.parts = [MasterVecEnv(config, n, max_slaves, shaping, gamma, residual) for config, n in parts]
         space = self.parts[0].observation_space
         if any(p.observation_space != space for p in self.parts):
             sizes = [p.observation_space.shape[0] for p in self.parts]

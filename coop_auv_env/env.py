@@ -86,10 +86,12 @@ class CoopAUVEnv(ParallelEnv):
     | 2 .. 3 | cos, sin of heading | - |
     | 4 | speed | m/s |
     | 5 | depth | m |
-    | 6+8i .. 7+8i | slave i: its last reported MHE estimate relative to the master's navigation | m |
-    | 8+8i .. 10+8i | its standard deviations (x, y) and correlation | m, m, - |
-    | 11+8i | the report's age | s |
-    | 12+8i .. 13+8i | the velocity through water the slave measured then | m/s |
+    | 6 | own navigation error's standard deviation per axis, as the INS reports it | m |
+    | 7 | mission clock: time since the episode start | s |
+    | 8+8i .. 9+8i | slave i: its last reported MHE estimate relative to the master's navigation | m |
+    | 10+8i .. 12+8i | its standard deviations (x, y) and correlation | m, m, - |
+    | 13+8i | the report's age | s |
+    | 14+8i .. 15+8i | the velocity through water the slave measured then | m/s |
 
     ``state()`` (``6 (M + S) + 6 S + 1``, for a centralized critic: truth and estimates, clipped
     alike; ``v`` indexes all vehicles):

@@ -1,8 +1,9 @@
 """The one observation schema (:mod:`coop_auv_env.observations` ``SLAVE``, ``MASTER``, ``STATE``).
 
-The layouts must keep main's observations bit for bit: the spaces and scales written out as the
-code had them before the schema (commit 5d8e740), and the observation vectors rebuilt field by
-field from the env's infos and simulator state, independently of the schema.
+The layouts must give the observations bit for bit: the spaces and scales written out as the code
+had them before the schema (commit 5d8e740; with the master's navigation sigma and clock added
+since), and the observation vectors rebuilt field by field from the env's infos and simulator
+state, independently of the schema.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ def previous_spaces(config):
     m, s = config.n_masters, config.n_slaves
     slave = ["x", "y", "sigma", "sigma", "unit", "speed", "unit", "unit", "depth"]
     slave += ["range", "x", "y", "time", "flag"] * m + ["time"]
-    master = ["x", "y", "unit", "unit", "speed", "depth"]
+    master = ["x", "y", "unit", "unit", "speed", "depth", "sigma", "time"]
     master += ["relative", "relative", "sigma", "sigma", "unit", "time", "speed", "speed"] * s
     state = ["x", "y", "unit", "unit", "speed", "depth"] * (m + s) + ["x", "y"] * (3 * s) + ["time"]
     return {"slave": slave, "master": master, "state": state}
@@ -53,8 +54,12 @@ def previous_spaces(config):
 def previous_master_scale(config):
     x0, x1, y0, y1 = config.mission.area
     span = max(x1 - x0, y1 - y0)
-    own_c = [(x0 + x1) / 2, (y0 + y1) / 2, 0.0, 0.0, 0.0, config.mission.master_depth]
+    duration = config.max_cycles * config.decision_interval
+    # the largest navigation sigma: the INS's drift per metre per axis over the longest path
+    largest = config.sensors.master_nav_drift / np.sqrt(2.0) * config.master.max_speed * duration
+    own_c = [(x0 + x1) / 2, (y0 + y1) / 2, 0.0, 0.0, 0.0, config.mission.master_depth, 0.0, duration / 2]
     own_w = [span / 2, span / 2, 1.0, 1.0, config.master.max_speed, max(config.mission.master_depth, 10.0)]
+    own_w += [max(largest, 1.0), duration / 2]
     slave_c = [0.0] * 8
     slave_w = [span / 2, span / 2, span / 10, span / 10, 1.0, 10 * config.decision_interval]
     slave_w += [config.slave.max_speed] * 2
@@ -131,9 +136,10 @@ def expected_slave(info, sensors, heard, time):
     return vector + [min(since)]
 
 
-def expected_master(nav, heading, speed, depth, reports, time):
-    """``reports``: per slave ``(mean, cov, velocity, time)``."""
-    vector = [*nav, np.cos(heading), np.sin(heading), speed, depth]
+def expected_master(nav, heading, speed, depth, odometer, drift, reports, time):
+    """``reports``: per slave ``(mean, cov, velocity, time)``; the INS's sigma per axis: ``drift``
+    per metre of ``odometer`` (a 2-D error of RMS ``drift`` per metre)."""
+    vector = [*nav, np.cos(heading), np.sin(heading), speed, depth, drift / np.sqrt(2.0) * odometer, time]
     for mean, cov, velocity, t in reports:
         vector += [*(mean - nav), *spread(cov), time - t, *velocity]
     return vector
@@ -220,6 +226,8 @@ def test_observations_rebuilt_from_infos_field_by_field(kw):
                 masters.heading[0, j],
                 masters.speed[0, j],
                 master_depth[j],
+                state.odometer[0, j],
+                env.config.sensors.master_nav_drift,
                 reports[j],
                 time,
             )
@@ -237,6 +245,8 @@ def test_read_observation_round_trips_a_schema_built_vector():
         "heading": np.array([np.cos(0.7), np.sin(0.7)]),
         "speed": np.array([1.5]),
         "depth": np.array([20.0]),
+        "navigation_sigma": np.array([1.7]),
+        "clock": np.array([600.0]),
         "relative": rng.normal(0, 100, (n, 2)),
         "uncertainty": np.column_stack([rng.uniform(1, 9, (n, 2)), rng.uniform(-0.9, 0.9, n)]),
         "age": rng.uniform(0, 30, (n, 1)),
@@ -258,7 +268,7 @@ def test_read_observation_round_trips_a_schema_built_vector():
 
 
 def test_unpack_and_pack_refuse_a_wrong_layout():
-    with pytest.raises(ValueError, match="expected 30 entries"):
+    with pytest.raises(ValueError, match="expected 32 entries"):
         MASTER.unpack(np.zeros(22), n_slaves=3)
     fields = SLAVE.unpack(np.arange(15.0), n_masters=1)
     np.testing.assert_array_equal(SLAVE.pack(fields), np.arange(15.0))
@@ -281,4 +291,4 @@ def test_manual_tables_are_the_layouts():
     for layout in (SLAVE, MASTER, STATE):
         assert layout.table() in doc
     assert "| 9+5j | master j: last range | m |" in SLAVE.table()
-    assert "| 6+8i .. 7+8i |" in MASTER.table() and "| 6(M+S)+6S | time | s |" in STATE.table()
+    assert "| 8+8i .. 9+8i |" in MASTER.table() and "| 6(M+S)+6S | time | s |" in STATE.table()

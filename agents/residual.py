@@ -1,0 +1,46 @@
+"""Residual masters: a learned correction added to a scripted master's action.
+
+Residual policy learning (Silver et al., 2018; Johannink et al., 2019): the master flies
+``clip(base + correction, -1, 1)``, ``base`` the action of a scripted policy
+(:data:`agents.policies.SCRIPTED`) on the same observation, ``correction`` the learned policy's.
+A policy whose corrections are zero flies the scripted master exactly; learning starts there
+instead of from a random path. Training (``coop-auv train --residual NAME``) and evaluation
+(:class:`agents.sb3_policy.SB3Policy`, from ``run.json``) both compose through :class:`BasePilots`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agents.policies import SCRIPTED, make_policy
+from coop_auv_env.config import EnvConfig
+
+
+def residual_action(base: np.ndarray, correction: np.ndarray) -> np.ndarray:
+    """``(..., 2)`` float32: the action flown, ``clip(base + correction, -1, 1)``."""
+    return np.clip(np.asarray(base) + np.asarray(correction), -1.0, 1.0).astype(np.float32)
+
+
+def check_residual(name: str | None) -> None:
+    """``ValueError`` naming ``residual`` unless ``name`` is ``None`` or a scripted policy's."""
+    if name is not None and name not in SCRIPTED:
+        raise ValueError(f"residual: unknown scripted policy {name!r}; allowed: {sorted(SCRIPTED)}")
+
+
+class BasePilots:
+    """The scripted policy ``name`` for ``rows`` masters flown side by side, each row its own
+    copy (a scripted policy keeps a clock and tracks); row ``k`` flies master
+    ``(first_master + k) % per_env`` of its env (its TDMA slot), as the rows of ``(E, per_env)``
+    observations flattened env-major are."""
+
+    def __init__(self, name: str, config: EnvConfig, rows: int, per_env: int, first_master: int = 0) -> None:
+        check_residual(name)
+        self.pilots = [make_policy(name) for _ in range(rows)]
+        for k, pilot in enumerate(self.pilots):
+            if hasattr(pilot, "master"):
+                pilot.master = (first_master + k) % per_env
+            pilot.reset(config)
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        """``(rows, dim)`` raw master observations -> ``(rows, 2)`` the scripted actions."""
+        return np.stack([pilot.act(o) for pilot, o in zip(self.pilots, observations)])
