@@ -56,7 +56,7 @@ def test_bad_slot_arguments_name_the_argument_and_range(rng):
         pad(observations(rng, 3), 2)
     with pytest.raises(ValueError, match="max_slaves: must be >= 1, got 0"):
         slot_space(0)
-    with pytest.raises(ValueError, match="is not 6 \\+ 8 per slave"):
+    with pytest.raises(ValueError, match="is not 8 \\+ 8 per slave"):
         pad(np.zeros(OWN + BLOCK + 1), 4)
     with pytest.raises(ValueError, match="not a whole number of padded frames"):
         SlaveSetExtractor(slot_space(4), max_slaves=3)
