@@ -122,6 +122,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="learn corrections to the scripted master NAME's actions (residual policy learning): "
         "a policy of zero corrections flies NAME; evaluation applies them the same way",
     )
+    parser.add_argument(
+        "--log-std-init",
+        type=float,
+        metavar="L",
+        help="the policy's initial log standard deviation of its actions (SB3's default: 0, a standard "
+        "deviation of 1, the whole action range; smaller explores closer to the mean, as a --residual "
+        "policy may want)",
+    )
     parser.add_argument("--lstm-hidden", type=int, default=64, help="recurrentppo: the LSTM's hidden units")
     parser.add_argument("--lr", type=float, default=3e-4, help="learning rate (initial, with --lr-schedule linear)")
     parser.add_argument(
@@ -235,6 +243,8 @@ def make_model(args: argparse.Namespace, env: VecEnv, checkpoint: Path | None) -
         policy, kwargs = "MlpLstmPolicy", {"lstm_hidden_size": args.lstm_hidden}
     if args.policy == "sets":
         kwargs |= sets_policy_kwargs(args.max_slaves)
+    if args.log_std_init is not None:
+        kwargs["log_std_init"] = args.log_std_init
     if kwargs:
         options["policy_kwargs"] = kwargs
     return algo(policy, env, seed=args.seed, tensorboard_log=str(args.out / "tb"), verbose=0, **options)
@@ -273,7 +283,9 @@ def settings(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[str, A
         "frame_stack": args.frame_stack,
         "residual": args.residual,
         **{k: getattr(args, k) for k in ("policy", "max_slaves", "slave_counts", "master_counts", "patterns")},
-        "hyperparameters": {k: getattr(args, k) for k in ("n_steps", "batch_size", "lr", "lr_schedule", "shaping")}
+        "hyperparameters": {
+            k: getattr(args, k) for k in ("n_steps", "batch_size", "lr", "lr_schedule", "shaping", "log_std_init")
+        }
         | ({"lstm_hidden": args.lstm_hidden} if args.algo == "recurrentppo" else {}),
         "preset": args.preset,
         "overrides": overrides,
@@ -366,6 +378,8 @@ def train(argv: list[str] | None = None) -> Path:
             raise UsageError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
     if not (math.isfinite(args.shaping) and args.shaping >= 0):
         raise UsageError(f"--shaping: must be a finite number >= 0, got {args.shaping}")
+    if args.log_std_init is not None and not -10 <= args.log_std_init <= 2:
+        raise UsageError(f"--log-std-init: must be in [-10, 2], got {args.log_std_init}")
     args.slave_counts = parse_counts(args, "slave_counts", config.n_slaves)
     args.master_counts = parse_counts(args, "master_counts", config.n_masters)
     args.patterns = parse_patterns(args, config.mission.pattern)

@@ -13,7 +13,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from stable_baselines3.common.vec_env import VecFrameStack
 
 import agents
-from agents.config_args import parse_overrides
+from agents.config_args import UsageError, parse_overrides
 from agents.evaluate import main as evaluate_main
 from agents.master_env import MasterEnv
 from agents.sb3_policy import SB3Policy
@@ -189,6 +189,15 @@ def test_sac_option_trains_and_its_model_is_loaded_as_sac(tmp_path):
     assert isinstance(policy.model, SAC)
     policy.reset(make_config(max_cycles=20))
     assert policy.act(np.zeros(8 + 8 * 3, np.float32)).shape == (2,)
+
+
+def test_log_std_init_sets_the_initial_exploration_and_refuses_a_bad_value(tmp_path):
+    model = PPO.load(train(["--timesteps", "64", "--out", str(tmp_path / "run"), "--log-std-init", "-1.5", *TINY]))
+    # one update of 64 steps moves the log-std by a few learning rates (3e-4) at most, from -1.5 (SB3: 0)
+    np.testing.assert_allclose(model.policy.log_std.detach().numpy(), -1.5, atol=0.05)
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["hyperparameters"]["log_std_init"] == -1.5
+    with pytest.raises(UsageError, match=r"--log-std-init: must be in \[-10, 2\], got nan"):
+        train(["--log-std-init", "nan", "--out", str(tmp_path / "bad"), *TINY])
 
 
 def test_frame_stacked_model_sees_in_evaluation_what_vec_frame_stack_gave_it_in_training(tmp_path):
