@@ -42,7 +42,7 @@ def main() -> None:
         seconds.append(time.process_time() - start)
     rate = args.steps * args.envs / min(seconds[1:] or seconds)
     print(f"EnvCore, B = {args.envs}: {rate:,.0f} env-steps/s (CPU time, best of {len(seconds) - 1} rounds)")
-    print(json.dumps({"envs": args.envs, "steps": args.steps, "env_steps_per_s": rate}))
+    print(json.dumps({"envs": args.envs, "steps": args.steps, "rounds": args.rounds, "env_steps_per_s": rate}))
 
 
 if __name__ == "__main__":

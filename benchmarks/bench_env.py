@@ -247,6 +247,9 @@ def main() -> None:
         "ppo_vec_over_dummy": ppo[16]["vec"] / ppo[16]["dummy"],
         "ppo_by_envs": {str(n): fps | {"vec_over_ceiling": fps["vec"] / fps["ceiling"]} for n, fps in ppo.items()},
         "memory_mib": {"early": early, "end": late},
+        "memory_steps": args.memory_steps,
+        "seconds": args.seconds,
+        "ppo_steps": args.ppo_steps,
     }
     print(json.dumps(result))
 

@@ -85,7 +85,7 @@ def main() -> None:
     for b, us in active.items():
         print(f"{'white':<12}{'fast, range bounds active':<28}{b:>6}{us:>14.2f}")
     out["white"]["fast_us_per_problem_active_bounds"] = active
-    print(json.dumps(out))
+    print(json.dumps(out | {"ipopt_problems": args.ipopt_problems, "repeats": args.repeats}))
 
 
 if __name__ == "__main__":

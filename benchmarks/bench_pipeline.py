@@ -84,7 +84,7 @@ def main() -> None:
         rows = n_envs * config.n_slaves
         results[str(n_envs)] = {"us_per_call": 1e6 * per_call, "digest": digest(runs[0][1])}
         print(f"{n_envs:>5}{rows:>7}{1e6 * per_call:>11.1f}{1e6 * per_call / rows:>9.2f}  {digest(runs[0][1])}")
-    print(json.dumps({"pipeline_step": results, "steps": args.steps}))
+    print(json.dumps({"pipeline_step": results, "steps": args.steps, "repeats": args.repeats}))
 
 
 if __name__ == "__main__":
