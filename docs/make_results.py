@@ -116,6 +116,124 @@ def bound_table(results: dict) -> str:
     return "\n".join(lines) + f"\n\nRMSE (m) over the second half of {results['episodes']} episodes of 200 steps."
 
 
+def env_speed_table(results: dict) -> str:
+    """``bench_env.py``'s env-steps/s, estimators on and off, against MPE2; then PPO's frames/s."""
+    mpe2, vec, off = (
+        results["mpe2_steps_per_s"],
+        results["vec_env_steps_per_s"],
+        results["vec_env_steps_per_s_no_estimators"],
+    )
+    single = results["single_env_steps_per_s"]
+    lines = ["| env | env-steps/s | estimators off (DR only) | / MPE2 |", "|---|---|---|---|"]
+    lines.append(
+        f"| `coop_auv_v0.parallel_env()` | {single:,.0f} | {results['single_env_steps_per_s_no_estimators']:,.0f} "
+        f"| {single / mpe2:.2f} |"
+    )
+    lines += [f"| `MasterVecEnv`, B = {b} | {vec[b]:,.0f} | {off[b]:,.0f} | {vec[b] / mpe2:.1f} |" for b in vec]
+    lines += [f"| PettingZoo MPE2 `simple_spread`, 4 agents | {mpe2:,.0f} | | 1 |", "", "PPO frames/s:", ""]
+    lines += [
+        "| envs | `MasterVecEnv` | SB3 `DummyVecEnv` over `MasterEnv`s | zero-cost VecEnv (PPO's ceiling) "
+        "| vec / ceiling | vec / Dummy |",
+        "|---|---|---|---|---|---|",
+    ]
+    for n, fps in results["ppo_by_envs"].items():
+        lines.append(
+            f"| {n} | {fps['vec']:,.0f} | {fps['dummy']:,.0f} | {fps['ceiling']:,.0f} "
+            f"| {fps['vec_over_ceiling']:.0%} | {fps['vec'] / fps['dummy']:.1f}x |"
+        )
+    memory = results["memory_mib"]
+    return "\n".join(lines) + (
+        f"\n\nEnv rates: best of three rounds of {results['seconds']:g} s; PPO: best of three interleaved "
+        f"`learn({results['ppo_steps']})`. Resident memory over {results['memory_steps']:,} env-steps of "
+        f"`MasterVecEnv` (B = 64): {memory['early']:.0f} MiB after a tenth, {memory['end']:.0f} MiB at the end."
+    )
+
+
+def core_speed_table(results: dict) -> str:
+    """``bench_core.py``'s env-steps/s of ``EnvCore`` in process CPU time."""
+    return (
+        "| envs | steps per round | rounds | env-steps/s (CPU time) |\n|---|---|---|---|\n"
+        f"| {results['envs']} | {results['steps']} | {results['rounds']} | {results['env_steps_per_s']:,.0f} |"
+        "\n\nThe best round after the first (which compiles and loads the kernels)."
+    )
+
+
+def window_speed_table(results: dict) -> str:
+    """``bench_estimators.py``'s µs per MHE window problem, fast backend against IPOPT."""
+    lines = ["| window | backend | B | µs per problem | speedup vs IPOPT |", "|---|---|---|---|---|"]
+    for window in ("white", "bias-aware"):
+        r = results[window]
+        ipopt = r["ipopt_us_per_solve"]
+        lines.append(f"| {window} | IPOPT (`casadi`) | 1 per call | {ipopt:.0f} | 1 |")
+        lines += [
+            f"| {window} | fast | {b} | {us:.1f} | {ipopt / us:.0f} |" for b, us in r["fast_us_per_problem"].items()
+        ]
+    active = results["white"]["fast_us_per_problem_active_bounds"]
+    lines += [f"| white, range bounds active | fast | {b} | {us:.1f} | |" for b, us in active.items()]
+    diffs = (
+        f"{results['white']['max_abs_diff']:.0e} (white) and {results['bias-aware']['max_abs_diff']:.0e} (bias-aware)"
+    )
+    return "\n".join(lines) + (
+        f"\n\nBest of {results['repeats']} calls per batch. Largest difference between the backends over "
+        f"{results['ipopt_problems']} problems: {diffs}."
+    )
+
+
+def pipeline_speed_table(results: dict) -> str:
+    """``bench_pipeline.py``'s µs per ``SlavePipeline.step`` call at each E, with the estimates' digest."""
+    lines = ["| E | µs per call | digest |", "|---|---|---|"]
+    lines += [f"| {e} | {r['us_per_call']:,.0f} | `{r['digest']}` |" for e, r in results["pipeline_step"].items()]
+    return "\n".join(lines) + (
+        f"\n\nThe recorded inputs of {results['steps']} env steps, each step's fastest of {results['repeats']} replays."
+    )
+
+
+def eval_speed_table(results: dict) -> str:
+    """``bench_eval.py``'s episodes/s, serial against Ray on 1 and 2 workers."""
+    names = {"serial": "serial", "ray_1": "Ray, 1 worker", "ray_2": "Ray, 2 workers"}
+    lines = ["| evaluation | episodes/s |", "|---|---|"]
+    lines += [f"| {names.get(k, k)} | {rate:.2f} |" for k, rate in results["episodes_per_s"].items()]
+    same = "equal to" if results["identical"] else "NOT equal to"
+    return "\n".join(lines) + (
+        f"\n\n{results['episodes']} episodes of {results['max_cycles']} steps ({', '.join(results['policies'])}); "
+        f"Ray's start-up {results['ray_startup_s']:.1f} s apart; the Ray runs' episodes {same} the serial run's."
+    )
+
+
+def rllib_sampling_table(results: dict) -> str:
+    """``bench_rllib.py``'s sampling env-steps/s per path and env runners, and SB3's."""
+    lines = ["| sampler | env runners | env-steps/s |", "|---|---|---|"]
+    for path, rates in results["sampling_env_steps_per_s"].items():
+        lines += [f"| RLlib, `{path}` path | {n} | {rate:,.0f} |" for n, rate in rates.items()]
+    lines.append(f"| SB3 `collect_rollouts` on `MasterVecEnv` | (in process) | {results['sb3_frames_per_s']:,.0f} |")
+    before, after = results["load"]
+    return "\n".join(lines) + (
+        f"\n\n{results['envs']} envs per runner (the `master` path and SB3); 1-minute load average "
+        f"{before:.2f} before and {after:.2f} after."
+    )
+
+
+def soak_table(results: dict) -> str:
+    """``soak.py``'s parts: env-steps, rate, resident memory, non-finite values, solver fallbacks."""
+    lines = [
+        "| part | env-steps | env-steps/s | resident MiB (after warm-up → end) | non-finite obs / rewards "
+        "| solver fallbacks | check |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, label in (
+        ("vec_env", f"`MasterVecEnv`, B = {results['vec_env']['batch']}"),
+        ("parallel_env", "`parallel_env`"),
+    ):
+        r, memory = results[name], results[name]["memory_mib"]
+        lines.append(
+            f"| {label} | {r['env_steps']:,} | {r['env_steps_per_s']:,.0f} "
+            f"| {memory['start']:.0f} → {memory['end']:.0f} ({memory['growth']:+.1%}) "
+            f"| {r['nonfinite_observations']} / {r['nonfinite_rewards']} "
+            f"| {r['solver_fallbacks']:,} | {'ok' if r['ok'] else 'FAILED'} |"
+        )
+    return "\n".join(lines) + f"\n\nBoth parts side by side in their own processes, {results['seconds'] / 60:.1f} min."
+
+
 PAPER = ("reproduce-paper", "--runs", "100")
 SWEEP = ("sweep", "--runs", "20")
 TRAIN = ("train", "--eval-episodes", "16", "--eval-freq", "100000", "--no-progress")
@@ -138,6 +256,22 @@ EXPERIMENTS: dict[str, Experiment] = {
     "sweep_circle": Experiment(((*SWEEP, "--master", "circle"),), sweep_table, (CELLS,)),
     "consistency": Experiment((("benchmarks/bench_consistency.py", "--episodes", "8"),), consistency_table),
     "realistic_bound": Experiment((("benchmarks/bench_realistic_bound.py", "--episodes", "8"),), bound_table),
+    "bench_env": Experiment(
+        (("benchmarks/bench_env.py", "--seconds", "0.5", "--ppo-steps", "2048", "--memory-steps", "10000"),),
+        env_speed_table,
+    ),
+    "bench_core": Experiment((("benchmarks/bench_core.py", "--steps", "20", "--rounds", "3"),), core_speed_table),
+    "bench_estimators": Experiment(
+        (("benchmarks/bench_estimators.py", "--ipopt-problems", "20", "--repeats", "3"),), window_speed_table
+    ),
+    "bench_pipeline": Experiment(
+        (("benchmarks/bench_pipeline.py", "--steps", "60", "--repeats", "5"),), pipeline_speed_table
+    ),
+    "bench_eval": Experiment((("benchmarks/bench_eval.py", "--episodes", "20"),), eval_speed_table),
+    "bench_rllib": Experiment(
+        (("benchmarks/bench_rllib.py", "--paths", "master", "--budget", "0"),), rllib_sampling_table
+    ),
+    "soak": Experiment((("benchmarks/soak.py", "--vec-steps", "20000", "--env-steps", "2000"),), soak_table),
     "scripted_masters": Experiment(
         (("evaluate", "--policies", "greedy,circle,abeam,stationary", "--episodes", "300", "--seed", "1000"),),
         policy_table,
