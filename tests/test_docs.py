@@ -81,9 +81,51 @@ def test_result_pages_are_the_generator_output(name):
     """Every included results page is what ``make_results.py --render`` writes from its kept results."""
     kept = DOCS / "results" / f"{name}.json"
     if not kept.exists():
-        assert f'"results/{name}.md"' not in (DOCS / "results.md").read_text(), f"{name} is included but not kept"
+        for page in DOCS.glob("*.md"):
+            assert f'"results/{name}.md"' not in page.read_text(), f"{name} is included in {page.name} but not kept"
         return
     page = make_results.render(name, make_results.EXPERIMENTS[name], json.loads(kept.read_text()))
     assert (DOCS / "results" / f"{name}.md").read_text() == page
     for figure, _ in make_results.EXPERIMENTS[name].figures:
         assert (DOCS / "results" / f"{name}_{figure}").stat().st_size > 0
+
+
+def test_every_results_include_is_an_experiment():
+    included = {
+        m for page in DOCS.glob("*.md") for m in re.findall(r'^--8<-- "results/(\w+)\.md"$', page.read_text(), re.M)
+    }
+    assert {"consistency", "bench_estimators"} <= included <= set(make_results.EXPERIMENTS)
+
+
+def test_eval_speed_table_renders_the_scripts_json():
+    """``bench_eval.py`` needs Ray, so its page is not kept: its renderer on a dict shaped like its last line."""
+    results = {
+        "episodes": 40,
+        "max_cycles": 200,
+        "policies": ["stationary", "greedy"],
+        "episodes_per_s": {"serial": 1.79, "ray_1": 1.35, "ray_2": 1.48},
+        "ray_startup_s": 4.2,
+        "identical": True,
+    }
+    table = make_results.eval_speed_table(results)
+    assert "| serial | 1.79 |" in table and "| Ray, 2 workers | 1.48 |" in table
+    assert "40 episodes of 200 steps (stationary, greedy); Ray's start-up 4.2 s apart" in table
+    assert "NOT" in make_results.eval_speed_table(results | {"identical": False})
+
+
+def test_rllib_sampling_table_renders_the_scripts_json():
+    """``bench_rllib.py`` needs Ray, so its page is not kept: its renderer on a dict shaped like its last line."""
+    results = {
+        "commit": "4b5d650",
+        "date": "2026-12-16 10:00 UTC",
+        "cpus": 2,
+        "envs": 64,
+        "ma_envs": 16,
+        "sampling_env_steps_per_s": {"master": {"1": 3633.2, "2": 4766.4}},
+        "sb3_frames_per_s": 3734.0,
+        "load": [0.33, 0.91],
+    }
+    table = make_results.rllib_sampling_table(results)
+    assert "| RLlib, `master` path | 1 | 3,633 |" in table and "| RLlib, `master` path | 2 | 4,766 |" in table
+    assert "| SB3 `collect_rollouts` on `MasterVecEnv` | (in process) | 3,734 |" in table
+    assert "load average 0.33 before and 0.91 after" in table
