@@ -139,7 +139,7 @@ def env_speed_table(results: dict) -> str:
     for n, fps in results["ppo_by_envs"].items():
         lines.append(
             f"| {n} | {fps['vec']:,.0f} | {fps['dummy']:,.0f} | {fps['ceiling']:,.0f} "
-            f"| {fps['vec_over_ceiling']:.0%} | {fps['vec'] / fps['dummy']:.1f}x |"
+            f"| {100 * fps['vec_over_ceiling']:.0f} % | {fps['vec'] / fps['dummy']:.1f}x |"
         )
     memory = results["memory_mib"]
     return "\n".join(lines) + (
@@ -256,10 +256,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     "sweep_circle": Experiment(((*SWEEP, "--master", "circle"),), sweep_table, (CELLS,)),
     "consistency": Experiment((("benchmarks/bench_consistency.py", "--episodes", "8"),), consistency_table),
     "realistic_bound": Experiment((("benchmarks/bench_realistic_bound.py", "--episodes", "8"),), bound_table),
-    "bench_env": Experiment(
-        (("benchmarks/bench_env.py", "--seconds", "0.5", "--ppo-steps", "2048", "--memory-steps", "10000"),),
-        env_speed_table,
-    ),
+    "bench_env": Experiment((("benchmarks/bench_env.py",),), env_speed_table),  # minutes even at its smallest
     "bench_core": Experiment((("benchmarks/bench_core.py", "--steps", "20", "--rounds", "3"),), core_speed_table),
     "bench_estimators": Experiment(
         (("benchmarks/bench_estimators.py", "--ipopt-problems", "20", "--repeats", "3"),), window_speed_table

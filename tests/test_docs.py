@@ -129,3 +129,25 @@ def test_rllib_sampling_table_renders_the_scripts_json():
     assert "| RLlib, `master` path | 1 | 3,633 |" in table and "| RLlib, `master` path | 2 | 4,766 |" in table
     assert "| SB3 `collect_rollouts` on `MasterVecEnv` | (in process) | 3,734 |" in table
     assert "load average 0.33 before and 0.91 after" in table
+
+
+def test_env_speed_table_renders_the_scripts_json():
+    """``bench_env.py`` runs for minutes even at its smallest: its renderer on a dict shaped like its last line."""
+    rates = {"vec": 4644.0, "dummy": 1060.0, "ceiling": 10892.0, "vec_over_ceiling": 4644.0 / 10892.0}
+    results = {
+        "single_env_steps_per_s": 1650.0,
+        "single_env_steps_per_s_no_estimators": 2220.0,
+        "vec_env_steps_per_s": {"16": 17448.0, "64": 33063.0, "256": 45619.0},
+        "vec_env_steps_per_s_no_estimators": {"16": 25046.0, "64": 56177.0, "256": 89629.0},
+        "mpe2_steps_per_s": 2405.0,
+        "ppo_by_envs": {"16": rates},
+        "memory_mib": {"early": 627.2, "end": 627.4},
+        "memory_steps": 100000,
+        "seconds": 3.0,
+        "ppo_steps": 8192,
+    }
+    table = make_results.env_speed_table(results)
+    assert "| `coop_auv_v0.parallel_env()` | 1,650 | 2,220 | 0.69 |" in table
+    assert "| `MasterVecEnv`, B = 256 | 45,619 | 89,629 | 19.0 |" in table
+    assert "| 16 | 4,644 | 1,060 | 10,892 | 43 % | 4.4x |" in table
+    assert "100,000 env-steps" in table and "627 MiB after a tenth, 627 MiB at the end" in table
