@@ -35,8 +35,8 @@ def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("recurrent")
     made, original = [], train.master_envs
 
-    def recorded(*args):
-        env, steps = original(*args), []
+    def recorded(*args, **kwargs):
+        env, steps = original(*args, **kwargs), []
         step_wait = env.step_wait
 
         def wait():
