@@ -78,7 +78,6 @@ class MasterBatch:
         self.config, self.n_envs, self.learners = config, n_envs, learners
         self.shaping, self.gamma, self.residual = shaping, gamma, residual
         self.pilots: BasePilots | None = None  # the scripted copies of the episodes running (residual)
-        self.base_actions = np.zeros((n_envs * learners, 2), np.float32)
         self.potential = np.zeros(n_envs)
         self.core = EnvCore(config, n_envs)
         self.rngs = [np.random.default_rng() for _ in range(n_envs)]
@@ -90,7 +89,7 @@ class MasterBatch:
         ``residual``, the scripted actions for them too."""
         raw = master_obs[:, : self.learners].reshape(-1, master_obs.shape[-1])
         if self.pilots is not None:
-            self.base_actions = self.pilots.act(raw)
+            self.base_actions = self.pilots.act(raw)  # what the scripted masters would fly now
         return normalize_observation(raw, self.config)
 
     def reset(self, seeds: list[int | None]) -> np.ndarray:
