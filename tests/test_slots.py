@@ -181,7 +181,7 @@ def test_a_sets_model_trained_on_1_and_3_slaves_flies_5(tmp_path):
 def test_an_mlp_model_still_flies_only_its_slave_count_and_a_sets_model_is_known_by_its_extractor(tmp_path):
     config = make_config(max_cycles=5)
     PPO("MlpPolicy", MasterVecEnv(config, 1), n_steps=8, batch_size=8).save(tmp_path / "mlp.zip")
-    with pytest.raises(ValueError, match="trained on 30 observations, this env has 46"):
+    with pytest.raises(ValueError, match="trained on 32 observations, this env has 48"):
         SB3Policy(tmp_path / "mlp.zip").reset(make_config(n_slaves=5))
     sets = PPO("MlpPolicy", MasterVecEnv(config, 1, 4), n_steps=8, batch_size=8, policy_kwargs=sets_policy_kwargs(4))
     sets.save(tmp_path / "sets.zip")  # no run.json beside it
