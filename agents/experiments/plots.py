@@ -18,10 +18,18 @@ COLOURS = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:
 
 
 def short_name(policy: str) -> str:
-    """A model's path without ``runs/`` and ``.zip`` (``ppo_1m/eval/best_model``); names as they are."""
+    """A policy's name in a figure: a model by its run folder (``runs/ppo_s0/model.zip`` and
+    ``/tmp/x/ppo_s0/model.zip`` are ``ppo_s0``, ``.../ppo_s0/eval/best_model.zip`` is
+    ``ppo_s0/eval/best_model``); another zip by its path without ``runs/`` and ``.zip`` (an
+    absolute one by its folder and stem); a scripted name as it is."""
     if not policy.endswith(".zip"):
         return policy
-    parts = Path(policy).with_suffix("").parts
+    path = Path(policy).with_suffix("")
+    if path.name == "model" and path.parent.name:
+        return path.parent.name
+    if path.parent.name == "eval" and path.parent.parent.name:
+        return str(Path(path.parent.parent.name, "eval", path.name))
+    parts = path.parts[-2:] if path.is_absolute() else path.parts
     return str(Path(*(parts[1:] if parts[0] == "runs" and len(parts) > 1 else parts)))
 
 
