@@ -202,15 +202,20 @@ def eval_speed_table(results: dict) -> str:
 
 def rllib_sampling_table(results: dict) -> str:
     """``bench_rllib.py``'s sampling env-steps/s per path and env runners, and SB3's."""
-    lines = ["| sampler | env runners | env-steps/s |", "|---|---|---|"]
+    names = {
+        "master": "`--learn master` (`MasterEnvRunner`, `SharedMasterVectorEnv`)",
+        "all_batched": "`--learn all` (`BatchedEnvRunner`, `BatchedMultiAgentEnv`)",
+        "all_sync": "`--learn all` on RLlib's own `SyncVectorMultiAgentEnv`",
+    }
+    lines = ["| sampler | envs per runner | env runners | env-steps/s |", "|---|---|---|---|"]
     for path, rates in results["sampling_env_steps_per_s"].items():
-        lines += [f"| RLlib, `{path}` path | {n} | {rate:,.0f} |" for n, rate in rates.items()]
-    lines.append(f"| SB3 `collect_rollouts` on `MasterVecEnv` | (in process) | {results['sb3_frames_per_s']:,.0f} |")
+        envs = results["envs"] if path == "master" else results["ma_envs"]
+        lines += [f"| {names.get(path, path)} | {envs} | {n} | {rate:,.0f} |" for n, rate in rates.items()]
+    sb3 = results["sb3_frames_per_s"]
+    lines.append(f"| SB3 PPO `collect_rollouts` on `MasterVecEnv`, one process | {results['envs']} | | {sb3:,.0f} |")
     before, after = results["load"]
-    return "\n".join(lines) + (
-        f"\n\n{results['envs']} envs per runner (the `master` path and SB3); 1-minute load average "
-        f"{before:.2f} before and {after:.2f} after."
-    )
+    load = f"1-minute load average {before:.2f} before and {after:.2f} after"
+    return "\n".join(lines) + f"\n\nA multi-agent env step moves every agent once. {load}."
 
 
 def soak_table(results: dict) -> str:
@@ -268,9 +273,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         (("benchmarks/bench_pipeline.py", "--steps", "60", "--repeats", "5"),), pipeline_speed_table
     ),
     "bench_eval": Experiment((("benchmarks/bench_eval.py", "--episodes", "20"),), eval_speed_table),
-    "bench_rllib": Experiment(
-        (("benchmarks/bench_rllib.py", "--paths", "master", "--budget", "0"),), rllib_sampling_table
-    ),
+    "bench_rllib": Experiment((("benchmarks/bench_rllib.py", "--budget", "0"),), rllib_sampling_table),
     "soak": Experiment((("benchmarks/soak.py", "--vec-steps", "20000", "--env-steps", "2000"),), soak_table),
     "scripted_masters": Experiment(
         (("evaluate", "--policies", "greedy,circle,abeam,stationary", "--episodes", "300", "--seed", "1000"),),

@@ -121,13 +121,15 @@ def test_rllib_sampling_table_renders_the_scripts_json():
         "cpus": 2,
         "envs": 64,
         "ma_envs": 16,
-        "sampling_env_steps_per_s": {"master": {"1": 3633.2, "2": 4766.4}},
+        "sampling_env_steps_per_s": {"master": {"1": 3633.2, "2": 4766.4}, "all_batched": {"1": 387.0, "2": 593.4}},
         "sb3_frames_per_s": 3734.0,
         "load": [0.33, 0.91],
     }
     table = make_results.rllib_sampling_table(results)
-    assert "| RLlib, `master` path | 1 | 3,633 |" in table and "| RLlib, `master` path | 2 | 4,766 |" in table
-    assert "| SB3 `collect_rollouts` on `MasterVecEnv` | (in process) | 3,734 |" in table
+    master = "| `--learn master` (`MasterEnvRunner`, `SharedMasterVectorEnv`) | 64 |"
+    assert f"{master} 1 | 3,633 |" in table and f"{master} 2 | 4,766 |" in table
+    assert "| `--learn all` (`BatchedEnvRunner`, `BatchedMultiAgentEnv`) | 16 | 2 | 593 |" in table
+    assert "| SB3 PPO `collect_rollouts` on `MasterVecEnv`, one process | 64 | | 3,734 |" in table
     assert "load average 0.33 before and 0.91 after" in table
 
 
