@@ -8,6 +8,10 @@ deviations and correlation, the report's age and the slave's reported velocity) 
 sensor sigmas). None of them sees truth. Policies keep a clock by counting :meth:`act` calls,
 so call ``act`` once per env step, starting with the observation of ``reset``.
 
+All but the greedy planner are *batched* (their ``batched`` attribute): ``act`` also takes the
+``(R, dim)`` observations of ``R`` masters flown side by side in lockstep and returns their
+``(R, 2)`` actions, each row exactly what a copy flying that row alone would do.
+
 The greedy planner knows the TDMA schedule: each copy pings in its master's slot
 (:attr:`Greedy.master`, set per copy by :func:`coop_auv_env.dataset.own_copies`).
 
@@ -51,20 +55,22 @@ class MasterPolicy(Protocol):
 # ---------------------------------------------------------------------- observation and commands
 @dataclass(frozen=True)
 class MasterView:
-    """The master observation unpacked (SI units, area frame).
+    """The master observation unpacked (SI units, area frame); every field has the observation's
+    leading axes ``...`` (none for one vector).
 
     Attributes:
-        position: ``(2,)`` m, own navigation. heading: rad. speed: m/s. depth: m, measured.
-        reported: ``(S, 2)`` m, the slaves' last reported MHE estimates (absolute).
-        covariance: ``(S, 2, 2)`` m^2, their reported covariances.
-        age: ``(S,)`` s, time since each reported estimate was made.
-        velocity: ``(S, 2)`` m/s, the slaves' reported velocities through water.
+        position: ``(..., 2)`` m, own navigation. heading: ``(...)`` rad. speed: ``(...)`` m/s.
+        depth: ``(...)`` m, measured.
+        reported: ``(..., S, 2)`` m, the slaves' last reported MHE estimates (absolute).
+        covariance: ``(..., S, 2, 2)`` m^2, their reported covariances.
+        age: ``(..., S)`` s, time since each reported estimate was made.
+        velocity: ``(..., S, 2)`` m/s, the slaves' reported velocities through water.
     """
 
     position: np.ndarray
-    heading: float
-    speed: float
-    depth: float
+    heading: np.ndarray
+    speed: np.ndarray
+    depth: np.ndarray
     reported: np.ndarray
     covariance: np.ndarray
     age: np.ndarray
@@ -72,22 +78,28 @@ class MasterView:
 
 
 def read_observation(observation: np.ndarray, n_slaves: int) -> MasterView:
-    """Unpack a master observation vector of ``n_slaves`` slaves (layout :data:`MASTER`)."""
+    """Unpack master observation vectors ``(..., dim)`` of ``n_slaves`` slaves (layout :data:`MASTER`)."""
     f = MASTER.unpack(np.asarray(observation, dtype=float), n_slaves=n_slaves)
-    position, (cos_h, sin_h) = f["navigation"], f["heading"]
-    sx, sy, rho = f["uncertainty"].T
+    position, heading = f["navigation"], f["heading"]
+    sx, sy, rho = np.moveaxis(f["uncertainty"], -1, 0)
     cross = rho * sx * sy
     covariance = np.stack([np.stack([sx**2, cross], -1), np.stack([cross, sy**2], -1)], -2)
     return MasterView(
         position=position,
-        heading=float(np.arctan2(sin_h, cos_h)),
-        speed=float(f["speed"][0]),
-        depth=float(f["depth"][0]),
-        reported=position + f["relative"],
+        heading=np.arctan2(heading[..., 1], heading[..., 0]),
+        speed=f["speed"][..., 0],
+        depth=f["depth"][..., 0],
+        reported=position[..., None, :] + f["relative"],
         covariance=covariance,
-        age=f["age"][:, 0],
+        age=f["age"][..., 0],
         velocity=f["velocity"],
     )
+
+
+def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(...)``, the dot products of the vectors ``(..., 2)`` of ``a`` and ``b``, rounded as
+    ``a @ b`` of one pair is (a stacked matmul: the same result, bit for bit, in any batch)."""
+    return (a[..., None, :] @ b[..., :, None])[..., 0, 0]
 
 
 def commanded_speed(command: np.ndarray, limits: VehicleLimits) -> np.ndarray:
@@ -95,51 +107,52 @@ def commanded_speed(command: np.ndarray, limits: VehicleLimits) -> np.ndarray:
     return limits.min_speed + 0.5 * (np.clip(command, -1.0, 1.0) + 1.0) * (limits.max_speed - limits.min_speed)
 
 
-def speed_command(speed: float, limits: VehicleLimits) -> float:
-    """The speed command in ``[-1, 1]`` for ``speed`` m/s (inverse of :func:`commanded_speed`, clipped)."""
+def speed_command(speed: float | np.ndarray, limits: VehicleLimits) -> np.ndarray:
+    """The speed commands in ``[-1, 1]`` for ``speed`` m/s (inverse of :func:`commanded_speed`, clipped)."""
     span = limits.max_speed - limits.min_speed
     if span <= 0:
-        return 0.0
-    return float(np.clip(2.0 * (speed - limits.min_speed) / span - 1.0, -1.0, 1.0))
+        return np.zeros_like(speed, dtype=float)
+    return np.clip(2.0 * (np.asarray(speed) - limits.min_speed) / span - 1.0, -1.0, 1.0)
 
 
-def turn_command(desired_heading: float, heading: float, config: EnvConfig) -> float:
-    """Turn-rate command closing the heading error within one decision interval (clipped)."""
-    rate = float(wrap_angle(desired_heading - heading)) / config.decision_interval
-    return float(np.clip(rate / config.master.max_turn_rate, -1.0, 1.0))
+def turn_command(desired_heading: np.ndarray, heading: np.ndarray, config: EnvConfig) -> np.ndarray:
+    """Turn-rate commands closing the heading errors within one decision interval (clipped)."""
+    rate = wrap_angle(desired_heading - heading) / config.decision_interval
+    return np.clip(rate / config.master.max_turn_rate, -1.0, 1.0)
 
 
 def velocity_action(view: MasterView, velocity: np.ndarray, config: EnvConfig) -> np.ndarray:
-    """Action steering the master onto the ground ``velocity`` ``(2,)`` m/s (speed clipped to the limits)."""
-    speed = float(np.hypot(*velocity))
-    heading = float(np.arctan2(velocity[1], velocity[0])) if speed > 1e-9 else view.heading
-    return np.array([speed_command(speed, config.master), turn_command(heading, view.heading, config)])
+    """``(..., 2)`` actions steering the masters onto the ground ``velocity`` ``(..., 2)`` m/s
+    (speed clipped to the limits; the heading kept where the velocity is zero)."""
+    speed = np.hypot(velocity[..., 0], velocity[..., 1])
+    heading = np.where(speed > 1e-9, np.arctan2(velocity[..., 1], velocity[..., 0]), view.heading)
+    return np.stack([speed_command(speed, config.master), turn_command(heading, view.heading, config)], -1)
 
 
-def unit(vector: np.ndarray, fallback_angle: float) -> np.ndarray:
-    """``vector`` normalized, or the unit vector at ``fallback_angle`` rad if it is (near) zero."""
-    norm = float(np.hypot(*vector))
-    if norm < 1e-6:
-        return np.array([np.cos(fallback_angle), np.sin(fallback_angle)])
-    return vector / norm
+def unit(vector: np.ndarray, fallback_angle: np.ndarray) -> np.ndarray:
+    """``vector`` ``(..., 2)`` normalized, or the unit vector at ``fallback_angle`` rad where it is (near) zero."""
+    norm = np.hypot(vector[..., 0], vector[..., 1])[..., None]
+    fallback = np.stack([np.cos(fallback_angle), np.sin(fallback_angle)], -1)
+    return np.where(norm < 1e-6, fallback, vector / np.where(norm < 1e-6, 1.0, norm))
 
 
 def left_normal(direction: np.ndarray) -> np.ndarray:
-    """``direction`` turned 90 degrees counter-clockwise."""
-    return np.array([-direction[1], direction[0]])
+    """``direction`` ``(..., 2)`` turned 90 degrees counter-clockwise."""
+    return np.stack([-direction[..., 1], direction[..., 0]], -1)
 
 
 # ---------------------------------------------------------------------- slave reports
 class SlaveTracker:
-    """Slave positions extrapolated from their last reports.
+    """Slave positions extrapolated from their last reports (of one master, or of the rows of a
+    batch: the leading axes ``...`` of the views it is given).
 
     Each report carries the slave's estimate and its velocity through water; the tracker moves
     the estimate on by that velocity plus the configured ocean current for the time since the
     report was made.
 
     Attributes:
-        time: ``(S,)`` s, when the stored reports were made. reported: ``(S, 2)`` m.
-        velocity: ``(S, 2)`` m/s over ground.
+        time: ``(..., S)`` s, when the stored reports were made. reported: ``(..., S, 2)`` m.
+        velocity: ``(..., S, 2)`` m/s over ground.
     """
 
     def __init__(self, config: EnvConfig) -> None:
@@ -156,13 +169,17 @@ class SlaveTracker:
         self.velocity = view.velocity + self.current
 
     def positions(self, times: np.ndarray) -> np.ndarray:
-        """``(T, S, 2)`` m, predicted slave positions at absolute ``times`` ``(T,)`` s."""
+        """``(T, S, 2)`` m, one master's predicted slave positions at absolute ``times`` ``(T,)`` s."""
         elapsed = np.asarray(times, dtype=float)[:, None] - self.time[None]
         return self.reported[None] + elapsed[..., None] * self.velocity[None]
 
+    def at(self, now: float) -> np.ndarray:
+        """``(..., S, 2)`` m, the predicted slave positions at the absolute time ``now`` s."""
+        return self.reported + (now - self.time)[..., None] * self.velocity
+
     def mean_velocity(self) -> np.ndarray:
-        """``(2,)`` m/s, the slaves' mean estimated velocity."""
-        return self.velocity.mean(axis=0)
+        """``(..., 2)`` m/s, the slaves' mean estimated velocity."""
+        return self.velocity.mean(axis=-2)
 
 
 # ---------------------------------------------------------------------- policies
@@ -170,6 +187,7 @@ class ConstantPolicy:
     """A fixed action, set from the configuration at :meth:`reset`."""
 
     name = "constant"
+    batched = True
 
     def __init__(self) -> None:
         self.action = np.zeros(2, dtype=np.float32)
@@ -181,7 +199,7 @@ class ConstantPolicy:
         raise NotImplementedError
 
     def act(self, observation: np.ndarray) -> np.ndarray:
-        return self.action.copy()
+        return np.broadcast_to(self.action, np.shape(observation)[:-1] + (2,)).copy()
 
 
 class Stationary(ConstantPolicy):
@@ -208,9 +226,13 @@ class Transit(ConstantPolicy):
 
 
 class TrackingPolicy:
-    """Base of the policies that follow the slaves' reports: keeps the clock and a :class:`SlaveTracker`."""
+    """Base of the policies that follow the slaves' reports: keeps the clock and a :class:`SlaveTracker`.
+
+    ``act`` takes one observation or a batch of rows (:attr:`batched`: :meth:`command` is written
+    for views with leading axes)."""
 
     name = "tracking"
+    batched = True
 
     def reset(self, config: EnvConfig, seed: int | None = None) -> None:
         self.config = config
@@ -225,15 +247,16 @@ class TrackingPolicy:
         return np.clip(action, -1.0, 1.0).astype(np.float32)
 
     def command(self, view: MasterView) -> np.ndarray:
-        """The ``(2,)`` action for ``view`` (the tracker already holds its reports)."""
+        """The ``(..., 2)`` actions for ``view`` (the tracker already holds its reports)."""
         raise NotImplementedError
 
     def centroid(self) -> np.ndarray:
-        """``(2,)`` m, the slaves' predicted centroid now."""
-        return self.tracker.positions(np.array([self.now]))[0].mean(axis=0)
+        """``(..., 2)`` m, the slaves' predicted centroid now."""
+        return self.tracker.at(self.now).mean(axis=-2)
 
     def pursue(self, view: MasterView, point: np.ndarray, point_velocity: np.ndarray, time_constant: float):
-        """Action toward a moving ``point``: its velocity plus the offset closed in ``time_constant`` s."""
+        """Actions toward a moving ``point`` ``(..., 2)``: its velocity plus the offset closed in
+        ``time_constant`` s."""
         return velocity_action(view, point_velocity + (point - view.position) / time_constant, self.config)
 
 
@@ -253,15 +276,15 @@ class Circle(TrackingPolicy):
 
     def command(self, view: MasterView) -> np.ndarray:
         offset = self.centroid() - view.position
-        distance = float(np.hypot(*offset))
-        bearing = float(np.arctan2(offset[1], offset[0]))
+        distance = np.hypot(offset[..., 0], offset[..., 1])
+        bearing = np.arctan2(offset[..., 1], offset[..., 0])
         course = bearing - np.pi / 2 + np.arctan(self.gain * (distance - self.radius) / self.radius)
-        direction = np.array([np.cos(course), np.sin(course)])
+        direction = np.stack([np.cos(course), np.sin(course)], -1)
         drift = self.tracker.mean_velocity()
-        along = float(direction @ drift)
+        along = dot(direction, drift)
         top = self.config.master.max_speed
-        relative = -along + np.sqrt(max(along**2 - float(drift @ drift) + top**2, 0.0))
-        return velocity_action(view, drift + relative * direction, self.config)
+        relative = -along + np.sqrt(np.maximum(along**2 - dot(drift, drift) + top**2, 0.0))
+        return velocity_action(view, drift + relative[..., None] * direction, self.config)
 
 
 class ZigZag(TrackingPolicy):
@@ -304,8 +327,7 @@ class Abeam(TrackingPolicy):
         drift = self.tracker.mean_velocity()
         centroid = self.centroid()
         side = left_normal(unit(drift, view.heading))
-        if float(side @ (view.position - centroid)) < 0:
-            side = -side
+        side = np.where((dot(side, view.position - centroid) < 0)[..., None], -side, side)
         return self.pursue(view, centroid + self.standoff * side, drift, self.time_constant)
 
 
@@ -530,6 +552,7 @@ class Greedy(TrackingPolicy):
     """
 
     name = "greedy"
+    batched = False  #: one master per copy: each plans for its own TDMA slot
 
     def __init__(
         self,

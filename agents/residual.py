@@ -28,14 +28,17 @@ def check_residual(name: str | None) -> None:
 
 
 class BasePilots:
-    """The scripted policy ``name`` for ``rows`` masters flown side by side, each row its own
-    copy (a scripted policy keeps a clock and tracks); row ``k`` flies master
-    ``(first_master + k) % per_env`` of its env (its TDMA slot), as the rows of ``(E, per_env)``
-    observations flattened env-major are."""
+    """The scripted policy ``name`` for ``rows`` masters flown side by side, row ``k`` flying
+    master ``(first_master + k) % per_env`` of its env (its TDMA slot), as the rows of
+    ``(E, per_env)`` observations flattened env-major are. A batched policy
+    (:mod:`agents.policies`) flies every row in one copy; another gets a copy per row (a scripted
+    policy keeps a clock and tracks; the greedy planner plans for its own slot)."""
 
     def __init__(self, name: str, config: EnvConfig, rows: int, per_env: int, first_master: int = 0) -> None:
         check_residual(name)
-        self.pilots = [make_policy(name) for _ in range(rows)]
+        first = make_policy(name)
+        self.batched = getattr(first, "batched", False)
+        self.pilots = [first] + ([] if self.batched else [make_policy(name) for _ in range(rows - 1)])
         for k, pilot in enumerate(self.pilots):
             if hasattr(pilot, "master"):
                 pilot.master = (first_master + k) % per_env
@@ -43,4 +46,6 @@ class BasePilots:
 
     def act(self, observations: np.ndarray) -> np.ndarray:
         """``(rows, dim)`` raw master observations -> ``(rows, 2)`` the scripted actions."""
+        if self.batched:
+            return self.pilots[0].act(observations)
         return np.stack([pilot.act(o) for pilot, o in zip(self.pilots, observations)])

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from gymnasium import spaces
@@ -70,7 +71,7 @@ class Field:
     bounds: tuple[str, ...]
     scales: tuple[str, ...] = ()
 
-    @property
+    @cached_property
     def size(self) -> int:
         return len(self.bounds)
 
@@ -83,7 +84,7 @@ class Group:
     fields: tuple[Field, ...]
     per: tuple[str, ...] = ()
 
-    @property
+    @cached_property
     def size(self) -> int:
         return sum(f.size for f in self.fields)
 

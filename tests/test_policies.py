@@ -246,3 +246,30 @@ def test_each_master_flies_its_own_copy_of_a_scripted_policy():
         observations, _, _, _, infos = env.step({a: p.act(observations[a]) for a, p in pilots.items()})
         masters.append([infos[a]["true_position"] for a in env.masters])
     np.testing.assert_array_equal(episode.masters, np.array(masters))
+
+
+BATCHED = [name for name in SCRIPTED if make_policy(name).batched]
+
+
+def test_every_scripted_policy_but_greedy_is_batched():
+    assert set(SCRIPTED) - set(BATCHED) == {"greedy"}
+
+
+@pytest.mark.parametrize("name", BATCHED)
+def test_a_batched_policy_flies_each_row_as_a_copy_flying_it_alone(name):
+    """One copy acting on the stacked observations of four envs (other seeds, so other slaves
+    and reports) gives, bit for bit, each row's action of a copy that sees that env alone."""
+    envs = [coop_auv_v0.parallel_env(max_cycles=40) for _ in range(4)]
+    observations = [env.reset(seed=10 + k)[0]["master_0"] for k, env in enumerate(envs)]
+    config = envs[0].unwrapped.config
+    batched, alone = make_policy(name), [make_policy(name) for _ in envs]
+    for policy in (batched, *alone):
+        policy.reset(config)
+    for _ in range(40):
+        actions = batched.act(np.stack(observations))
+        assert actions.shape == (4, 2) and actions.dtype == np.float32
+        expected = np.stack([policy.act(o) for policy, o in zip(alone, observations)])
+        np.testing.assert_array_equal(actions, expected)
+        observations = [env.step({"master_0": a})[0]["master_0"] for env, a in zip(envs, actions)]
+    if name not in ("stationary", "transit"):  # the rows really differ: the test compares paths
+        assert np.ptp(actions, axis=0).max() > 1e-3
