@@ -8,7 +8,8 @@ steps, ``eval/`` (the evaluation callback's log and ``best_model.zip``), and Ten
 ``tb/``, the training episodes' returns (``train_episodes.csv``), the evaluations' mean MHE RMSE
 (``eval/mhe_error.csv``) and their plot, ``learning_curves.png`` (:mod:`agents.curves`).
 ``--algo recurrentppo``: sb3-contrib's PPO with an LSTM policy (``--lstm-hidden`` units).
-``--residual NAME``: the policy learns corrections to a scripted master's actions (:mod:`agents.residual`).
+``--residual NAME``: the policy learns corrections to a scripted master's actions (:mod:`agents.residual`);
+by default to ``circle``'s (the best recipe measured), ``--residual none`` for a plain policy.
 ``--resume CHECKPOINT.zip`` trains ``--timesteps`` more from a checkpoint.
 
 Ctrl-C saves a checkpoint (``checkpoints/model_<steps>_steps.zip``) and ``run.json``
@@ -46,6 +47,9 @@ from agents.slots import MAX_SLAVES
 from agents.vec_env import MasterVecEnv, MixedMasterVecEnv, count_configs
 from coop_auv_env.config import PATTERNS, EnvConfig
 
+RESIDUAL = "circle"  #: the default ``--residual``: the recipe measured best (docs: Results)
+PLAIN = "none"  #: ``--residual none``: the policy's actions are flown as they are
+RESIDUAL_LOG_STD = -1.0  #: the default ``--log-std-init`` of an on-policy residual policy
 CONTINUE = "continue"  #: ``--resume`` without a path (or this word): continue the interrupted run in ``--out``
 CHECKPOINT = re.compile(r"model_(\d+)_steps\.zip")  #: CheckpointCallback's file names
 POSITIVE = (
@@ -117,18 +121,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--residual",
-        choices=sorted(SCRIPTED),
+        choices=[*sorted(SCRIPTED), PLAIN],
+        default=RESIDUAL,
         metavar="NAME",
         help="learn corrections to the scripted master NAME's actions (residual policy learning): "
-        "a policy of zero corrections flies NAME; evaluation applies them the same way",
+        f"a policy of zero corrections flies NAME; evaluation applies them the same way (default: {RESIDUAL}; "
+        f"{PLAIN}: a plain policy, its actions flown as they are)",
     )
     parser.add_argument(
         "--log-std-init",
         type=float,
         metavar="L",
-        help="the policy's initial log standard deviation of its actions (SB3's default: 0, a standard "
-        "deviation of 1, the whole action range; smaller explores closer to the mean, as a --residual "
-        "policy may want)",
+        help=f"the policy's initial log standard deviation of its actions (default: {RESIDUAL_LOG_STD:g} for "
+        "ppo and recurrentppo with a --residual base, exploring near its path; else SB3's 0, a standard "
+        "deviation of 1, the whole action range)",
     )
     parser.add_argument("--lstm-hidden", type=int, default=64, help="recurrentppo: the LSTM's hidden units")
     parser.add_argument("--lr", type=float, default=3e-4, help="learning rate (initial, with --lr-schedule linear)")
@@ -308,9 +314,14 @@ def resume_point(args: argparse.Namespace, overrides: dict[str, Any]) -> tuple[P
     if args.resume != CONTINUE:
         if not Path(args.resume).is_file():
             raise UsageError(f"--resume: no checkpoint file at {args.resume}")
-        trained = run_record(Path(args.resume)).get("algo", args.algo)
+        run = run_record(Path(args.resume))
+        trained = run.get("algo", args.algo)
         if trained != args.algo:
             raise UsageError(f"--resume: {args.resume} was trained with --algo {trained}; give --algo {trained}")
+        base = run.get("residual") if run else args.residual  # runs before --residual: plain
+        if base != args.residual:
+            shown = PLAIN if base is None else base
+            raise UsageError(f"--resume: {args.resume} was trained with --residual {shown}; give --residual {shown}")
         return Path(args.resume), None
     record = args.out / "run.json"
     if not record.is_file():
@@ -380,6 +391,9 @@ def train(argv: list[str] | None = None) -> Path:
         raise UsageError(f"--shaping: must be a finite number >= 0, got {args.shaping}")
     if args.log_std_init is not None and not -10 <= args.log_std_init <= 2:
         raise UsageError(f"--log-std-init: must be in [-10, 2], got {args.log_std_init}")
+    args.residual = None if args.residual == PLAIN else args.residual
+    if args.log_std_init is None and args.residual is not None and args.algo in ON_POLICY:
+        args.log_std_init = RESIDUAL_LOG_STD
     args.slave_counts = parse_counts(args, "slave_counts", config.n_slaves)
     args.master_counts = parse_counts(args, "master_counts", config.n_masters)
     args.patterns = parse_patterns(args, config.mission.pattern)

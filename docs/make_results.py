@@ -246,7 +246,8 @@ ERRORS = ("fig5_errors.png", "Fig. 5: RMS error against time, with the bound")
 CELLS = ("sweep.png", "EKF and MHE RMSE over the bound, per cell")
 TIME = ("error_vs_time.png", "Each policy's slaves' MHE error against time, mean over episodes")
 MODELS = tuple(f"{{scratch}}/ppo_s{s}/model.zip" for s in range(3))
-RESIDUAL = ("--residual", "circle", "--log-std-init", "-1")
+RESIDUAL = ("--residual", "circle", "--log-std-init", "-1")  #: the default, spelled out
+PLAIN = ("--residual", "none")
 RESIDUALS = tuple(f"{{scratch}}/residual_s{s}/model.zip" for s in range(3))
 HELD_OUT = ("--episodes", "300", "--seed", "1000")
 
@@ -288,6 +289,15 @@ EXPERIMENTS: dict[str, Experiment] = {
         policy_table,
         (TIME,),
         tuple((m, f"PPO (the default `coop-auv train`), seed {s}") for s, m in enumerate(MODELS)),
+    ),
+    "plain_masters": Experiment(
+        (
+            *((*TRAIN, *PLAIN, "--seed", str(s), "--out", f"{{scratch}}/ppo_s{s}") for s in range(3)),
+            ("evaluate", "--engine", "batched", "--policies", ",".join(("greedy", *MODELS)), *HELD_OUT),
+        ),
+        policy_table,
+        (TIME,),
+        tuple((m, f"PPO, plain (`--residual none`), seed {s}") for s, m in enumerate(MODELS)),
     ),
     "residual_masters": Experiment(
         (

@@ -1,10 +1,14 @@
-"""Residual masters (``coop-auv train --residual NAME``): zero corrections fly the scripted master,
-in training's batched envs and in evaluation (serial and batched), against the scripted policy run
-on its own through the PettingZoo env; corrections add to its actions, clipped."""
+"""Residual masters (``coop-auv train --residual NAME``, by default on circle): zero corrections fly
+the scripted master, in training's batched envs and in evaluation (serial and batched), against
+the scripted policy run on its own through the PettingZoo env; corrections add to its actions,
+clipped; the defaults and ``--residual none``."""
+
+import json
 
 import numpy as np
 import pytest
 import torch
+from stable_baselines3 import PPO
 
 from agents.batched_eval import batched_episodes
 from agents.config_args import UsageError
@@ -98,3 +102,18 @@ def test_a_residual_run_records_its_base_and_refuses_an_unknown_one(zero_correct
         MasterVecEnv(make_config(max_cycles=CYCLES), residual="spiral")
     with pytest.raises(UsageError, match="--residual: invalid choice: 'spiral'"):
         train(["--residual", "spiral", *TINY])
+
+
+def test_the_default_is_a_residual_on_circle_and_none_is_a_plain_policy(tmp_path):
+    """The default run learns corrections to circle from a log-std of -1; ``--residual none`` is
+    the plain policy at SB3's log-std (0); resuming a checkpoint with the other base is refused."""
+    default = train(["--timesteps", "64", "--out", str(tmp_path / "default"), *TINY])
+    plain = train(["--residual", "none", "--timesteps", "64", "--out", str(tmp_path / "plain"), *TINY])
+    for path, base, log_std in ((default, "circle", -1.0), (plain, None, None)):
+        run = json.loads((path.parent / "run.json").read_text())
+        assert run["residual"] == base and run["hyperparameters"]["log_std_init"] == log_std
+        assert SB3Policy(path).residual == base
+    np.testing.assert_allclose(PPO.load(default).policy.log_std.detach().numpy(), -1.0, atol=0.05)
+    np.testing.assert_allclose(PPO.load(plain).policy.log_std.detach().numpy(), 0.0, atol=0.05)
+    with pytest.raises(UsageError, match="was trained with --residual none; give --residual none"):
+        train(["--resume", str(plain), "--timesteps", "64", "--out", str(tmp_path / "more"), *TINY])
