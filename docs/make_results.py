@@ -82,6 +82,19 @@ def sweep_table(results: dict) -> str:
     return results["markdown"].strip()
 
 
+def synthetic_table(results: dict) -> str:
+    """``examples/estimator_demo.py``'s RMSE / mean NEES of DR, EKF and MHE per synthetic case."""
+    lines = ["| case | DR RMSE (m) / NEES | EKF | MHE (N = 6) |", "|---|---|---|---|"]
+    for case, r in results["cases"].items():
+        cells = (f"{r[k]['rmse']:.1f} / {r[k]['nees']:.2f}" for k in ("dr", "ekf", "mhe"))
+        lines.append(f"| {case} | {' | '.join(cells)} |")
+    lo, hi = results["nees_band"]
+    return "\n".join(lines) + (
+        f"\n\n{results['runs']} Monte Carlo runs of {results['steps']} steps, over the second half; NEES band "
+        f"[{lo:.2f}, {hi:.2f}] (the steps of a run are correlated, so the band is a guide)."
+    )
+
+
 def consistency_table(results: dict) -> str:
     """``bench_consistency.py``'s rows: RMSE / mean NEES per world and model, for each master."""
     rows, masters = results["rows"], list(dict.fromkeys(r["master"] for r in results["rows"]))
@@ -263,6 +276,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     ),
     "sweep_curved": Experiment((SWEEP,), sweep_table, (CELLS,)),
     "sweep_circle": Experiment(((*SWEEP, "--master", "circle"),), sweep_table, (CELLS,)),
+    "estimator_demo": Experiment((("examples/estimator_demo.py",),), synthetic_table),
     "consistency": Experiment((("benchmarks/bench_consistency.py", "--episodes", "8"),), consistency_table),
     "realistic_bound": Experiment((("benchmarks/bench_realistic_bound.py", "--episodes", "8"),), bound_table),
     "bench_env": Experiment((("benchmarks/bench_env.py",),), env_speed_table),  # minutes even at its smallest

@@ -115,18 +115,25 @@ def window_problems(
     return problem, guess, problem.pack(data, constraints, 1e-6), sc.truth
 
 
-def position_errors(scenario: Scenario, **mhe_options) -> dict[str, np.ndarray]:
+def estimation_errors(scenario: Scenario, **mhe_options) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Run DR, EKF and MHE (``mhe_options`` go to :class:`MovingHorizonEstimator`) over the
-    scenario; returns each estimator's ``(K, B)`` horizontal position errors in metres."""
+    scenario; per estimator its ``(K, B, 2)`` position errors (estimate minus truth) in metres and
+    the ``(K, B, 2, 2)`` covariances it reported with them."""
     sc = scenario
     estimators = {
         "dr": DeadReckoning(sc.prior_mean, sc.prior_cov),
         "ekf": ExtendedKalmanFilter(sc.prior_mean, sc.prior_cov),
         "mhe": MovingHorizonEstimator(sc.prior_mean, sc.prior_cov, **mhe_options),
     }
-    errors = {name: [] for name in estimators}
+    errors, covariances = {name: [] for name in estimators}, {name: [] for name in estimators}
     for k, (motion, ranges) in enumerate(zip(sc.motions, sc.ranges)):
         for name, estimator in estimators.items():
             estimate = estimator.step(motion) if name == "dr" else estimator.step(motion, ranges)
-            errors[name].append(np.linalg.norm(estimate - sc.truth[:, k + 1], axis=1))
-    return {name: np.array(e) for name, e in errors.items()}
+            errors[name].append(estimate - sc.truth[:, k + 1])
+            covariances[name].append(estimator.cov.copy())
+    return {name: (np.array(errors[name]), np.array(covariances[name])) for name in estimators}
+
+
+def position_errors(scenario: Scenario, **mhe_options) -> dict[str, np.ndarray]:
+    """Each estimator's ``(K, B)`` horizontal position errors in metres (:func:`estimation_errors`)."""
+    return {name: np.linalg.norm(e, axis=-1) for name, (e, _) in estimation_errors(scenario, **mhe_options).items()}

@@ -48,7 +48,9 @@ def run(tmp_path_factory):
         made.append(steps)
         return env
 
-    argv = ["--algo", "recurrentppo", *TINY, "--checkpoint-freq", "100000", "--no-progress", "--out", str(out)]
+    # a plain policy (no residual base): its actions are the LSTM's, as predict gives them
+    argv = ["--algo", "recurrentppo", "--residual", "none", *TINY, "--checkpoint-freq", "100000", "--no-progress"]
+    argv += ["--out", str(out)]
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(train, "master_envs", recorded)
         model = train.train([*argv, "--set", f"max_cycles={CYCLES}"])
@@ -66,7 +68,7 @@ def test_recurrentppo_trains_an_lstm_of_lstm_hidden_units_and_records_it(run):
 def test_a_recurrent_checkpoint_resumes_with_its_algo(run, tmp_path, cli_error):
     model, _, _ = run
     argv = ["--resume", str(model), "--timesteps", "64", "--n-envs", "2", "--eval-freq", "100000", "--no-progress"]
-    argv += ["--out", str(tmp_path / "more"), "--set", f"max_cycles={CYCLES}"]
+    argv += ["--out", str(tmp_path / "more"), "--set", f"max_cycles={CYCLES}", "--residual", "none"]
     assert "was trained with --algo recurrentppo; give --algo recurrentppo" in cli_error(["train", *argv])
     resumed = train.train([*argv, "--algo", "recurrentppo"])
     assert RecurrentPPO.load(resumed).num_timesteps == 512 + 2 * 64  # one rollout of the checkpoint's n_steps
