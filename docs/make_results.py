@@ -29,6 +29,7 @@ from pathlib import Path
 from coop_auv_env.pipeline import ESTIMATORS
 
 ROOT = Path(__file__).resolve().parent.parent
+ESTIMATES = ("dr", "ekf", "mhe")  #: the estimators of a synthetic case, in table order
 RESULTS = ROOT / "docs" / "results"
 
 
@@ -86,7 +87,7 @@ def synthetic_table(results: dict) -> str:
     """``examples/estimator_demo.py``'s RMSE / mean NEES of DR, EKF and MHE per synthetic case."""
     lines = ["| case | DR RMSE (m) / NEES | EKF | MHE (N = 6) |", "|---|---|---|---|"]
     for case, r in results["cases"].items():
-        cells = (f"{r[k]['rmse']:.1f} / {r[k]['nees']:.2f}" for k in ("dr", "ekf", "mhe"))
+        cells = (f"{r[k]['rmse']:.1f} / {r[k]['nees']:,.{2 if r[k]['nees'] < 100 else 0}f}" for k in ESTIMATES)
         lines.append(f"| {case} | {' | '.join(cells)} |")
     lo, hi = results["nees_band"]
     return "\n".join(lines) + (
