@@ -296,15 +296,6 @@ EXPERIMENTS: dict[str, Experiment] = {
         policy_table,
         (TIME,),
     ),
-    "learned_masters": Experiment(
-        (
-            *((*TRAIN, "--seed", str(s), "--out", f"{{scratch}}/ppo_s{s}") for s in range(3)),
-            ("evaluate", "--engine", "batched", "--policies", ",".join(("greedy", *MODELS)), *HELD_OUT),
-        ),
-        policy_table,
-        (TIME,),
-        tuple((m, f"PPO (the default `coop-auv train`), seed {s}") for s, m in enumerate(MODELS)),
-    ),
     "plain_masters": Experiment(
         (
             *((*TRAIN, *PLAIN, "--seed", str(s), "--out", f"{{scratch}}/ppo_s{s}") for s in range(3)),
