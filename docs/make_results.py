@@ -280,7 +280,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     "estimator_demo": Experiment((("examples/estimator_demo.py",),), synthetic_table),
     "consistency": Experiment((("benchmarks/bench_consistency.py", "--episodes", "8"),), consistency_table),
     "realistic_bound": Experiment((("benchmarks/bench_realistic_bound.py", "--episodes", "8"),), bound_table),
-    "bench_env": Experiment((("benchmarks/bench_env.py",),), env_speed_table),  # minutes even at its smallest
+    "bench_env": Experiment((("benchmarks/bench_env.py",),), env_speed_table),  # about 25 minutes
     "bench_core": Experiment((("benchmarks/bench_core.py", "--steps", "20", "--rounds", "3"),), core_speed_table),
     "bench_estimators": Experiment(
         (("benchmarks/bench_estimators.py", "--ipopt-problems", "20", "--repeats", "3"),), window_speed_table

@@ -98,7 +98,7 @@ def test_every_results_include_is_an_experiment():
 
 
 def test_eval_speed_table_renders_the_scripts_json():
-    """``bench_eval.py`` needs Ray, so its page is not kept: its renderer on a dict shaped like its last line."""
+    """``bench_eval.py``'s renderer on a hand-made dict shaped like its last line (the script needs Ray)."""
     results = {
         "episodes": 40,
         "max_cycles": 200,
@@ -114,7 +114,7 @@ def test_eval_speed_table_renders_the_scripts_json():
 
 
 def test_rllib_sampling_table_renders_the_scripts_json():
-    """``bench_rllib.py`` needs Ray, so its page is not kept: its renderer on a dict shaped like its last line."""
+    """``bench_rllib.py``'s renderer on a hand-made dict shaped like its last line (the script needs Ray)."""
     results = {
         "commit": "4b5d650",
         "date": "2026-12-16 10:00 UTC",
@@ -134,7 +134,7 @@ def test_rllib_sampling_table_renders_the_scripts_json():
 
 
 def test_env_speed_table_renders_the_scripts_json():
-    """``bench_env.py`` runs for minutes even at its smallest: its renderer on a dict shaped like its last line."""
+    """``bench_env.py``'s renderer on a hand-made dict shaped like its last line (the script runs for minutes)."""
     rates = {"vec": 4644.0, "dummy": 1060.0, "ceiling": 10892.0, "vec_over_ceiling": 4644.0 / 10892.0}
     results = {
         "single_env_steps_per_s": 1650.0,
