@@ -4,9 +4,10 @@
 
 Two cases: the paper's noise (0.5 kn, 0.3 deg, 10 m ranges, 30 m prior) and accurate modem
 ranges (1 m) with the same 30 m prior, where the EKF locks in its early linearization error.
-Each estimator's RMSE and mean NEES over the second half of every run, with the NEES's 95 %
-chi-square band (the scenario is the estimators' own model: a consistent one is inside it). The
-last line is one JSON object.
+Each estimator's RMSE and mean NEES over the second half of every run. The scenario is the
+estimators' own model, so a consistent estimator's mean NEES is near 2; the 95 % chi-square band
+printed is that of as many independent samples (a run's steps are correlated: a guide, not a
+test). The last line is one JSON object.
 """
 
 import argparse
