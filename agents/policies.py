@@ -132,8 +132,9 @@ def velocity_action(view: MasterView, velocity: np.ndarray, config: EnvConfig) -
 def unit(vector: np.ndarray, fallback_angle: np.ndarray) -> np.ndarray:
     """``vector`` ``(..., 2)`` normalized, or the unit vector at ``fallback_angle`` rad where it is (near) zero."""
     norm = np.hypot(vector[..., 0], vector[..., 1])[..., None]
+    small = norm < 1e-6
     fallback = np.stack([np.cos(fallback_angle), np.sin(fallback_angle)], -1)
-    return np.where(norm < 1e-6, fallback, vector / np.where(norm < 1e-6, 1.0, norm))
+    return np.where(small, fallback, vector / np.where(small, 1.0, norm))
 
 
 def left_normal(direction: np.ndarray) -> np.ndarray:
