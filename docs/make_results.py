@@ -1,6 +1,6 @@
 """Regenerate the tables and figures of the Results page from the commands that produce them.
 
-    python docs/make_results.py [NAME ...] [--list] [--render]
+    python docs/make_results.py [NAME ...] [--list] [--render] [--jobs N]
 
 Each experiment runs its commands (``coop-auv`` commands or benchmark scripts) in a scratch
 folder, then writes ``docs/results/NAME.md`` (the table, then the commands, the commit and the
@@ -9,7 +9,8 @@ benchmark's last JSON line, with that provenance) and copies its
 figures to ``docs/results/NAME_FIGURE.png``. ``docs/results.md`` includes the ``.md`` files, so
 nothing on it is typed by hand. ``--render`` rewrites the ``.md`` files from the kept ``.json``
 without running anything. With no names, every experiment runs (hours: the learned masters train
-three policies).
+three policies). The commands before an experiment's last one are independent (each trains into
+its own folder): ``--jobs N`` runs N of them at a time.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import subprocess
 import sys
 import tempfile
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -256,6 +258,7 @@ def soak_table(results: dict) -> str:
 PAPER = ("reproduce-paper", "--runs", "100")
 SWEEP = ("sweep", "--runs", "20")
 TRAIN = ("train", "--eval-episodes", "16", "--eval-freq", "100000", "--no-progress")
+TRAIN_3M = ("train", "--timesteps", "3000000", "--eval-episodes", "16", "--eval-freq", "250000", "--no-progress")
 ERRORS = ("fig5_errors.png", "Fig. 5: RMS error against time, with the bound")
 CELLS = ("sweep.png", "EKF and MHE RMSE over the bound, per cell")
 TIME = ("error_vs_time.png", "Each policy's slaves' MHE error against time, mean over episodes")
@@ -314,6 +317,15 @@ EXPERIMENTS: dict[str, Experiment] = {
         (TIME,),
         tuple((m, f"PPO residual on circle, seed {s}") for s, m in enumerate(RESIDUALS)),
     ),
+    "residual_masters_3m": Experiment(  # about 25 minutes of CPU per training run
+        (
+            *((*TRAIN_3M, *RESIDUAL, "--seed", str(s), "--out", f"{{scratch}}/residual_s{s}") for s in range(3)),
+            ("evaluate", "--engine", "batched", "--policies", ",".join(("greedy", "circle", *RESIDUALS)), *HELD_OUT),
+        ),
+        policy_table,
+        (TIME,),
+        tuple((m, f"PPO residual on circle, 3M steps, seed {s}") for s, m in enumerate(RESIDUALS)),
+    ),
 }
 
 
@@ -331,8 +343,18 @@ def shown(command: str) -> str:
     return f"python {command}" if command.split()[0].endswith(".py") else f"coop-auv {command}"
 
 
-def run(name: str, experiment: Experiment) -> dict:
-    """Run ``experiment``'s commands; its results with their provenance, figures copied.
+def execute(command: list[str]) -> str:
+    """Run one command from the repository's root; its standard output, printed when it ends."""
+    python = [sys.executable] if command[0].endswith(".py") else [sys.executable, "-m", "agents.cli"]
+    print(shown(" ".join(command)), flush=True)
+    done = subprocess.run([*python, *command], cwd=ROOT, check=True, stdout=subprocess.PIPE, text=True)
+    print(done.stdout, end="", flush=True)
+    return done.stdout
+
+
+def run(name: str, experiment: Experiment, jobs: int = 1) -> dict:
+    """Run ``experiment``'s commands, the ones before the last ``jobs`` at a time; its results with
+    their provenance, figures copied.
 
     A benchmark script's results are the JSON object of its last line; a command's, the files of
     its ``--out`` folder."""
@@ -342,13 +364,12 @@ def run(name: str, experiment: Experiment) -> dict:
         script = commands[-1][0].endswith(".py")
         if not script:
             commands[-1] += ["--out", str(out)]
-        for command in commands:
-            print(shown(" ".join(command)), flush=True)
-            python = [sys.executable] if command[0].endswith(".py") else [sys.executable, "-m", "agents.cli"]
-            done = subprocess.run([*python, *command], cwd=ROOT, check=True, stdout=subprocess.PIPE, text=True)
-            print(done.stdout, end="", flush=True)
+        with ThreadPoolExecutor(jobs) as pool:
+            for _ in pool.map(execute, commands[:-1]):
+                pass
+        last = execute(commands[-1])
         if script:
-            results = json.loads(done.stdout.strip().splitlines()[-1])
+            results = json.loads(last.strip().splitlines()[-1])
         elif (out / "sweep.md").exists():
             results = {"markdown": (out / "sweep.md").read_text()}
         elif commands[-1][0] == "evaluate":
@@ -380,7 +401,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("names", nargs="*", help=f"experiments (default: all): {', '.join(EXPERIMENTS)}")
     parser.add_argument("--list", action="store_true", help="list the experiments and their commands")
     parser.add_argument("--render", action="store_true", help="rewrite the pages from the kept results only")
+    parser.add_argument("--jobs", type=int, default=1, help="commands before the last run this many at a time")
     args = parser.parse_args(argv)
+    if args.jobs < 1:
+        parser.exit(2, f"make_results.py: error: --jobs must be at least 1, got {args.jobs}\n")
     unknown = [n for n in args.names if n not in EXPERIMENTS]
     if unknown:
         allowed = ", ".join(EXPERIMENTS)
@@ -393,7 +417,7 @@ def main(argv: list[str] | None = None) -> None:
     for name in args.names or EXPERIMENTS:
         experiment, kept = EXPERIMENTS[name], RESULTS / f"{name}.json"
         if not args.render:
-            kept.write_text(json.dumps(run(name, experiment), indent=1) + "\n")
+            kept.write_text(json.dumps(run(name, experiment, args.jobs), indent=1) + "\n")
         (RESULTS / f"{name}.md").write_text(render(name, experiment, json.loads(kept.read_text())))
         print(f"wrote {RESULTS / name}.md")
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import re
 import sys
 from pathlib import Path
@@ -153,3 +154,32 @@ def test_env_speed_table_renders_the_scripts_json():
     assert "| `MasterVecEnv`, B = 256 | 45,619 | 89,629 | 19.0 |" in table
     assert "| 16 | 4,644 | 1,060 | 10,892 | 43 % | 4.4x |" in table
     assert "100,000 env-steps" in table and "627 MiB after a tenth, 627 MiB at the end" in table
+
+
+def test_jobs_run_the_commands_before_the_last_side_by_side(tmp_path):
+    """With ``--jobs 2`` the two first commands run at once: one writes into a pipe that the other
+    reads, which blocks until both are open (one after the other, the writer would fail after 60
+    s); the last command runs after both."""
+    pipe, script = tmp_path / "pipe", tmp_path / "pipe.py"
+    os.mkfifo(pipe)
+    script.write_text(
+        "import json, signal, sys\n"
+        "signal.alarm(60)\n"
+        "if sys.argv[1] == 'write':\n"
+        "    open(sys.argv[2], 'w').write('met')\n"
+        "elif sys.argv[1] == 'read':\n"
+        "    open(sys.argv[3], 'w').write(open(sys.argv[2]).read())\n"
+        "else:\n"
+        "    print(json.dumps({'heard': open(sys.argv[2]).read()}))\n"
+    )
+    experiment = make_results.Experiment(
+        (
+            (str(script), "write", str(pipe)),
+            (str(script), "read", str(pipe), "{scratch}/heard"),
+            (str(script), "show", "{scratch}/heard"),
+        ),
+        lambda results: "",
+    )
+    results = make_results.run("pipe", experiment, jobs=2)
+    assert results["heard"] == "met"
+    assert results["commands"][1] == f"{script} read {pipe} RUN/heard"
