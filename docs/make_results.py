@@ -28,6 +28,8 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+from scipy.stats import spearmanr
+
 from coop_auv_env.pipeline import ESTIMATORS
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -43,6 +45,7 @@ class Experiment:
     table: Callable[[dict], str]
     figures: tuple[tuple[str, str], ...] = ()  #: (file the last command writes, caption)
     labels: tuple[tuple[str, str], ...] = ()  #: policy spec -> the name shown in a table
+    per_episode: tuple[str, ...] = ()  #: ``episodes.csv`` columns kept per policy, for a table's statistics
 
 
 def estimator_table(results: dict) -> str:
@@ -77,6 +80,61 @@ def policy_table(results: dict) -> str:
     return "\n".join(rows) + (
         f"\n\n{results['episodes']} episodes; ± is the 95 % interval over episodes; "
         f"NEES band [{some['mhe_nees_lo']:.2f}, {some['mhe_nees_hi']:.2f}]."
+    )
+
+
+def geometry_table(results: dict) -> str:
+    """``evaluate``'s geometry per policy (:data:`agents.diagnostics.METRICS`), then Spearman's rank
+    correlation of the episodes' MHE RMSE with the window's min eigenvalue and circular spread,
+    over all episodes and over the moving masters' (all but ``stationary``)."""
+    labels = dict(results["labels"])
+    rows = [
+        "| policy | MHE RMSE (m) | PCRLB (m) | min eig (m⁻²) | circ spread | range (m) | info | contact | dist (km) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for spec, r in results["policies"].items():
+        rows.append(
+            f"| {labels.get(spec, spec)} | {r['mhe_rmse']:.2f} ± {r['mhe_rmse_ci']:.2f} | {r['pcrlb_rmse']:.2f} "
+            f"| {r['window_min_eigenvalue']:.4f} | {r['window_circular_spread']:.4f} | {r['mean_ping_range']:.0f} "
+            f"| {r['information_per_slave']:.1f} | {r['contact_fraction']:.2f} | {r['distance_travelled'] / 1000:.2f} |"
+        )
+    per_episode = results["per_episode"]
+    moving = {spec: v for spec, v in per_episode.items() if spec != "stationary"}
+
+    def rank(column: str, policies: dict) -> str:
+        error = [x for v in policies.values() for x in v["mhe_rmse"]]
+        return f"{spearmanr(error, [x for v in policies.values() for x in v[column]]).statistic:+.2f}"
+
+    episodes = results["episodes"]
+    correlations = "; ".join(
+        f"with the {name}: {rank(column, per_episode)} over all {episodes * len(per_episode)} episodes, "
+        f"{rank(column, moving)} over the moving masters' {episodes * len(moving)}"
+        for name, column in (("min eigenvalue", "window_min_eigenvalue"), ("circular spread", "window_circular_spread"))
+    )
+    return "\n".join(rows) + (
+        f"\n\nMeans over {episodes} episodes per policy (± the 95 % interval); info: the "
+        "information the ranges added per slave over an episode; range: the mean range of the heard "
+        "pings; contact: the fraction of slave-steps with a range. Spearman's rank correlation of the "
+        f"episodes' MHE RMSE {correlations}."
+    )
+
+
+def generalization_table(results: dict) -> str:
+    """``bench_generalization.py``'s cases: greedy's and the model's MHE RMSE / NEES, their paired difference."""
+    rows = ["| case | greedy | learned | learned − greedy, paired (m) |", "|---|---|---|---|"]
+    for case, r in results["cases"].items():
+        if "skipped" in r:
+            rows.append(f"| {case} | | | skipped: {r['skipped']} |")
+            continue
+        rows.append(
+            f"| {case} | {r['greedy']:.2f} ± {r['greedy_ci']:.2f} / {r['greedy_nees']:.2f} "
+            f"| {r['learned']:.2f} ± {r['learned_ci']:.2f} / {r['learned_nees']:.2f} "
+            f"| {r['paired']:+.2f} ± {r['paired_ci']:.2f} ({100 * r['relative']:+.0f} %) |"
+        )
+    seeds = f"seeds {results['seed']}-{results['seed'] + results['episodes'] - 1}"
+    return "\n".join(rows) + (
+        f"\n\nMHE RMSE in m (± the 95 % interval) / mean NEES, {results['episodes']} episodes per case ({seeds}), "
+        "the same seeds for both."
     )
 
 
@@ -267,6 +325,17 @@ RESIDUAL = ("--residual", "circle", "--log-std-init", "-1")  #: the default, spe
 PLAIN = ("--residual", "none")
 RESIDUALS = tuple(f"{{scratch}}/residual_s{s}/model.zip" for s in range(3))
 HELD_OUT = ("--episodes", "300", "--seed", "1000")
+GEOMETRY = ("window_min_eigenvalue", "window_circular_spread", "mhe_rmse")  #: the rank correlations' columns
+DIAGNOSED = ("stationary", "circle", "greedy", "{scratch}/residual/model.zip")
+DIAGNOSE = (
+    (*TRAIN, *RESIDUAL, "--seed", "0", "--out", "{scratch}/residual"),
+    ("evaluate", "--engine", "batched", "--policies", ",".join(DIAGNOSED), "--episodes", "20", "--seed", "1000"),
+)
+DIAGNOSTICS = (
+    ("error_vs_spread.png", "MHE RMSE against the window's min eigenvalue and circular spread, per episode"),
+    ("ping_geometry_polar.png", "The master's broadcast positions seen from each slave at its pings, first episode"),
+    ("error_bound_geometry.png", "MHE and EKF error with the bound, the window min eigenvalue, the ping bearings"),
+)
 
 EXPERIMENTS: dict[str, Experiment] = {
     "paper": Experiment(
@@ -316,6 +385,22 @@ EXPERIMENTS: dict[str, Experiment] = {
         policy_table,
         (TIME,),
         tuple((m, f"PPO residual on circle, seed {s}") for s, m in enumerate(RESIDUALS)),
+    ),
+    "diagnostics": Experiment(DIAGNOSE, geometry_table, DIAGNOSTICS, ((DIAGNOSED[-1], "learned"),), GEOMETRY),
+    "diagnostics_nodrift": Experiment(
+        (DIAGNOSE[0], (*DIAGNOSE[1], "--set", "master_nav_drift=0")),
+        geometry_table,
+        DIAGNOSTICS,
+        ((DIAGNOSED[-1], "learned"),),
+        GEOMETRY,
+    ),
+    "generalization": Experiment(
+        (
+            (*TRAIN, *RESIDUAL, "--policy", "sets", "--slave-counts", "1,3,6", "--master-counts", "1,2")
+            + ("--seed", "0", "--out", "{scratch}/sets"),
+            ("benchmarks/bench_generalization.py", "{scratch}/sets/model.zip", "--episodes", "20"),
+        ),
+        generalization_table,
     ),
     "residual_masters_3m": Experiment(  # about 25 minutes of CPU per training run
         (
@@ -369,14 +454,22 @@ def run(name: str, experiment: Experiment, jobs: int = 1) -> dict:
                 pass
         last = execute(commands[-1])
         if script:
-            results = json.loads(last.strip().splitlines()[-1])
+            results = json.loads(last.strip().splitlines()[-1].replace(scratch, "RUN"))
         elif (out / "sweep.md").exists():
             results = {"markdown": (out / "sweep.md").read_text()}
         elif commands[-1][0] == "evaluate":
             policies = json.loads((out / "results.json").read_text())
             results = {"policies": {spec.replace(scratch, "RUN"): r for spec, r in policies.items()}}
             with open(out / "episodes.csv") as f:
-                results["episodes"] = len({row["episode"] for row in csv.DictReader(f)})
+                rows = list(csv.DictReader(f))
+            results["episodes"] = len({row["episode"] for row in rows})
+            if experiment.per_episode:
+                results["per_episode"] = {
+                    spec.replace(scratch, "RUN"): {
+                        c: [float(row[c]) for row in rows if row["policy"] == spec] for c in experiment.per_episode
+                    }
+                    for spec in policies
+                }
         else:
             results = json.loads((out / "results.json").read_text())
         for figure, _ in experiment.figures:
