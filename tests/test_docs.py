@@ -183,3 +183,52 @@ def test_jobs_run_the_commands_before_the_last_side_by_side(tmp_path):
     results = make_results.run("pipe", experiment, jobs=2)
     assert results["heard"] == "met"
     assert results["commands"][1] == f"{script} read {pipe} RUN/heard"
+
+
+def test_geometry_table_ranks_the_episodes():
+    """``geometry_table`` on a hand-made evaluation: the rank correlations, over all episodes and
+    over the moving masters', are Spearman's of the kept per-episode columns, computed here by hand."""
+    metrics = {
+        "mhe_rmse": 4.0,
+        "mhe_rmse_ci": 0.5,
+        "pcrlb_rmse": 3.0,
+        "window_min_eigenvalue": 0.02,
+        "window_circular_spread": 0.007,
+        "mean_ping_range": 550.0,
+        "information_per_slave": 18.6,
+        "contact_fraction": 0.87,
+        "distance_travelled": 7480.0,
+    }
+    per_episode = {  # errors fall as the eigenvalue rises, except one swap; the spread is the reverse
+        "stationary": {
+            "mhe_rmse": [12.0, 11.0],
+            "window_min_eigenvalue": [0.007, 0.008],
+            "window_circular_spread": [3, 4],
+        },
+        "circle": {"mhe_rmse": [4.0, 3.0], "window_min_eigenvalue": [0.02, 0.03], "window_circular_spread": [2, 1]},
+        "RUN/m.zip": {"mhe_rmse": [5.0, 3.5], "window_min_eigenvalue": [0.01, 0.04], "window_circular_spread": [5, 6]},
+    }
+    results = {
+        "policies": {spec: metrics for spec in per_episode},
+        "per_episode": per_episode,
+        "episodes": 2,
+        "labels": [["RUN/m.zip", "learned"]],
+    }
+    table = make_results.geometry_table(results)
+    assert "| learned | 4.00 ± 0.50 | 3.00 | 0.0200 | 0.0070 | 550 | 18.6 | 0.87 | 7.48 |" in table
+    # all 6: errors 12 11 4 3 5 3.5 rank 6 5 3 1 4 2; eigenvalues rank 1 2 4 5 3 6: d² = 25+9+1+16+1+16 = 68
+    # rho = 1 - 6 * 68 / (6 * 35) = -0.94; the moving 4: errors rank 3 1 4 2, eigenvalues 2 3 1 4: d² = 1+4+9+4
+    assert "with the min eigenvalue: -0.94 over all 6 episodes, -0.80 over the moving masters' 4" in table
+    # spreads 3 4 2 1 5 6 rank 3 4 2 1 5 6: d² = 9+1+1+0+1+16 = 28, rho = 0.20; moving: 2 1 3 4, d² = 1+0+1+4
+    assert "with the circular spread: +0.20 over all 6 episodes, +0.40 over the moving masters' 4" in table
+
+
+def test_generalization_table_renders_the_scripts_json():
+    """``bench_generalization.py``'s renderer on a hand-made dict shaped like its last line."""
+    row = {"greedy": 4.46, "greedy_ci": 0.42, "greedy_nees": 1.62, "learned": 4.14, "learned_ci": 0.3}
+    row |= {"learned_nees": 1.6, "paired": -0.31, "paired_ci": 0.31, "relative": -0.31 / 4.46}
+    cases = {"lawnmower, S=3, M=1 (default)": row, "lawnmower, S=6, M=1": {"skipped": "an mlp flies 3 slaves"}}
+    table = make_results.generalization_table({"model": "RUN/m.zip", "episodes": 20, "seed": 1000, "cases": cases})
+    assert "| lawnmower, S=3, M=1 (default) | 4.46 ± 0.42 / 1.62 | 4.14 ± 0.30 / 1.60 | -0.31 ± 0.31 (-7 %) |" in table
+    assert "| lawnmower, S=6, M=1 | | | skipped: an mlp flies 3 slaves |" in table
+    assert "20 episodes per case (seeds 1000-1019)" in table
