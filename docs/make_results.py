@@ -402,6 +402,18 @@ EXPERIMENTS: dict[str, Experiment] = {
         ),
         generalization_table,
     ),
+    "frame_stack_masters": Experiment(  # paired with circle, the base: greedy's episodes are scripted_masters'
+        (
+            *(
+                (*TRAIN, *RESIDUAL, "--frame-stack", "4", "--seed", str(s), "--out", f"{{scratch}}/residual_s{s}")
+                for s in range(3)
+            ),
+            ("evaluate", "--engine", "batched", "--policies", ",".join(("circle", *RESIDUALS)), *HELD_OUT),
+        ),
+        policy_table,
+        (TIME,),
+        tuple((m, f"PPO residual on circle, 4 frames, seed {s}") for s, m in enumerate(RESIDUALS)),
+    ),
     "residual_masters_3m": Experiment(  # about 25 minutes of CPU per training run
         (
             *((*TRAIN_3M, *RESIDUAL, "--seed", str(s), "--out", f"{{scratch}}/residual_s{s}") for s in range(3)),
