@@ -138,6 +138,34 @@ def generalization_table(results: dict) -> str:
     )
 
 
+def learning_table(results: dict) -> str:
+    """``bench_learning.py``'s runs: greedy and the best evaluation on the callback's episodes, when
+    an evaluation first beat greedy, frames/s, and the final model against greedy on held-out seeds."""
+    rows = [
+        "| seed | greedy, eval episodes (m) | best evaluation (m) | beats greedy after | frames/s "
+        "| held out: learned / greedy (m) | paired (m) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in results["runs"]:
+        beat = "never"
+        if r["time_to_beat_greedy_s"] is not None:
+            beat = f"{r['steps_to_beat_greedy']:,} steps, {r['time_to_beat_greedy_s']:.0f} s"
+        final = paired = ""
+        if "final_paired" in r:
+            final = f"{r['final_learned']:.2f} / {r['final_greedy']:.2f}"
+            relative = 100 * r["final_paired"] / r["final_greedy"]
+            paired = f"{r['final_paired']:+.2f} ± {r['final_paired_ci']:.2f} ({relative:+.1f} %)"
+        rows.append(
+            f"| {r['seed']} | {r['greedy_on_eval_episodes']:.2f} | {r['best_eval_mhe_rmse']:.2f} | {beat} "
+            f"| {r['frames_per_s']:,.0f} | {final} | {paired} |"
+        )
+    options = " ".join(results["options"]) or "none: the defaults"
+    return "\n".join(rows) + (
+        f"\n\n`coop-auv train` options: {options}. Seconds and frames/s are wall clock from the start of the "
+        "training, evaluations included, on the machine as loaded then."
+    )
+
+
 def sweep_table(results: dict) -> str:
     """``sweep``'s own Markdown table."""
     return results["markdown"].strip()
@@ -360,6 +388,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     "bench_pipeline": Experiment(
         (("benchmarks/bench_pipeline.py", "--steps", "60", "--repeats", "5"),), pipeline_speed_table
     ),
+    "bench_learning": Experiment((("benchmarks/bench_learning.py", "--seeds", "0"),), learning_table),
     "bench_eval": Experiment((("benchmarks/bench_eval.py", "--episodes", "20"),), eval_speed_table),
     "bench_rllib": Experiment((("benchmarks/bench_rllib.py", "--budget", "0"),), rllib_sampling_table),
     "soak": Experiment((("benchmarks/soak.py", "--vec-steps", "20000", "--env-steps", "2000"),), soak_table),

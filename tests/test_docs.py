@@ -232,3 +232,15 @@ def test_generalization_table_renders_the_scripts_json():
     assert "| lawnmower, S=3, M=1 (default) | 4.46 ± 0.42 / 1.62 | 4.14 ± 0.30 / 1.60 | -0.31 ± 0.31 (-7 %) |" in table
     assert "| lawnmower, S=6, M=1 | | | skipped: an mlp flies 3 slaves |" in table
     assert "20 episodes per case (seeds 1000-1019)" in table
+
+
+def test_learning_table_renders_the_scripts_json():
+    """``bench_learning.py``'s renderer on a hand-made dict shaped like its last line: a run that beat
+    greedy and one that never did."""
+    beat = {"seed": 0, "greedy_on_eval_episodes": 3.92, "best_eval_mhe_rmse": 3.61, "time_to_beat_greedy_s": 1234.0}
+    beat |= {"steps_to_beat_greedy": 600000, "frames_per_s": 1510.0, "final_greedy": 4.0, "final_learned": 3.6}
+    beat |= {"final_paired": -0.4, "final_paired_ci": 0.1}
+    never = beat | {"seed": 1, "time_to_beat_greedy_s": None, "steps_to_beat_greedy": None}
+    table = make_results.learning_table({"options": [], "runs": [beat, never]})
+    assert "| 0 | 3.92 | 3.61 | 600,000 steps, 1234 s | 1,510 | 3.60 / 4.00 | -0.40 ± 0.10 (-10.0 %) |" in table
+    assert "| 1 | 3.92 | 3.61 | never |" in table and "options: none: the defaults" in table
