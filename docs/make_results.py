@@ -6,8 +6,8 @@ Each experiment runs its commands (``coop-auv`` commands or benchmark scripts) i
 folder, then writes ``docs/results/NAME.md`` (the table, then the commands, the commit and the
 date that produced it), ``docs/results/NAME.json`` (the last command's ``results.json``, or a
 benchmark's last JSON line, with that provenance) and copies its
-figures to ``docs/results/NAME_FIGURE.png``. ``docs/results.md`` includes the ``.md`` files, so
-nothing on it is typed by hand. ``--render`` rewrites the ``.md`` files from the kept ``.json``
+figures to ``docs/results/NAME_FIGURE.png``. The Results and Geometry pages include the ``.md``
+files, so their tables are not typed by hand. ``--render`` rewrites the ``.md`` files from the kept ``.json``
 without running anything. With no names, every experiment runs (hours: the learned masters train
 three policies). The commands before an experiment's last one are independent (each trains into
 its own folder): ``--jobs N`` runs N of them at a time.
