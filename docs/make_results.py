@@ -491,8 +491,7 @@ def run(name: str, experiment: Experiment, jobs: int = 1) -> dict:
         if not script:
             commands[-1] += ["--out", str(out)]
         with ThreadPoolExecutor(jobs) as pool:
-            for _ in pool.map(execute, commands[:-1]):
-                pass
+            list(pool.map(execute, commands[:-1]))  # raises the first command that failed
         last = execute(commands[-1])
         if script:
             results = json.loads(last.strip().splitlines()[-1].replace(scratch, "RUN"))
