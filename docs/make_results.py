@@ -348,10 +348,8 @@ TRAIN_3M = ("train", "--timesteps", "3000000", "--eval-episodes", "16", "--eval-
 ERRORS = ("fig5_errors.png", "Fig. 5: RMS error against time, with the bound")
 CELLS = ("sweep.png", "EKF and MHE RMSE over the bound, per cell")
 TIME = ("error_vs_time.png", "Each policy's slaves' MHE error against time, mean over episodes")
-MODELS = tuple(f"{{scratch}}/ppo_s{s}/model.zip" for s in range(3))
 RESIDUAL = ("--residual", "circle", "--log-std-init", "-1")  #: the default, spelled out
 PLAIN = ("--residual", "none")
-RESIDUALS = tuple(f"{{scratch}}/residual_s{s}/model.zip" for s in range(3))
 HELD_OUT = ("--episodes", "300", "--seed", "1000")
 GEOMETRY = ("window_min_eigenvalue", "window_circular_spread", "mhe_rmse")  #: the rank correlations' columns
 DIAGNOSED = ("stationary", "circle", "greedy", "{scratch}/residual/model.zip")
@@ -364,6 +362,24 @@ DIAGNOSTICS = (
     ("ping_geometry_polar.png", "The master's broadcast positions seen from each slave at its pings, first episode"),
     ("error_bound_geometry.png", "MHE and EKF error with the bound, the window min eigenvalue, the ping bearings"),
 )
+
+
+def learned_masters(
+    train: tuple[str, ...], options: tuple[str, ...], baselines: tuple[str, ...], folder: str, label: str
+) -> Experiment:
+    """Three training seeds of ``train`` with ``options`` (into ``{scratch}/FOLDER_sS``), then their
+    models against ``baselines`` on the held-out seeds, paired with the first baseline."""
+    models = tuple(f"{{scratch}}/{folder}_s{s}/model.zip" for s in range(3))
+    return Experiment(
+        (
+            *((*train, *options, "--seed", str(s), "--out", f"{{scratch}}/{folder}_s{s}") for s in range(3)),
+            ("evaluate", "--engine", "batched", "--policies", ",".join((*baselines, *models)), *HELD_OUT),
+        ),
+        policy_table,
+        (TIME,),
+        tuple((m, f"{label}, seed {s}") for s, m in enumerate(models)),
+    )
+
 
 EXPERIMENTS: dict[str, Experiment] = {
     "paper": Experiment(
@@ -397,24 +413,8 @@ EXPERIMENTS: dict[str, Experiment] = {
         policy_table,
         (TIME,),
     ),
-    "plain_masters": Experiment(
-        (
-            *((*TRAIN, *PLAIN, "--seed", str(s), "--out", f"{{scratch}}/ppo_s{s}") for s in range(3)),
-            ("evaluate", "--engine", "batched", "--policies", ",".join(("greedy", *MODELS)), *HELD_OUT),
-        ),
-        policy_table,
-        (TIME,),
-        tuple((m, f"PPO, plain (`--residual none`), seed {s}") for s, m in enumerate(MODELS)),
-    ),
-    "residual_masters": Experiment(
-        (
-            *((*TRAIN, *RESIDUAL, "--seed", str(s), "--out", f"{{scratch}}/residual_s{s}") for s in range(3)),
-            ("evaluate", "--engine", "batched", "--policies", ",".join(("greedy", "circle", *RESIDUALS)), *HELD_OUT),
-        ),
-        policy_table,
-        (TIME,),
-        tuple((m, f"PPO residual on circle, seed {s}") for s, m in enumerate(RESIDUALS)),
-    ),
+    "plain_masters": learned_masters(TRAIN, PLAIN, ("greedy",), "ppo", "PPO, plain (`--residual none`)"),
+    "residual_masters": learned_masters(TRAIN, RESIDUAL, ("greedy", "circle"), "residual", "PPO residual on circle"),
     "diagnostics": Experiment(DIAGNOSE, geometry_table, DIAGNOSTICS, ((DIAGNOSED[-1], "learned"),), GEOMETRY),
     "diagnostics_nodrift": Experiment(
         (DIAGNOSE[0], (*DIAGNOSE[1], "--set", "master_nav_drift=0")),
@@ -431,26 +431,12 @@ EXPERIMENTS: dict[str, Experiment] = {
         ),
         generalization_table,
     ),
-    "frame_stack_masters": Experiment(  # paired with circle, the base: greedy's episodes are scripted_masters'
-        (
-            *(
-                (*TRAIN, *RESIDUAL, "--frame-stack", "4", "--seed", str(s), "--out", f"{{scratch}}/residual_s{s}")
-                for s in range(3)
-            ),
-            ("evaluate", "--engine", "batched", "--policies", ",".join(("circle", *RESIDUALS)), *HELD_OUT),
-        ),
-        policy_table,
-        (TIME,),
-        tuple((m, f"PPO residual on circle, 4 frames, seed {s}") for s, m in enumerate(RESIDUALS)),
+    # paired with circle, the base: greedy's episodes on these seeds are scripted_masters'
+    "frame_stack_masters": learned_masters(
+        TRAIN, (*RESIDUAL, "--frame-stack", "4"), ("circle",), "residual", "PPO residual on circle, 4 frames"
     ),
-    "residual_masters_3m": Experiment(  # about 25 minutes of CPU per training run
-        (
-            *((*TRAIN_3M, *RESIDUAL, "--seed", str(s), "--out", f"{{scratch}}/residual_s{s}") for s in range(3)),
-            ("evaluate", "--engine", "batched", "--policies", ",".join(("greedy", "circle", *RESIDUALS)), *HELD_OUT),
-        ),
-        policy_table,
-        (TIME,),
-        tuple((m, f"PPO residual on circle, 3M steps, seed {s}") for s, m in enumerate(RESIDUALS)),
+    "residual_masters_3m": learned_masters(  # about 25 minutes of CPU per training run
+        TRAIN_3M, RESIDUAL, ("greedy", "circle"), "residual", "PPO residual on circle, 3M steps"
     ),
 }
 
