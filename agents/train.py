@@ -62,9 +62,10 @@ POSITIVE = (
     "eval_episodes",
     "max_slaves",
     "lstm_hidden",
+    "n_epochs",
 )
 EVAL_SEED = 10_000  #: the evaluation callback's episodes: seeds EVAL_SEED + --seed + e (one master)
-GAMMA = 0.99  #: the discount of the algorithms and of the reward shaping
+GAMMA = 0.99  #: the default ``--gamma``: the discount of the algorithms and of the reward shaping
 GAE_LAMBDA = 0.95  #: PPO's generalized advantage estimation
 ON_POLICY = ("ppo", "recurrentppo")  #: the algorithms with rollouts of --n-steps
 
@@ -86,6 +87,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--n-envs", type=int, default=64, help="envs stepped together (per master)")
     parser.add_argument("--n-steps", type=int, default=64, help="PPO: steps per env in each rollout")
     parser.add_argument("--batch-size", type=int, default=1024, help="minibatch size")
+    parser.add_argument("--n-epochs", type=int, default=10, help="PPO: passes over each rollout")
+    parser.add_argument(
+        "--gamma",
+        type=float,
+        default=GAMMA,
+        help="the discount of the algorithm and of --shaping's potential, in (0, 1) (an episode is 200 steps)",
+    )
     parser.add_argument(
         "--frame-stack", type=int, default=1, help="the policy sees its last K observations (SB3's VecFrameStack)"
     )
@@ -171,15 +179,16 @@ def master_envs(
     max_slaves: int | None = None,
     shaping: float = 0.0,
     residual: str | None = None,
+    gamma: float = GAMMA,
 ) -> VecEnv:
     """Batched master envs of ``parts`` (``(config, n_envs)`` pairs; observations padded to
-    ``max_slaves`` slots unless ``None``; rewards shaped by ``shaping``, actions corrections to the
-    scripted ``residual``'s: :class:`agents.vec_env.MasterBatch`), their last ``frame_stack``
-    observations stacked, monitored."""
+    ``max_slaves`` slots unless ``None``; rewards shaped by ``shaping`` for the discount ``gamma``,
+    actions corrections to the scripted ``residual``'s: :class:`agents.vec_env.MasterBatch`), their
+    last ``frame_stack`` observations stacked, monitored."""
     if len(parts) == 1:
-        env = MasterVecEnv(*parts[0], max_slaves, shaping, GAMMA, residual)
+        env = MasterVecEnv(*parts[0], max_slaves, shaping, gamma, residual)
     else:
-        env = MixedMasterVecEnv(parts, max_slaves, shaping, GAMMA, residual)
+        env = MixedMasterVecEnv(parts, max_slaves, shaping, gamma, residual)
     return VecMonitor(VecFrameStack(env, frame_stack) if frame_stack > 1 else env)
 
 
@@ -243,7 +252,7 @@ def make_model(args: argparse.Namespace, env: VecEnv, checkpoint: Path | None) -
     rate = args.lr if args.lr_schedule == "constant" else (lambda remaining: args.lr * remaining)
     options = {"learning_rate": rate, "batch_size": args.batch_size}
     if args.algo in ON_POLICY:  # shorter rollouts than the default 2048 so several updates fit a small budget
-        options |= {"n_steps": args.n_steps, "gae_lambda": GAE_LAMBDA, "gamma": GAMMA}
+        options |= {"n_steps": args.n_steps, "n_epochs": args.n_epochs, "gae_lambda": GAE_LAMBDA, "gamma": args.gamma}
     policy, kwargs = "MlpPolicy", {}
     if args.algo == "recurrentppo":
         policy, kwargs = "MlpLstmPolicy", {"lstm_hidden_size": args.lstm_hidden}
@@ -290,7 +299,8 @@ def settings(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[str, A
         "residual": args.residual,
         **{k: getattr(args, k) for k in ("policy", "max_slaves", "slave_counts", "master_counts", "patterns")},
         "hyperparameters": {
-            k: getattr(args, k) for k in ("n_steps", "batch_size", "lr", "lr_schedule", "shaping", "log_std_init")
+            k: getattr(args, k)
+            for k in ("n_steps", "n_epochs", "batch_size", "lr", "lr_schedule", "gamma", "shaping", "log_std_init")
         }
         | ({"lstm_hidden": args.lstm_hidden} if args.algo == "recurrentppo" else {}),
         "preset": args.preset,
@@ -387,6 +397,8 @@ def train(argv: list[str] | None = None) -> Path:
     for name in POSITIVE:
         if getattr(args, name) < 1:
             raise UsageError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
+    if not 0 < args.gamma < 1:
+        raise UsageError(f"--gamma: must be in (0, 1), got {args.gamma}")
     if not (math.isfinite(args.shaping) and args.shaping >= 0):
         raise UsageError(f"--shaping: must be a finite number >= 0, got {args.shaping}")
     if args.log_std_init is not None and not -10 <= args.log_std_init <= 2:
@@ -403,7 +415,7 @@ def train(argv: list[str] | None = None) -> Path:
     torch.set_num_threads(args.torch_threads)
     args.out.mkdir(parents=True, exist_ok=True)
     slots = args.max_slaves if args.policy == "sets" else None
-    env = master_envs(parts, args.frame_stack, slots, args.shaping, args.residual)
+    env = master_envs(parts, args.frame_stack, slots, args.shaping, args.residual, args.gamma)
     eval_env = master_envs(  # an episode per env and master
         [(config, args.eval_episodes)], args.frame_stack, slots, residual=args.residual
     )
