@@ -44,7 +44,7 @@ from agents.journal import plain
 from agents.policies import SCRIPTED
 from agents.sb3_policy import ALGORITHMS, run_record
 from agents.slots import MAX_SLAVES
-from agents.vec_env import MasterVecEnv, MixedMasterVecEnv, count_configs
+from agents.vec_env import GAMMA, MasterVecEnv, MixedMasterVecEnv, count_configs
 from coop_auv_env.config import PATTERNS, EnvConfig
 
 RESIDUAL = "circle"  #: the default ``--residual``: the recipe measured best (docs: Results)
@@ -65,7 +65,6 @@ POSITIVE = (
     "n_epochs",
 )
 EVAL_SEED = 10_000  #: the evaluation callback's episodes: seeds EVAL_SEED + --seed + e (one master)
-GAMMA = 0.99  #: the default ``--gamma``: the discount of the algorithms and of the reward shaping
 GAE_LAMBDA = 0.95  #: PPO's generalized advantage estimation
 ON_POLICY = ("ppo", "recurrentppo")  #: the algorithms with rollouts of --n-steps
 

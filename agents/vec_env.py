@@ -28,6 +28,9 @@ from coop_auv_env.config import EnvConfig, make_config
 from coop_auv_env.core import EnvCore, Transition, checked_actions
 
 MASTER_ACTION = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)  #: a master's action, as in coop_auv_v0
+#: the discount of the learning algorithms (``coop-auv train --gamma``) and of the reward shaping:
+#: 0.995 measured better than 0.99 for the default residual master (docs: Results)
+GAMMA = 0.995
 
 
 def information_potential(cov: np.ndarray) -> np.ndarray:
@@ -65,7 +68,7 @@ class MasterBatch:
         n_envs: int,
         learners: int,
         shaping: float = 0.0,
-        gamma: float = 0.99,
+        gamma: float = GAMMA,
         residual: str | None = None,
     ) -> None:
         if n_envs < 1:
@@ -162,7 +165,7 @@ class MasterVecEnv(VecEnv):
         n_envs: int = 1,
         max_slaves: int | None = None,
         shaping: float = 0.0,
-        gamma: float = 0.99,
+        gamma: float = GAMMA,
         residual: str | None = None,
     ) -> None:
         if max_slaves is not None:
@@ -274,7 +277,7 @@ class MixedMasterVecEnv(VecEnv):
         parts: Sequence[tuple[EnvConfig, int]],
         max_slaves: int | None = None,
         shaping: float = 0.0,
-        gamma: float = 0.99,
+        gamma: float = GAMMA,
         residual: str | None = None,
     ) -> None:
         if not parts:

@@ -348,13 +348,14 @@ TRAIN_3M = ("train", "--timesteps", "3000000", "--eval-episodes", "16", "--eval-
 ERRORS = ("fig5_errors.png", "Fig. 5: RMS error against time, with the bound")
 CELLS = ("sweep.png", "EKF and MHE RMSE over the bound, per cell")
 TIME = ("error_vs_time.png", "Each policy's slaves' MHE error against time, mean over episodes")
-RESIDUAL = ("--residual", "circle", "--log-std-init", "-1")  #: the default, spelled out
+RESIDUAL = ("--residual", "circle", "--log-std-init", "-1", "--gamma", "0.995")  #: the default, spelled out
+RESIDUAL_099 = (*RESIDUAL[:-1], "0.99")  #: the default before its discount became 0.995
 PLAIN = ("--residual", "none")
 HELD_OUT = ("--episodes", "300", "--seed", "1000")
 GEOMETRY = ("window_min_eigenvalue", "window_circular_spread", "mhe_rmse")  #: the rank correlations' columns
 DIAGNOSED = ("stationary", "circle", "greedy", "{scratch}/residual/model.zip")
 DIAGNOSE = (
-    (*TRAIN, *RESIDUAL, "--seed", "0", "--out", "{scratch}/residual"),
+    (*TRAIN, *RESIDUAL_099, "--seed", "0", "--out", "{scratch}/residual"),
     ("evaluate", "--engine", "batched", "--policies", ",".join(DIAGNOSED), "--episodes", "20", "--seed", "1000"),
 )
 DIAGNOSTICS = (
@@ -415,6 +416,9 @@ EXPERIMENTS: dict[str, Experiment] = {
     ),
     "plain_masters": learned_masters(TRAIN, PLAIN, ("greedy",), "ppo", "PPO, plain (`--residual none`)"),
     "residual_masters": learned_masters(TRAIN, RESIDUAL, ("greedy", "circle"), "residual", "PPO residual on circle"),
+    "residual_masters_099": learned_masters(
+        TRAIN, RESIDUAL_099, ("greedy", "circle"), "residual", "PPO residual on circle, gamma 0.99"
+    ),
     "diagnostics": Experiment(DIAGNOSE, geometry_table, DIAGNOSTICS, ((DIAGNOSED[-1], "learned"),), GEOMETRY),
     "diagnostics_nodrift": Experiment(
         (DIAGNOSE[0], (*DIAGNOSE[1], "--set", "master_nav_drift=0")),
@@ -425,7 +429,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     ),
     "generalization": Experiment(
         (
-            (*TRAIN, *RESIDUAL, "--policy", "sets", "--slave-counts", "1,3,6", "--master-counts", "1,2")
+            (*TRAIN, *RESIDUAL_099, "--policy", "sets", "--slave-counts", "1,3,6", "--master-counts", "1,2")
             + ("--seed", "0", "--out", "{scratch}/sets"),
             ("benchmarks/bench_generalization.py", "{scratch}/sets/model.zip", "--episodes", "20"),
         ),
@@ -433,10 +437,13 @@ EXPERIMENTS: dict[str, Experiment] = {
     ),
     # paired with circle, the base: greedy's episodes on these seeds are scripted_masters'
     "frame_stack_masters": learned_masters(
-        TRAIN, (*RESIDUAL, "--frame-stack", "4"), ("circle",), "residual", "PPO residual on circle, 4 frames"
+        TRAIN, (*RESIDUAL_099, "--frame-stack", "4"), ("circle",), "residual", "PPO residual on circle, 4 frames"
     ),
     "residual_masters_3m": learned_masters(  # about 25 minutes of CPU per training run
         TRAIN_3M, RESIDUAL, ("greedy", "circle"), "residual", "PPO residual on circle, 3M steps"
+    ),
+    "residual_masters_3m_099": learned_masters(
+        TRAIN_3M, RESIDUAL_099, ("greedy", "circle"), "residual", "PPO residual on circle, 3M steps, gamma 0.99"
     ),
 }
 

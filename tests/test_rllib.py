@@ -196,7 +196,7 @@ def test_run_json_holds_the_ppo_settings_rllib_ran_with_sb3s(master_checkpoint):
     ppo = json.loads((master_checkpoint.parent / "run.json").read_text())["ppo"]
     assert ppo["use_kl_loss"] is False and ppo["vf_clip_param"] == "inf" and ppo["vf_loss_coeff"] == 0.5
     assert ppo["clip_param"] == 0.2 and ppo["grad_clip"] == 0.5 and ppo["grad_clip_by"] == "global_norm"
-    assert (ppo["gamma"], ppo["lambda_"], ppo["entropy_coeff"]) == (0.99, 0.95, 0.0)
+    assert (ppo["gamma"], ppo["lambda_"], ppo["entropy_coeff"]) == (0.995, 0.95, 0.0)
     assert ppo["lr"] == [[0, 3e-4], [40, 0.0]]  # linear to 0 over 1 iteration of 40 env steps
     assert (ppo["train_batch_size_per_learner"], ppo["minibatch_size"], ppo["num_epochs"]) == (40, 20, 1)
     assert ppo["model_config"] == {

@@ -51,7 +51,8 @@ from agents.rllib import init_ray
 from agents.rllib.env import ROLES, CoopAUVMultiAgentEnv, policy_mapping_fn
 from agents.rllib.sb3_like import SB3AdamPPOLearner, SB3InitPPOModule
 from agents.rllib.vector_env import BatchedEnvRunner, MasterEnvRunner, MasterSlotsEnv
-from agents.train import GAE_LAMBDA, GAMMA
+from agents.train import GAE_LAMBDA
+from agents.vec_env import GAMMA
 
 LEARN = ("master", "all")
 MASTER_MODULE = {"master": "default_policy", "all": "master"}  #: the module id of the master policy
