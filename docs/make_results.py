@@ -526,7 +526,9 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("names", nargs="*", help=f"experiments (default: all): {', '.join(EXPERIMENTS)}")
     parser.add_argument("--list", action="store_true", help="list the experiments and their commands")
-    parser.add_argument("--render", action="store_true", help="rewrite the pages from the kept results only")
+    parser.add_argument(
+        "--render", action="store_true", help="rewrite the pages from the kept results only (default: every kept one)"
+    )
     parser.add_argument("--jobs", type=int, default=1, help="commands before the last run this many at a time")
     args = parser.parse_args(argv)
     if args.jobs < 1:
@@ -539,8 +541,11 @@ def main(argv: list[str] | None = None) -> None:
         for name, experiment in EXPERIMENTS.items():
             print(name, *(f"\n  {shown(' '.join(c))}" for c in experiment.commands))
         return
+    names = args.names or [n for n in EXPERIMENTS if not args.render or (RESULTS / f"{n}.json").is_file()]
+    if missing := [n for n in names if args.render and not (RESULTS / f"{n}.json").is_file()]:
+        parser.exit(2, f"make_results.py: error: --render: no kept result of {missing[0]!r}; run it first\n")
     RESULTS.mkdir(exist_ok=True)
-    for name in args.names or EXPERIMENTS:
+    for name in names:
         experiment, kept = EXPERIMENTS[name], RESULTS / f"{name}.json"
         if not args.render:
             kept.write_text(json.dumps(run(name, experiment, args.jobs), indent=1) + "\n")

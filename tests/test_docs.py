@@ -91,6 +91,17 @@ def test_result_pages_are_the_generator_output(name):
         assert (DOCS / "results" / f"{name}_{figure}").stat().st_size > 0
 
 
+def test_render_refuses_an_experiment_never_run_and_renders_all_kept_ones(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(make_results, "RESULTS", tmp_path)
+    (tmp_path / "soak.json").write_text((DOCS / "results" / "soak.json").read_text())
+    make_results.main(["--render"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["soak.json", "soak.md"]
+    with pytest.raises(SystemExit) as exit_info:
+        make_results.main(["--render", "soak", "consistency"])
+    assert exit_info.value.code == 2
+    assert "--render: no kept result of 'consistency'; run it first" in capsys.readouterr().err
+
+
 def test_every_results_include_is_an_experiment():
     included = {
         m for page in DOCS.glob("*.md") for m in re.findall(r'^--8<-- "results/(\w+)\.md"$', page.read_text(), re.M)
