@@ -1,8 +1,9 @@
 """``coop-auv evaluate --engine batched``: an SB3 model's episodes side by side on the batched core
 are the serial runner's episodes (same seeds, same records, the ping geometry and bound among
 them), for frame-stacked and sets models.
-The network's batched float32 rounding moves actions in their last bits, so the records agree to
-0.1 mm and 1e-4 relative (other seeds differ by metres)."""
+The network's batched float32 rounding moves actions in their last bits, and the filters carry
+that on: after 12 steps the masters' tracks differed by up to 0.09 mm and the estimates' errors by
+0.19 mm, so the records agree to 1 mm and 1e-3 relative (other seeds differ by metres)."""
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ from coop_auv_env import make_config
 from coop_auv_env.env import CoopAUVEnv
 
 CYCLES = 12
+TOLERANCE = {"rtol": 1e-3, "atol": 1e-3}  #: 1 mm, 1e-3 relative
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +39,7 @@ def test_batched_episodes_are_the_serial_episodes(model, counts):
         serial = run_episode(env, SB3Policy(model), seed)
         assert {f"diagnostics.{name}" for name in diagnostics.STORED[2:]} <= serial.arrays().keys()
         for name, value in serial.arrays().items():
-            np.testing.assert_allclose(episode.arrays()[name], value, rtol=1e-4, atol=1e-4, err_msg=name)
+            np.testing.assert_allclose(episode.arrays()[name], value, **TOLERANCE, err_msg=name)
 
 
 def test_the_batched_runner_keeps_the_jobs_order_and_runs_scripted_policies_serially(model):
@@ -47,7 +49,7 @@ def test_the_batched_runner_keeps_the_jobs_order_and_runs_scripted_policies_seri
     episodes = list(batched_runner(config, policies)(jobs))
     serial = list(serial_runner(config, policies)(jobs))
     for got, want in zip(episodes, serial, strict=True):
-        np.testing.assert_allclose(got.errors["mhe"], want.errors["mhe"], rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(got.errors["mhe"], want.errors["mhe"], **TOLERANCE)
     assert not np.allclose(episodes[0].errors["mhe"], episodes[1].errors["mhe"])  # other seeds, other episodes
 
 
@@ -57,4 +59,7 @@ def test_evaluate_engine_batched_gives_the_serial_summary(model):
     batched = evaluate.main([*argv, "--engine", "batched"])
     for label, row in serial.items():
         for key, value in row.items():
-            assert batched[label][key] == pytest.approx(value, rel=1e-4, abs=1e-4), (label, key)
+            assert batched[label][key] == pytest.approx(value, rel=TOLERANCE["rtol"], abs=TOLERANCE["atol"]), (
+                label,
+                key,
+            )
