@@ -29,7 +29,7 @@ from coop_auv_env.core import EnvCore, Transition, checked_actions
 
 MASTER_ACTION = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)  #: a master's action, as in coop_auv_v0
 #: the discount of the learning algorithms (``coop-auv train --gamma``) and of the reward shaping:
-#: 0.995 measured better than 0.99 for the default residual master (docs: Results)
+#: 0.995, under which the returns span the whole 200-step episode (docs: Results, the default)
 GAMMA = 0.995
 
 
