@@ -439,7 +439,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     "frame_stack_masters": learned_masters(
         TRAIN, (*RESIDUAL_099, "--frame-stack", "4"), ("circle",), "residual", "PPO residual on circle, 4 frames"
     ),
-    "residual_masters_3m": learned_masters(  # about 25 minutes of CPU per training run
+    "residual_masters_3m": learned_masters(  # about 18 minutes on one core per training run
         TRAIN_3M, RESIDUAL, ("greedy", "circle"), "residual", "PPO residual on circle, 3M steps"
     ),
     "residual_masters_3m_099": learned_masters(
