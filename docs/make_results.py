@@ -348,8 +348,9 @@ TRAIN_3M = ("train", "--timesteps", "3000000", "--eval-episodes", "16", "--eval-
 ERRORS = ("fig5_errors.png", "Fig. 5: RMS error against time, with the bound")
 CELLS = ("sweep.png", "EKF and MHE RMSE over the bound, per cell")
 TIME = ("error_vs_time.png", "Each policy's slaves' MHE error against time, mean over episodes")
-RESIDUAL = ("--residual", "circle", "--log-std-init", "-1", "--gamma", "0.995")  #: the default, spelled out
-RESIDUAL_099 = (*RESIDUAL[:-1], "0.99")  #: the default before its discount became 0.995
+RESIDUAL_BASE = ("--residual", "circle", "--log-std-init", "-1")
+RESIDUAL = (*RESIDUAL_BASE, "--gamma", "0.995")  #: the default, spelled out
+RESIDUAL_099 = (*RESIDUAL_BASE, "--gamma", "0.99")  #: the default before its discount became 0.995
 PLAIN = ("--residual", "none")
 HELD_OUT = ("--episodes", "300", "--seed", "1000")
 GEOMETRY = ("window_min_eigenvalue", "window_circular_spread", "mhe_rmse")  #: the rank correlations' columns
@@ -541,9 +542,12 @@ def main(argv: list[str] | None = None) -> None:
         for name, experiment in EXPERIMENTS.items():
             print(name, *(f"\n  {shown(' '.join(c))}" for c in experiment.commands))
         return
-    names = args.names or [n for n in EXPERIMENTS if not args.render or (RESULTS / f"{n}.json").is_file()]
-    if missing := [n for n in names if args.render and not (RESULTS / f"{n}.json").is_file()]:
-        parser.exit(2, f"make_results.py: error: --render: no kept result of {missing[0]!r}; run it first\n")
+    names = args.names or list(EXPERIMENTS)
+    if args.render:  # named: each must be kept; all: those kept
+        unkept = [n for n in names if not (RESULTS / f"{n}.json").is_file()]
+        if unkept and args.names:
+            parser.exit(2, f"make_results.py: error: --render: no kept result of {unkept[0]!r}; run it first\n")
+        names = [n for n in names if n not in unkept]
     RESULTS.mkdir(exist_ok=True)
     for name in names:
         experiment, kept = EXPERIMENTS[name], RESULTS / f"{name}.json"
