@@ -8,12 +8,13 @@ deviations and correlation, the report's age and the slave's reported velocity) 
 sensor sigmas). None of them sees truth. Policies keep a clock by counting :meth:`act` calls,
 so call ``act`` once per env step, starting with the observation of ``reset``.
 
-All but the greedy planner are *batched* (their ``batched`` attribute): ``act`` also takes the
-``(R, dim)`` observations of ``R`` masters flown side by side in lockstep and returns their
-``(R, 2)`` actions, each row exactly what a copy flying that row alone would do.
+Every policy is *batched* (its ``batched`` attribute): ``act`` also takes the ``(R, dim)``
+observations of ``R`` masters flown side by side in lockstep and returns their ``(R, 2)``
+actions, each row exactly what a copy flying that row alone would do.
 
 The greedy planner knows the TDMA schedule: each copy pings in its master's slot
-(:attr:`Greedy.master`, set per copy by :func:`coop_auv_env.dataset.own_copies`).
+(:attr:`Greedy.master`, set per copy by :func:`coop_auv_env.dataset.own_copies`; one slot per row
+for a batch).
 
 >>> policy = make_policy("greedy")
 >>> policy.reset(env.config)
@@ -170,9 +171,9 @@ class SlaveTracker:
         self.velocity = view.velocity + self.current
 
     def positions(self, times: np.ndarray) -> np.ndarray:
-        """``(T, S, 2)`` m, one master's predicted slave positions at absolute ``times`` ``(T,)`` s."""
-        elapsed = np.asarray(times, dtype=float)[:, None] - self.time[None]
-        return self.reported[None] + elapsed[..., None] * self.velocity[None]
+        """``(..., T, S, 2)`` m, the predicted slave positions at absolute ``times`` ``(T,)`` s."""
+        elapsed = np.asarray(times, dtype=float)[:, None] - self.time[..., None, :]
+        return self.reported[..., None, :, :] + elapsed[..., None] * self.velocity[..., None, :, :]
 
     def at(self, now: float) -> np.ndarray:
         """``(..., S, 2)`` m, the predicted slave positions at the absolute time ``now`` s."""
@@ -334,10 +335,11 @@ class Abeam(TrackingPolicy):
 
 # ---------------------------------------------------------------------- greedy information planner
 def predict_master(
-    position: np.ndarray, heading: float, speed: float, commands: np.ndarray, config: EnvConfig, steps: int
+    position: np.ndarray, heading: np.ndarray, speed: np.ndarray, commands: np.ndarray, config: EnvConfig, steps: int
 ) -> np.ndarray:
-    """``(C, steps * substeps + 1, 2)`` m: master positions at the sub-step boundaries, each of the
-    ``(C, 2)`` commands held for ``steps`` decision steps (eq. 1, Euler sub-steps as the env's).
+    """``(..., C, steps * substeps + 1, 2)`` m: master positions at the sub-step boundaries, each
+    of the ``(C, 2)`` commands held for ``steps`` decision steps from the ``position`` ``(..., 2)``,
+    ``heading`` and ``speed`` ``(...)`` (eq. 1, Euler sub-steps as the env's).
 
     Noise-free and closed form: the heading turns at the commanded rate, the speed follows its
     command with the first-order gain of one sub-step, the current adds.
@@ -347,36 +349,40 @@ def predict_master(
     gain = KinematicLimits.stack([(config.master, 1)], dt).speed_gain[0]
     target = commanded_speed(commands[:, :1], config.master)  # (C, 1)
     n = np.arange(k)
-    speeds = target + (speed - target) * (1.0 - gain) ** n  # speed during each sub-step (C, k)
+    speed, heading = np.asarray(speed)[..., None, None], np.asarray(heading)[..., None, None]
+    speeds = target + (speed - target) * (1.0 - gain) ** n  # speed during each sub-step (..., C, k)
     headings = heading + np.clip(commands[:, 1:], -1.0, 1.0) * config.master.max_turn_rate * dt * n
     velocity = speeds[..., None] * np.stack([np.cos(headings), np.sin(headings)], -1) + np.asarray(config.current)
-    path = np.cumsum(dt * velocity, axis=1)
-    return position + np.concatenate([np.zeros((len(commands), 1, 2)), path], axis=1)
+    path = np.cumsum(dt * velocity, axis=-2)
+    start = np.zeros(path.shape[:-2] + (1, 2))
+    return np.asarray(position)[..., None, None, :] + np.concatenate([start, path], axis=-2)
 
 
 def step_process_noise(velocity: np.ndarray, config: EnvConfig) -> np.ndarray:
-    """``(S, 2, 2)`` m^2: the dead-reckoning covariance a slave at cruise speed reports for one
+    """``(..., S, 2, 2)`` m^2: the dead-reckoning covariance a slave at cruise speed reports for one
     decision step (:func:`coop_auv_env.sensors.dead_reckoning`), oriented along the estimated
-    ``velocity`` ``(S, 2)``; isotropic (the mean variance) where the velocity is unknown (zero)."""
+    ``velocity`` ``(..., S, 2)``; isotropic (the mean variance) where the velocity is unknown (zero)."""
+    shape, velocity = velocity.shape[:-1], velocity.reshape(-1, 2)
     k, n = config.substeps, len(velocity)
     heading = np.broadcast_to(np.arctan2(velocity[:, 1], velocity[:, 0]), (1, k, n))
     speed = np.full((1, k, n), config.mission.cruise_speed)
     q = sensors.dead_reckoning(speed, heading, config.decision_interval / k, config.sensors)[0].covariance.copy()
     unknown = np.linalg.norm(velocity, axis=1) < 1e-9
     q[unknown] = 0.5 * np.trace(q[unknown], axis1=-2, axis2=-1)[:, None, None] * np.eye(2)
-    return q
+    return q.reshape(shape + (2, 2))
 
 
 def bias_transition(velocity: np.ndarray, elapsed: float | np.ndarray, biases: BiasModel) -> np.ndarray:
-    """``(S, 2 + P, 2 + P)``, the transition of a slave's position and ``biases``' parameters over
-    ``elapsed`` s (a number or ``(S,)``) at ``velocity`` ``(S, 2)`` m/s through water (eq. 2 with
-    the corrections, linearized at zero: the displacement ``g`` gains ``beta g_perp + kappa g``;
-    the parameters are constant)."""
+    """``(..., S, 2 + P, 2 + P)``, the transition of a slave's position and ``biases``' parameters
+    over ``elapsed`` s (a number or an array broadcasting to ``(..., S)``) at ``velocity``
+    ``(..., S, 2)`` m/s through water (eq. 2 with the corrections, linearized at zero: the
+    displacement ``g`` gains ``beta g_perp + kappa g``; the parameters are constant)."""
     g = np.asarray(elapsed, dtype=float)[..., None] * np.asarray(velocity, dtype=float)
-    columns = {"heading": np.stack([-g[:, 1], g[:, 0]], -1), "dvl_scale": g, "range_scale": np.zeros_like(g)}
-    transition = np.broadcast_to(np.eye(2 + biases.size), (len(g), 2 + biases.size, 2 + biases.size)).copy()
+    columns = {"heading": np.stack([-g[..., 1], g[..., 0]], -1), "dvl_scale": g, "range_scale": np.zeros_like(g)}
+    n = 2 + biases.size
+    transition = np.broadcast_to(np.eye(n), g.shape[:-1] + (n, n)).copy()
     for i, name in enumerate(biases.names):
-        transition[:, :2, 2 + i] = columns[name]
+        transition[..., :2, 2 + i] = columns[name]
     return transition
 
 
@@ -384,7 +390,7 @@ def predict_joint(
     covariance: np.ndarray, velocity: np.ndarray, process: np.ndarray, elapsed: float | np.ndarray, biases: BiasModel
 ) -> np.ndarray:
     """``(..., S, 2 + P, 2 + P)`` joint covariances ``elapsed`` s later: ``F P F^T`` plus the
-    positions' white process noise ``process`` ``(S, 2, 2)`` per second (:func:`bias_transition`)."""
+    positions' white process noise ``process`` ``(..., S, 2, 2)`` per second (:func:`bias_transition`)."""
     f = bias_transition(velocity, elapsed, biases)
     out = f @ covariance @ np.swapaxes(f, -1, -2)
     out[..., :2, :2] += np.asarray(elapsed, dtype=float)[..., None, None] * process
@@ -392,15 +398,15 @@ def predict_joint(
 
 
 def joint_covariance(position: np.ndarray, cross: np.ndarray, parameters: np.ndarray) -> np.ndarray:
-    """``(S, 2 + P, 2 + P)`` from the reported position covariances ``(S, 2, 2)`` and the
-    planner's own cross-covariances ``(S, 2, P)`` and parameter covariances ``(S, P, P)``, the
-    cross terms shrunk where needed so the whole stays positive definite (at most 0.9 of the
+    """``(..., S, 2 + P, 2 + P)`` from the reported position covariances ``(..., S, 2, 2)`` and the
+    planner's own cross-covariances ``(..., S, 2, P)`` and parameter covariances ``(..., S, P, P)``,
+    the cross terms shrunk where needed so the whole stays positive definite (at most 0.9 of the
     position covariance is explained by the parameters)."""
     if parameters.shape[-1] == 0:
         return position.copy()
     explained = np.linalg.solve(position, cross @ np.linalg.solve(parameters, np.swapaxes(cross, -1, -2)))
     largest = np.linalg.eigvals(explained).real.max(-1)
-    cross = cross * np.sqrt(np.minimum(1.0, 0.9 / np.maximum(largest, 1e-300)))[:, None, None]
+    cross = cross * np.sqrt(np.minimum(1.0, 0.9 / np.maximum(largest, 1e-300)))[..., None, None]
     return np.block([[position, cross], [np.swapaxes(cross, -1, -2), parameters]])
 
 
@@ -415,23 +421,25 @@ def slant_range(slaves: np.ndarray, anchor: np.ndarray, depth_difference: float)
 def range_gradient(
     slaves: np.ndarray,
     anchor: np.ndarray,
-    depth_difference: float,
+    depth_difference: float | np.ndarray,
     acoustic: AcousticConfig,
     biases: BiasModel = NO_BIASES,
 ):
     """``(..., 2 + P)``, the gradient ``a`` in the slave's position and its ``biases``' parameters
     (at zero, the prior mean) of the estimators' normalized range residual
     (:func:`estimators.models.slot_residuals`: slant range over the believed sigma) for a ping
-    sent at ``anchor`` ``(..., 2)``: one ping's Fisher information is ``a a^T``."""
+    sent at ``anchor`` ``(..., 2)`` with the vertical ``depth_difference`` (a number or ``(...)``):
+    one ping's Fisher information is ``a a^T``."""
     slaves, anchor = np.broadcast_arrays(np.asarray(slaves, dtype=float), np.asarray(anchor, dtype=float))
+    depth_difference = np.broadcast_to(depth_difference, slaves.shape[:-1]).reshape(-1, 1)
     shape, flat = slaves.shape, slaves.reshape(-1, 2)
     state = np.ascontiguousarray(np.concatenate([flat, np.zeros((len(flat), biases.size))], 1))
-    distance = slant_range(flat, anchor.reshape(-1, 2), depth_difference)[:, None]
+    distance = slant_range(flat, anchor.reshape(-1, 2), depth_difference[:, 0])[:, None]
     fields = (
         distance,
         np.full_like(distance, believed_range_sigma(distance, acoustic)),
         np.ascontiguousarray(anchor.reshape(-1, 1, 2)),
-        np.full_like(distance, depth_difference),
+        np.ascontiguousarray(depth_difference, dtype=float),
         np.zeros((len(state), 1, 2)),
     )
     return slot_residuals(state, biases.index, fields, 0, False)[1].reshape(*shape[:-1], 2 + biases.size)
@@ -483,39 +491,41 @@ def ping_schedule(t0: float, t1: float, config: EnvConfig) -> list[tuple[float, 
 
 
 def path_at(path: np.ndarray, t: float, config: EnvConfig) -> np.ndarray:
-    """``(C, 2)`` m, the predicted ``path`` ``(C, T, 2)`` (sub-step boundaries from its start) at
-    ``t`` s after its start, linearly interpolated."""
+    """``(..., 2)`` m, the predicted ``path`` ``(..., T, 2)`` (sub-step boundaries from its start)
+    at ``t`` s after its start, linearly interpolated."""
     u = t / (config.decision_interval / config.substeps)
-    i = min(int(u), path.shape[1] - 2)
-    return path[:, i] + (u - i) * (path[:, i + 1] - path[:, i])
+    i = min(int(u), path.shape[-2] - 2)
+    return path[..., i, :] + (u - i) * (path[..., i + 1, :] - path[..., i, :])
 
 
 def step_penalties(path: np.ndarray, slaves: np.ndarray, config: EnvConfig) -> np.ndarray:
-    """``(C,)``, the master reward's penalties (:func:`coop_auv_env.rewards.master_rewards`: area
-    exit, contact loss, safety; positive) summed over the decision steps of the master ``path``
-    ``(C, J, 2)`` and the predicted ``slaves`` ``(J, S, 2)``, in reward units."""
-    zeros = np.zeros(path.shape[:2] + (1, 2))
-    _, terms = master_rewards(config, np.zeros(slaves.shape[1]), path[:, :, None], slaves, zeros)
+    """``(..., C)``, the master reward's penalties (:func:`coop_auv_env.rewards.master_rewards`:
+    area exit, contact loss, safety; positive) summed over the decision steps of the master
+    ``path`` ``(..., C, J, 2)`` and the predicted ``slaves`` ``(..., J, S, 2)``, in reward units."""
+    zeros = np.zeros(path.shape[:-1] + (1, 2))
+    slaves = slaves[..., None, :, :, :]  # each candidate's
+    _, terms = master_rewards(config, np.zeros(slaves.shape[-2]), path[..., None, :], slaves, zeros)
     return -sum(terms[k] for k in PENALTY_TERMS).sum(axis=(-2, -1))
 
 
 def penalty_cost(penalties: np.ndarray, covariance: np.ndarray, config: EnvConfig, criterion: str) -> np.ndarray:
-    """``(C,)``, reward-unit ``penalties`` ``(C,)`` in the criterion's units (nats for ``logdet``):
+    """``(..., C)``, reward-unit ``penalties`` ``(..., C)`` in the criterion's units (nats for
+    ``logdet``), given the slaves' position ``covariance`` ``(..., S, 2, 2)``:
     the reward trades one unit for ``error_scale / error_weight`` m of the team's mean error, so a
     penalty ``p`` costs what raising every slave's RMS error ``e_i = sqrt(tr P_i)`` by ``d = p
     error_scale / error_weight`` costs: ``sum_i 4 ln(1 + d / e_i)`` for ``logdet`` (the log-det of
     a covariance scaled to ``(e + d)^2 / e^2``), ``sum_i (e_i + d)^2 - e_i^2`` for ``trace``."""
     r = config.reward
-    d = penalties[:, None] * r.error_scale / max(r.error_weight, 1e-12)
-    e = np.sqrt(np.trace(covariance, axis1=-2, axis2=-1))[None]
+    d = penalties[..., None] * r.error_scale / max(r.error_weight, 1e-12)
+    e = np.sqrt(np.trace(covariance, axis1=-2, axis2=-1))[..., None, :]
     if criterion == "trace":
         return ((e + d) ** 2 - e**2).sum(-1)
     return (4.0 * np.log1p(d / e)).sum(-1)
 
 
 def uncertainty_cost(covariance: np.ndarray, criterion: str) -> np.ndarray:
-    """``(C,)`` sum over slaves of ``trace`` of the positions' block (m^2) or ``logdet`` of the
-    ``(C, S, n, n)`` covariances (all of them: positions and parameters)."""
+    """``(..., C)`` sum over slaves of ``trace`` of the positions' block (m^2) or ``logdet`` of the
+    ``(..., C, S, n, n)`` covariances (all of them: positions and parameters)."""
     if criterion == "trace":
         return np.trace(covariance[..., :2, :2], axis1=-2, axis2=-1).sum(-1)
     return np.linalg.slogdet(covariance)[1].sum(-1)
@@ -553,7 +563,7 @@ class Greedy(TrackingPolicy):
     """
 
     name = "greedy"
-    batched = False  #: one master per copy: each plans for its own TDMA slot
+    batched = True
 
     def __init__(
         self,
@@ -570,56 +580,74 @@ class Greedy(TrackingPolicy):
         self.lookahead, self.criterion, self.loss_weighting = lookahead, criterion, loss_weighting
         self.penalty, self.parameters = penalty, parameters
         self.commands = command_grid(n_speeds, n_turns)
-        self.master = 0  #: index of the master flying this copy: its TDMA slot
+        self.master: int | np.ndarray = 0  #: the TDMA slot of the master flying this copy (``(R,)``: of each row)
 
     def reset(self, config: EnvConfig, seed: int | None = None) -> None:
         super().reset(config, seed)
         self.biases = estimated_biases(config)
         p, n = self.biases.size, config.n_slaves
-        self.cross = np.zeros((n, 2, p))  #: m, the planner's position-parameter covariances
+        self.cross = np.zeros((n, 2, p))  #: m, the planner's position-parameter covariances ``(..., S, 2, P)``
         self.parameter_covariance = np.broadcast_to(self.biases.prior_cov(), (n, p, p)).copy()
-        self.last_ping: np.ndarray | None = None
+        self.last_ping = np.zeros(2)  #: m, where this master's last ping was sent (``(..., 2)``)
+        self.pinged = np.zeros((), dtype=bool)  #: whether it pinged in the last step (``(...)``)
 
-    def depth_difference(self, view: MasterView) -> float:
-        """m, the master's measured depth less the slaves' mission depth."""
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        """One observation ``(dim,)`` or a batch ``(R, dim)``: the planner plans on rows."""
+        observation = np.asarray(observation)
+        if observation.ndim == 1:
+            return super().act(observation[None])[0]
+        return super().act(observation)
+
+    def depth_difference(self, view: MasterView) -> np.ndarray:
+        """``(R,)`` m, the masters' measured depths less the slaves' mission depth."""
         return view.depth - self.config.mission.slave_depth
 
     def water_velocity(self) -> np.ndarray:
-        """``(S, 2)`` m/s, the slaves' estimated velocities through water (what their DVLs measure)."""
+        """``(R, S, 2)`` m/s, the slaves' estimated velocities through water (what their DVLs measure)."""
         return self.tracker.velocity - self.tracker.current
 
+    def slots(self, rows: int) -> np.ndarray:
+        """``(rows,)``, each row's TDMA slot."""
+        return np.broadcast_to(np.asarray(self.master), (rows,))
+
     def current_covariance(self, view: MasterView, rate: np.ndarray) -> np.ndarray:
-        """``(S, 2 + P, 2 + P)``: the joint covariances (:func:`joint_covariance`) with the last
+        """``(R, S, 2 + P, 2 + P)``: the joint covariances (:func:`joint_covariance`) with the last
         ping (if heard) and the report's age; keeps their parameter blocks for the next step."""
-        joint = joint_covariance(view.covariance, self.cross, self.parameter_covariance)
-        if self.last_ping is not None:
-            heard = view.age <= 1.5 * self.config.decision_interval
-            depth = self.depth_difference(view)
-            updated = ping_update(joint, self.last_ping[None], view.reported, depth, self.config, False, self.biases)
-            joint = np.where(heard[:, None, None], updated, joint)
+        rows = len(view.covariance)
+        cross = np.broadcast_to(self.cross, (rows,) + self.cross.shape[-3:])
+        parameters = np.broadcast_to(self.parameter_covariance, (rows,) + self.parameter_covariance.shape[-3:])
+        joint = joint_covariance(view.covariance, cross, parameters)
+        heard = self.pinged[..., None] & (view.age <= 1.5 * self.config.decision_interval)
+        if heard.any():
+            depth = self.depth_difference(view)[:, None]
+            anchor = np.broadcast_to(self.last_ping, (rows, 2))[:, None]
+            updated = ping_update(joint, anchor, view.reported, depth, self.config, False, self.biases)
+            joint = np.where(heard[..., None, None], updated, joint)
         joint = predict_joint(joint, self.water_velocity(), rate, view.age, self.biases)
-        self.cross, self.parameter_covariance = joint[:, :2, 2:], joint[:, 2:, 2:]
+        self.cross, self.parameter_covariance = joint[..., :2, 2:], joint[..., 2:, 2:]
         return joint
 
-    def own_pings(self, pings: list[tuple[float, int]]) -> list[float]:
-        """s, the send times of this copy's master among the schedule's ``pings``."""
-        return [t for t, m in pings if m == self.master]
-
     def predicted_covariance(self, view: MasterView, path: np.ndarray, pings: list[tuple[float, int]]):
-        """``(C, S, 2 + P, 2 + P)`` at the end of the lookahead along the candidates' ``path`` ``(C, T, 2)``."""
+        """``(R, C, S, 2 + P, 2 + P)`` at the end of the lookahead along the candidates' ``path``
+        ``(R, C, T, 2)``: each row updated with its own slot's ``pings`` only."""
         config, horizon = self.config, self.lookahead * self.config.decision_interval
-        rate = step_process_noise(self.tracker.velocity, config) / config.decision_interval
-        velocity, biases = self.water_velocity(), self.biases
-        now = self.current_covariance(view, rate)
-        covariance = np.broadcast_to(now, (len(path),) + now.shape)
-        depth, elapsed = self.depth_difference(view), 0.0
-        for send in self.own_pings(pings):
-            covariance = predict_joint(covariance, velocity, rate, send - self.now - elapsed, biases)
-            elapsed = send - self.now
-            slaves = self.tracker.positions(np.array([send]))[0]
-            anchor = path_at(path, elapsed, config)[:, None]
-            covariance = ping_update(covariance, anchor, slaves, depth, config, self.loss_weighting, biases)
-        return predict_joint(covariance, velocity, rate, horizon - elapsed, biases)
+        rate = (step_process_noise(self.tracker.velocity, config) / config.decision_interval)[:, None]
+        velocity, biases = self.water_velocity()[:, None], self.biases
+        covariance = self.current_covariance(view, rate[:, 0])[:, None]
+        covariance = np.broadcast_to(covariance, covariance.shape[:1] + path.shape[1:2] + covariance.shape[2:])
+        depth = self.depth_difference(view)[:, None, None]
+        slots, elapsed = self.slots(len(path)), np.zeros(len(path))
+        for send, master in pings:
+            mine = slots == master
+            if not mine.any():
+                continue
+            grown = predict_joint(covariance, velocity, rate, (send - self.now - elapsed)[:, None, None], biases)
+            anchor = path_at(path, send - self.now, config)[..., None, :]
+            slaves = self.tracker.at(send)[:, None]
+            updated = ping_update(grown, anchor, slaves, depth, config, self.loss_weighting, biases)
+            covariance = np.where(mine[:, None, None, None, None], updated, covariance)
+            elapsed = np.where(mine, send - self.now, elapsed)
+        return predict_joint(covariance, velocity, rate, (horizon - elapsed)[:, None, None], biases)
 
     def command(self, view: MasterView) -> np.ndarray:
         config, steps = self.config, self.lookahead
@@ -629,11 +657,23 @@ class Greedy(TrackingPolicy):
         covariance = self.predicted_covariance(view, path, pings)
         scored = covariance if self.parameters else covariance[..., :2, :2]
         slaves = self.tracker.positions(self.now + interval * np.arange(1, steps + 1))
-        penalties = penalty_cost(step_penalties(path[:, k::k], slaves, config), view.covariance, config, self.criterion)
-        best = int(np.argmin(uncertainty_cost(scored, self.criterion) + self.penalty * penalties))
-        own = [t - self.now for t in self.own_pings(pings) if t < self.now + interval]
-        self.last_ping = path_at(path[best : best + 1], own[0], config)[0] if own else None
+        penalties = penalty_cost(
+            step_penalties(path[..., k::k, :], slaves, config), view.covariance, config, self.criterion
+        )
+        best = np.argmin(uncertainty_cost(scored, self.criterion) + self.penalty * penalties, axis=-1)
+        self.remember_ping(path[np.arange(len(best)), best], pings)
         return self.commands[best]
+
+    def remember_ping(self, flown: np.ndarray, pings: list[tuple[float, int]]) -> None:
+        """Store where each row's first own ping of this step is sent along its chosen path
+        ``flown`` ``(R, T, 2)`` (:attr:`last_ping`, :attr:`pinged`)."""
+        slots, interval = self.slots(len(flown)), self.config.decision_interval
+        self.pinged, self.last_ping = np.zeros(len(flown), dtype=bool), np.zeros((len(flown), 2))
+        for send, master in pings:
+            first = (slots == master) & ~self.pinged
+            if send < self.now + interval and first.any():
+                self.last_ping[first] = path_at(flown[first], send - self.now, self.config)
+                self.pinged |= first
 
 
 SCRIPTED: dict[str, Callable[[], MasterPolicy]] = {

@@ -31,17 +31,18 @@ class BasePilots:
     """The scripted policy ``name`` for ``rows`` masters flown side by side, row ``k`` flying
     master ``(first_master + k) % per_env`` of its env (its TDMA slot), as the rows of
     ``(E, per_env)`` observations flattened env-major are. A batched policy
-    (:mod:`agents.policies`) flies every row in one copy; another gets a copy per row (a scripted
-    policy keeps a clock and tracks; the greedy planner plans for its own slot)."""
+    (:mod:`agents.policies`) flies every row in one copy (the greedy planner told each row's
+    slot); another gets a copy per row (a scripted policy keeps a clock and tracks)."""
 
     def __init__(self, name: str, config: EnvConfig, rows: int, per_env: int, first_master: int = 0) -> None:
         check_residual(name)
         first = make_policy(name)
         self.batched = getattr(first, "batched", False)
         self.pilots = [first] + ([] if self.batched else [make_policy(name) for _ in range(rows - 1)])
+        slots = (first_master + np.arange(rows)) % per_env
         for k, pilot in enumerate(self.pilots):
             if hasattr(pilot, "master"):
-                pilot.master = (first_master + k) % per_env
+                pilot.master = slots if self.batched else int(slots[k])
             pilot.reset(config)
 
     def act(self, observations: np.ndarray) -> np.ndarray:

@@ -290,6 +290,19 @@ def pipeline_speed_table(results: dict) -> str:
     )
 
 
+def policy_speed_table(results: dict) -> str:
+    """``bench_policies.py``'s ms per step of each scripted policy, batched against a copy per row."""
+    lines = ["| policy | ms per step, batched | ms per step, a copy per row | speedup | same actions |"]
+    lines.append("|---|---|---|---|---|")
+    for name, r in results["policies"].items():
+        same = "yes" if r["identical"] else "**no**"
+        lines.append(f"| `{name}` | {r['batched']:.2f} | {r['copies']:.2f} | {r['speedup']:.1f}x | {same} |")
+    return "\n".join(lines) + (
+        f"\n\n{results['rows']} rows (masters flown side by side), {results['steps']} recorded steps, "
+        f"the best of {results['rounds']} interleaved rounds in process CPU time."
+    )
+
+
 def eval_speed_table(results: dict) -> str:
     """``bench_eval.py``'s episodes/s, serial against Ray on 1 and 2 workers."""
     names = {"serial": "serial", "ray_1": "Ray, 1 worker", "ray_2": "Ray, 2 workers"}
@@ -407,6 +420,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         (("benchmarks/bench_pipeline.py", "--steps", "60", "--repeats", "5"),), pipeline_speed_table
     ),
     "bench_learning": Experiment((("benchmarks/bench_learning.py", "--seeds", "0"),), learning_table),
+    "bench_policies": Experiment((("benchmarks/bench_policies.py",),), policy_speed_table),
     "bench_eval": Experiment((("benchmarks/bench_eval.py", "--episodes", "20"),), eval_speed_table),
     "bench_rllib": Experiment((("benchmarks/bench_rllib.py", "--budget", "0"),), rllib_sampling_table),
     "soak": Experiment((("benchmarks/soak.py", "--vec-steps", "20000", "--env-steps", "2000"),), soak_table),

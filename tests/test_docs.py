@@ -125,6 +125,18 @@ def test_eval_speed_table_renders_the_scripts_json():
     assert "NOT" in make_results.eval_speed_table(results | {"identical": False})
 
 
+def test_policy_speed_table_renders_the_scripts_json():
+    """``bench_policies.py``'s renderer on a hand-made dict shaped like its last line."""
+    policies = {
+        "circle": {"batched": 0.46, "copies": 21.2, "speedup": 46.1, "identical": True},
+        "greedy": {"batched": 28.6, "copies": 185.8, "speedup": 6.5, "identical": False},
+    }
+    table = make_results.policy_speed_table({"rows": 64, "steps": 20, "rounds": 3, "policies": policies})
+    assert "| `circle` | 0.46 | 21.20 | 46.1x | yes |" in table
+    assert "| `greedy` | 28.60 | 185.80 | 6.5x | **no** |" in table
+    assert "64 rows (masters flown side by side), 20 recorded steps, the best of 3" in table
+
+
 def test_rllib_sampling_table_renders_the_scripts_json():
     """``bench_rllib.py``'s renderer on a hand-made dict shaped like its last line (the script needs Ray)."""
     results = {

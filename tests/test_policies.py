@@ -251,8 +251,8 @@ def test_each_master_flies_its_own_copy_of_a_scripted_policy():
 BATCHED = [name for name in SCRIPTED if make_policy(name).batched]
 
 
-def test_every_scripted_policy_but_greedy_is_batched():
-    assert set(SCRIPTED) - set(BATCHED) == {"greedy"}
+def test_every_scripted_policy_is_batched():
+    assert BATCHED == list(SCRIPTED)
 
 
 @pytest.mark.parametrize("name", BATCHED)
@@ -273,3 +273,27 @@ def test_a_batched_policy_flies_each_row_as_a_copy_flying_it_alone(name):
         observations = [env.step({"master_0": a})[0]["master_0"] for env, a in zip(envs, actions)]
     if name not in ("stationary", "transit"):  # the rows really differ: the test compares paths
         assert np.ptp(actions, axis=0).max() > 1e-3
+
+
+def test_batched_greedy_plans_each_row_in_its_own_tdma_slot():
+    """Both masters of two 2-master envs as the rows of one greedy planner (``master`` per row)
+    fly, bit for bit, what a copy per master told its slot flies; a planner told slot 0 for every
+    row flies otherwise (the slots matter)."""
+    envs = [coop_auv_v0.parallel_env(max_cycles=30, n_masters=2) for _ in range(2)]
+    config = envs[0].unwrapped.config
+    observations = [env.reset(seed=20 + k)[0] for k, env in enumerate(envs)]
+    batched, unslotted, alone = make_policy("greedy"), make_policy("greedy"), [make_policy("greedy") for _ in range(4)]
+    batched.master = np.array([0, 1, 0, 1])
+    for k, policy in enumerate(alone):
+        policy.master = k % 2
+    for policy in (batched, unslotted, *alone):
+        policy.reset(config)
+    differs = False
+    for _ in range(30):
+        rows = np.stack([o[m] for o in observations for m in ("master_0", "master_1")])
+        actions = batched.act(rows)
+        np.testing.assert_array_equal(actions, np.stack([policy.act(o) for policy, o in zip(alone, rows)]))
+        differs |= not np.array_equal(unslotted.act(rows), actions)
+        pairs = actions.reshape(2, 2, 2)
+        observations = [env.step({"master_0": a[0], "master_1": a[1]})[0] for env, a in zip(envs, pairs)]
+    assert differs
