@@ -65,7 +65,18 @@ POSITIVE = (
     "n_epochs",
 )
 EVAL_SEED = 10_000  #: the evaluation callback's episodes: seeds EVAL_SEED + --seed + e (one master)
-GAE_LAMBDA = 0.95  #: PPO's generalized advantage estimation
+GAE_LAMBDA = 0.95  #: the default ``--gae-lambda`` (SB3's)
+HYPERPARAMETERS = (  #: the training options ``run.json`` records
+    "n_steps",
+    "n_epochs",
+    "batch_size",
+    "lr",
+    "lr_schedule",
+    "gamma",
+    "gae_lambda",
+    "shaping",
+    "log_std_init",
+)
 ON_POLICY = ("ppo", "recurrentppo")  #: the algorithms with rollouts of --n-steps
 
 
@@ -92,6 +103,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=GAMMA,
         help="the discount of the algorithm and of --shaping's potential, in (0, 1) (an episode is 200 steps)",
+    )
+    parser.add_argument(
+        "--gae-lambda",
+        type=float,
+        default=GAE_LAMBDA,
+        help="PPO: the generalized advantage estimation's lambda, in [0, 1] (1: Monte Carlo returns)",
     )
     parser.add_argument(
         "--frame-stack", type=int, default=1, help="the policy sees its last K observations (SB3's VecFrameStack)"
@@ -251,7 +268,12 @@ def make_model(args: argparse.Namespace, env: VecEnv, checkpoint: Path | None) -
     rate = args.lr if args.lr_schedule == "constant" else (lambda remaining: args.lr * remaining)
     options = {"learning_rate": rate, "batch_size": args.batch_size}
     if args.algo in ON_POLICY:  # shorter rollouts than the default 2048 so several updates fit a small budget
-        options |= {"n_steps": args.n_steps, "n_epochs": args.n_epochs, "gae_lambda": GAE_LAMBDA, "gamma": args.gamma}
+        options |= {
+            "n_steps": args.n_steps,
+            "n_epochs": args.n_epochs,
+            "gae_lambda": args.gae_lambda,
+            "gamma": args.gamma,
+        }
     policy, kwargs = "MlpPolicy", {}
     if args.algo == "recurrentppo":
         policy, kwargs = "MlpLstmPolicy", {"lstm_hidden_size": args.lstm_hidden}
@@ -297,10 +319,7 @@ def settings(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[str, A
         "frame_stack": args.frame_stack,
         "residual": args.residual,
         **{k: getattr(args, k) for k in ("policy", "max_slaves", "slave_counts", "master_counts", "patterns")},
-        "hyperparameters": {
-            k: getattr(args, k)
-            for k in ("n_steps", "n_epochs", "batch_size", "lr", "lr_schedule", "gamma", "shaping", "log_std_init")
-        }
+        "hyperparameters": {k: getattr(args, k) for k in HYPERPARAMETERS}
         | ({"lstm_hidden": args.lstm_hidden} if args.algo == "recurrentppo" else {}),
         "preset": args.preset,
         "overrides": overrides,
@@ -398,6 +417,8 @@ def train(argv: list[str] | None = None) -> Path:
             raise UsageError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
     if not 0 < args.gamma < 1:
         raise UsageError(f"--gamma: must be in (0, 1), got {args.gamma}")
+    if not 0 <= args.gae_lambda <= 1:
+        raise UsageError(f"--gae-lambda: must be in [0, 1], got {args.gae_lambda}")
     if not (math.isfinite(args.shaping) and args.shaping >= 0):
         raise UsageError(f"--shaping: must be a finite number >= 0, got {args.shaping}")
     if args.log_std_init is not None and not -10 <= args.log_std_init <= 2:

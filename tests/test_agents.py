@@ -200,15 +200,18 @@ def test_log_std_init_sets_the_initial_exploration_and_refuses_a_bad_value(tmp_p
         train(["--log-std-init", "nan", "--out", str(tmp_path / "bad"), *TINY])
 
 
-def test_gamma_and_epochs_reach_ppo_and_run_json_and_a_bad_gamma_is_refused(tmp_path):
-    options = ["--gamma", "0.95", "--n-epochs", "3", "--shaping", "0.5"]
+def test_gamma_lambda_and_epochs_reach_ppo_and_run_json_and_bad_values_are_refused(tmp_path):
+    options = ["--gamma", "0.95", "--gae-lambda", "0.9", "--n-epochs", "3", "--shaping", "0.5"]
     model = PPO.load(train(["--timesteps", "64", "--out", str(tmp_path / "run"), *options, *TINY]))
-    assert (model.gamma, model.n_epochs) == (0.95, 3)
+    assert (model.gamma, model.gae_lambda, model.n_epochs) == (0.95, 0.9, 3)
     run = json.loads((tmp_path / "run" / "run.json").read_text())["hyperparameters"]
-    assert (run["gamma"], run["n_epochs"]) == (0.95, 3)
+    assert (run["gamma"], run["gae_lambda"], run["n_epochs"]) == (0.95, 0.9, 3)
     for bad in ("1", "0", "nan"):
         with pytest.raises(UsageError, match=rf"--gamma: must be in \(0, 1\), got {bad}"):
             train(["--gamma", bad, "--out", str(tmp_path / "bad"), *TINY])
+    for bad in ("1.01", "-0.1", "nan"):
+        with pytest.raises(UsageError, match=rf"--gae-lambda: must be in \[0, 1\], got {bad}"):
+            train(["--gae-lambda", bad, "--out", str(tmp_path / "bad"), *TINY])
     assert not (tmp_path / "bad").exists()
 
 
