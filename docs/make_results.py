@@ -28,6 +28,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from scipy.stats import spearmanr
 
 from coop_auv_env.pipeline import ESTIMATORS
@@ -81,6 +82,21 @@ def policy_table(results: dict) -> str:
         f"\n\n{results['episodes']} episodes; ± is the 95 % interval over episodes; "
         f"NEES band [{some['mhe_nees_lo']:.2f}, {some['mhe_nees_hi']:.2f}]."
     )
+
+
+def tail_table(results: dict) -> str:
+    """:func:`policy_table`, then per policy the median MHE RMSE and the episodes above
+    :data:`LOST` m with their share of the mean."""
+    labels = dict(results["labels"])
+    rows = [f"| policy | median MHE RMSE (m) | episodes above {LOST:g} m | their share of the mean (m) |"]
+    rows.append("|---|---|---|---|")
+    for spec, columns in results["per_episode"].items():
+        errors = np.asarray(columns["mhe_rmse"])
+        tail = errors[errors > LOST]
+        rows.append(
+            f"| {labels.get(spec, spec)} | {np.median(errors):.2f} | {len(tail)} | {tail.sum() / len(errors):.2f} |"
+        )
+    return policy_table(results) + "\n\n" + "\n".join(rows)
 
 
 def geometry_table(results: dict) -> str:
@@ -366,6 +382,8 @@ RESIDUAL = (*RESIDUAL_BASE, "--gamma", "0.995")  #: the default, spelled out
 RESIDUAL_099 = (*RESIDUAL_BASE, "--gamma", "0.99")  #: the default before its discount became 0.995
 PLAIN = ("--residual", "none")
 HELD_OUT = ("--episodes", "300", "--seed", "1000")
+OTHER_SEEDS = ("--episodes", "300", "--seed", "5000")  #: seeds that took no part in choosing a recipe
+LOST = 10.0  #: m, an episode's MHE RMSE above which a slave's filters lost it (docs: Known limitations)
 GEOMETRY = ("window_min_eigenvalue", "window_circular_spread", "mhe_rmse")  #: the rank correlations' columns
 DIAGNOSED = ("stationary", "circle", "greedy", "{scratch}/residual/model.zip")
 DIAGNOSE = (
@@ -394,6 +412,23 @@ def learned_masters(
         (TIME,),
         tuple((m, f"{label}, seed {s}") for s, m in enumerate(models)),
     )
+
+
+def other_seeds() -> Experiment:
+    """Training seeds 0 and 1 of the default, of the discount 0.99 and of a residual on greedy,
+    against greedy on :data:`OTHER_SEEDS`, with the medians and the lost episodes."""
+    recipes = {
+        "gamma0995": ((*RESIDUAL_BASE, "--gamma", "0.995"), "residual on circle, gamma 0.995 (the default)"),
+        "gamma099": ((*RESIDUAL_BASE, "--gamma", "0.99"), "residual on circle, gamma 0.99"),
+        "greedy": (("--residual", "greedy", "--log-std-init", "-1", "--gamma", "0.995"), "residual on greedy"),
+    }
+    runs = [(name, s) for name in recipes for s in (0, 1)]
+    models = {f"{{scratch}}/{name}_s{s}/model.zip": f"PPO {recipes[name][1]}, seed {s}" for name, s in runs}
+    train = tuple(
+        (*TRAIN, *recipes[name][0], "--seed", str(s), "--out", f"{{scratch}}/{name}_s{s}") for name, s in runs
+    )
+    evaluate = ("evaluate", "--engine", "batched", "--policies", ",".join(("greedy", *models)), *OTHER_SEEDS)
+    return Experiment((*train, evaluate), tail_table, (TIME,), tuple(models.items()), ("mhe_rmse",))
 
 
 EXPERIMENTS: dict[str, Experiment] = {
@@ -454,6 +489,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     "frame_stack_masters": learned_masters(
         TRAIN, (*RESIDUAL_099, "--frame-stack", "4"), ("circle",), "residual", "PPO residual on circle, 4 frames"
     ),
+    "other_seeds": other_seeds(),
     "residual_masters_3m": learned_masters(  # about 18 minutes on one core per training run
         TRAIN_3M, RESIDUAL, ("greedy", "circle"), "residual", "PPO residual on circle, 3M steps"
     ),

@@ -125,6 +125,22 @@ def test_eval_speed_table_renders_the_scripts_json():
     assert "NOT" in make_results.eval_speed_table(results | {"identical": False})
 
 
+def test_tail_table_counts_the_lost_episodes_and_their_share():
+    """Medians and the episodes above 10 m, from per-episode errors made by hand."""
+    summary = {"mhe_rmse": 4.0, "mhe_rmse_ci": 0.1, "mhe_nees": 1.7, "ekf_rmse": 4.0, "ekf_nees": 1.7}
+    summary |= {"dr_rmse": 18.0, "contact_fraction": 0.8, "distance_travelled": 7000.0}
+    summary |= {"mhe_rmse_minus_first": -0.2, "mhe_rmse_minus_first_ci": 0.1, "mhe_nees_lo": 1.9, "mhe_nees_hi": 2.1}
+    results = {
+        "labels": [["RUN/a/model.zip", "learned"]],
+        "episodes": 4,
+        "policies": {"greedy": summary, "RUN/a/model.zip": summary},
+        "per_episode": {"greedy": {"mhe_rmse": [3.0, 5.0, 4.0, 40.0]}, "RUN/a/model.zip": {"mhe_rmse": [1, 2, 3, 4]}},
+    }
+    table = make_results.tail_table(results)
+    assert "| greedy | 4.50 | 1 | 10.00 |" in table and "| learned | 2.50 | 0 | 0.00 |" in table
+    assert table.startswith(make_results.policy_table(results))
+
+
 def test_policy_speed_table_renders_the_scripts_json():
     """``bench_policies.py``'s renderer on a hand-made dict shaped like its last line."""
     policies = {
