@@ -8,9 +8,9 @@ deviations and correlation, the report's age and the slave's reported velocity) 
 sensor sigmas). None of them sees truth. Policies keep a clock by counting :meth:`act` calls,
 so call ``act`` once per env step, starting with the observation of ``reset``.
 
-Every policy is *batched* (its ``batched`` attribute): ``act`` also takes the ``(R, dim)``
-observations of ``R`` masters flown side by side in lockstep and returns their ``(R, 2)``
-actions, each row exactly what a copy flying that row alone would do.
+Every policy is batched: ``act`` also takes the ``(R, dim)`` observations of ``R`` masters flown
+side by side in lockstep and returns their ``(R, 2)`` actions, each row exactly what a copy
+flying that row alone would do.
 
 The greedy planner knows the TDMA schedule: each copy pings in its master's slot
 (:attr:`Greedy.master`, set per copy by :func:`coop_auv_env.dataset.own_copies`; one slot per row
@@ -189,7 +189,6 @@ class ConstantPolicy:
     """A fixed action, set from the configuration at :meth:`reset`."""
 
     name = "constant"
-    batched = True
 
     def __init__(self) -> None:
         self.action = np.zeros(2, dtype=np.float32)
@@ -234,7 +233,6 @@ class TrackingPolicy:
     for views with leading axes)."""
 
     name = "tracking"
-    batched = True
 
     def reset(self, config: EnvConfig, seed: int | None = None) -> None:
         self.config = config
@@ -410,9 +408,10 @@ def joint_covariance(position: np.ndarray, cross: np.ndarray, parameters: np.nda
     return np.block([[position, cross], [np.swapaxes(cross, -1, -2), parameters]])
 
 
-def slant_range(slaves: np.ndarray, anchor: np.ndarray, depth_difference: float) -> np.ndarray:
+def slant_range(slaves: np.ndarray, anchor: np.ndarray, depth_difference: float | np.ndarray) -> np.ndarray:
     """m, slant range from a ping sent at ``anchor`` ``(..., 2)`` to ``slaves`` ``(..., 2)`` with
-    the vertical ``depth_difference`` (:func:`estimators.models.squared_slant_range`)."""
+    the vertical ``depth_difference`` (a number or broadcasting to ``(...)``;
+    :func:`estimators.models.squared_slant_range`)."""
     return np.sqrt(
         squared_slant_range(slaves[..., 0], slaves[..., 1], anchor[..., 0], anchor[..., 1], depth_difference, 0.0, 0.0)
     )
@@ -468,7 +467,7 @@ def ping_update(
     covariance: np.ndarray,
     anchor: np.ndarray,
     slaves: np.ndarray,
-    depth_difference: float,
+    depth_difference: float | np.ndarray,
     config: EnvConfig,
     loss_weighting: bool,
     biases: BiasModel = NO_BIASES,
@@ -563,7 +562,6 @@ class Greedy(TrackingPolicy):
     """
 
     name = "greedy"
-    batched = True
 
     def __init__(
         self,
@@ -594,6 +592,8 @@ class Greedy(TrackingPolicy):
     def act(self, observation: np.ndarray) -> np.ndarray:
         """One observation ``(dim,)`` or a batch ``(R, dim)``: the planner plans on rows."""
         observation = np.asarray(observation)
+        if observation.ndim not in (1, 2):
+            raise ValueError(f"observation: expected (dim,) or (R, dim), got shape {observation.shape}")
         if observation.ndim == 1:
             return super().act(observation[None])[0]
         return super().act(observation)
@@ -620,21 +620,21 @@ class Greedy(TrackingPolicy):
         heard = self.pinged[..., None] & (view.age <= 1.5 * self.config.decision_interval)
         if heard.any():
             depth = self.depth_difference(view)[:, None]
-            anchor = np.broadcast_to(self.last_ping, (rows, 2))[:, None]
+            anchor = np.where(self.pinged[..., None], self.last_ping, view.position)[:, None]  # own where none
             updated = ping_update(joint, anchor, view.reported, depth, self.config, False, self.biases)
             joint = np.where(heard[..., None, None], updated, joint)
         joint = predict_joint(joint, self.water_velocity(), rate, view.age, self.biases)
         self.cross, self.parameter_covariance = joint[..., :2, 2:], joint[..., 2:, 2:]
         return joint
 
-    def predicted_covariance(self, view: MasterView, path: np.ndarray, pings: list[tuple[float, int]]):
+    def predicted_covariance(self, view: MasterView, path: np.ndarray, pings: list[tuple[float, int]]) -> np.ndarray:
         """``(R, C, S, 2 + P, 2 + P)`` at the end of the lookahead along the candidates' ``path``
         ``(R, C, T, 2)``: each row updated with its own slot's ``pings`` only."""
         config, horizon = self.config, self.lookahead * self.config.decision_interval
-        rate = (step_process_noise(self.tracker.velocity, config) / config.decision_interval)[:, None]
-        velocity, biases = self.water_velocity()[:, None], self.biases
-        covariance = self.current_covariance(view, rate[:, 0])[:, None]
-        covariance = np.broadcast_to(covariance, covariance.shape[:1] + path.shape[1:2] + covariance.shape[2:])
+        rate = step_process_noise(self.tracker.velocity, config) / config.decision_interval
+        current = self.current_covariance(view, rate)
+        covariance = np.broadcast_to(current[:, None], path.shape[:2] + current.shape[1:])  # each candidate's
+        velocity, rate, biases = self.water_velocity()[:, None], rate[:, None], self.biases
         depth = self.depth_difference(view)[:, None, None]
         slots, elapsed = self.slots(len(path)), np.zeros(len(path))
         for send, master in pings:
@@ -650,6 +650,7 @@ class Greedy(TrackingPolicy):
         return predict_joint(covariance, velocity, rate, (horizon - elapsed)[:, None, None], biases)
 
     def command(self, view: MasterView) -> np.ndarray:
+        """``(R, 2)``: each row's candidate command of least predicted uncertainty plus penalties."""
         config, steps = self.config, self.lookahead
         interval, k = config.decision_interval, config.substeps
         path = predict_master(view.position, view.heading, view.speed, self.commands, config, steps)
@@ -670,10 +671,11 @@ class Greedy(TrackingPolicy):
         slots, interval = self.slots(len(flown)), self.config.decision_interval
         self.pinged, self.last_ping = np.zeros(len(flown), dtype=bool), np.zeros((len(flown), 2))
         for send, master in pings:
+            if send >= self.now + interval:
+                break
             first = (slots == master) & ~self.pinged
-            if send < self.now + interval and first.any():
-                self.last_ping[first] = path_at(flown[first], send - self.now, self.config)
-                self.pinged |= first
+            self.last_ping[first] = path_at(flown[first], send - self.now, self.config)
+            self.pinged |= first
 
 
 SCRIPTED: dict[str, Callable[[], MasterPolicy]] = {

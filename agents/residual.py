@@ -28,25 +28,18 @@ def check_residual(name: str | None) -> None:
 
 
 class BasePilots:
-    """The scripted policy ``name`` for ``rows`` masters flown side by side, row ``k`` flying
-    master ``(first_master + k) % per_env`` of its env (its TDMA slot), as the rows of
-    ``(E, per_env)`` observations flattened env-major are. A batched policy
-    (:mod:`agents.policies`) flies every row in one copy (the greedy planner told each row's
-    slot); another gets a copy per row (a scripted policy keeps a clock and tracks)."""
+    """The scripted policy ``name`` for ``rows`` masters flown side by side in one copy
+    (:mod:`agents.policies`: every scripted policy acts on a batch of rows), row ``k`` flying
+    master ``(first_master + k) % per_env`` of its env (its TDMA slot, told to the greedy
+    planner), as the rows of ``(E, per_env)`` observations flattened env-major are."""
 
     def __init__(self, name: str, config: EnvConfig, rows: int, per_env: int, first_master: int = 0) -> None:
         check_residual(name)
-        first = make_policy(name)
-        self.batched = getattr(first, "batched", False)
-        self.pilots = [first] + ([] if self.batched else [make_policy(name) for _ in range(rows - 1)])
-        slots = (first_master + np.arange(rows)) % per_env
-        for k, pilot in enumerate(self.pilots):
-            if hasattr(pilot, "master"):
-                pilot.master = slots if self.batched else int(slots[k])
-            pilot.reset(config)
+        self.pilot = make_policy(name)
+        if hasattr(self.pilot, "master"):
+            self.pilot.master = (first_master + np.arange(rows)) % per_env
+        self.pilot.reset(config)
 
     def act(self, observations: np.ndarray) -> np.ndarray:
         """``(rows, dim)`` raw master observations -> ``(rows, 2)`` the scripted actions."""
-        if self.batched:
-            return self.pilots[0].act(observations)
-        return np.stack([pilot.act(o) for pilot, o in zip(self.pilots, observations)])
+        return self.pilot.act(observations)

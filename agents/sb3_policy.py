@@ -52,7 +52,7 @@ class SB3Policy:
     A recurrent model (``--algo recurrentppo``) carries its LSTM state from one ``act`` to the
     next (``state``); ``reset`` clears it and the episode's first ``act`` starts it afresh.
     A residual model (``--residual NAME``) corrects the scripted policy ``NAME``'s action
-    (:mod:`agents.residual`), its copies kept per row like the frames; ``master`` is the TDMA
+    (:mod:`agents.residual`), flown on the same rows as the frames; ``master`` is the TDMA
     slot of the first row (set per master by :func:`coop_auv_env.dataset.own_copies`).
     """
 

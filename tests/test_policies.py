@@ -13,6 +13,7 @@ from agents.policies import (
     bias_transition,
     joint_covariance,
     make_policy,
+    path_at,
     penalty_cost,
     ping_schedule,
     ping_update,
@@ -248,14 +249,7 @@ def test_each_master_flies_its_own_copy_of_a_scripted_policy():
     np.testing.assert_array_equal(episode.masters, np.array(masters))
 
 
-BATCHED = [name for name in SCRIPTED if make_policy(name).batched]
-
-
-def test_every_scripted_policy_is_batched():
-    assert BATCHED == list(SCRIPTED)
-
-
-@pytest.mark.parametrize("name", BATCHED)
+@pytest.mark.parametrize("name", sorted(SCRIPTED))
 def test_a_batched_policy_flies_each_row_as_a_copy_flying_it_alone(name):
     """One copy acting on the stacked observations of four envs (other seeds, so other slaves
     and reports) gives, bit for bit, each row's action of a copy that sees that env alone."""
@@ -277,8 +271,8 @@ def test_a_batched_policy_flies_each_row_as_a_copy_flying_it_alone(name):
 
 def test_batched_greedy_plans_each_row_in_its_own_tdma_slot():
     """Both masters of two 2-master envs as the rows of one greedy planner (``master`` per row)
-    fly, bit for bit, what a copy per master told its slot flies; a planner told slot 0 for every
-    row flies otherwise (the slots matter)."""
+    fly, bit for bit, what a copy per master told its slot flies, and keep its state (the ping
+    it sent, its parameter covariances); a planner told slot 0 for every row flies otherwise."""
     envs = [coop_auv_v0.parallel_env(max_cycles=30, n_masters=2) for _ in range(2)]
     config = envs[0].unwrapped.config
     observations = [env.reset(seed=20 + k)[0] for k, env in enumerate(envs)]
@@ -291,8 +285,17 @@ def test_batched_greedy_plans_each_row_in_its_own_tdma_slot():
     differs = False
     for _ in range(30):
         rows = np.stack([o[m] for o in observations for m in ("master_0", "master_1")])
+        now = batched.now
         actions = batched.act(rows)
         np.testing.assert_array_equal(actions, np.stack([policy.act(o) for policy, o in zip(alone, rows)]))
+        for state in ("pinged", "last_ping", "cross", "parameter_covariance"):  # what the next step starts from
+            np.testing.assert_array_equal(getattr(batched, state), [getattr(p, state)[0] for p in alone], state)
+        assert batched.pinged.all()  # a step is one TDMA cycle: every master pings once
+        for row, action in enumerate(actions):  # ... in its own slot, from the path of the command it chose
+            view = read_observation(rows[row], config.n_slaves)
+            path = predict_master(view.position, view.heading, view.speed, action[None], config, batched.lookahead)
+            send = next(t for t, m in ping_schedule(now, now + config.decision_interval, config) if m == row % 2)
+            np.testing.assert_allclose(batched.last_ping[row], path_at(path[0], send - now, config), atol=1e-3)
         differs |= not np.array_equal(unslotted.act(rows), actions)
         pairs = actions.reshape(2, 2, 2)
         observations = [env.step({"master_0": a[0], "master_1": a[1]})[0] for env, a in zip(envs, pairs)]
