@@ -381,6 +381,13 @@ RESIDUAL_BASE = ("--residual", "circle", "--log-std-init", "-1")
 RESIDUAL = (*RESIDUAL_BASE, "--gamma", "0.995")  #: the default, spelled out
 RESIDUAL_099 = (*RESIDUAL_BASE, "--gamma", "0.99")  #: the default before its discount became 0.995
 PLAIN = ("--residual", "none")
+SB3_NOISE = ("--residual", "circle", "--log-std-init", "0", "--gamma", "0.99")  #: the residual from SB3's noise
+NOISE_MODELS = {
+    "{scratch}/noise_s0/model.zip": "SB3's initial noise, seed 0",
+    "{scratch}/noise_s0/eval/best_model.zip": "its best evaluation (`eval/best_model.zip`)",
+    "{scratch}/noise_s1/model.zip": "SB3's initial noise, seed 1",
+    "{scratch}/noise_s1/eval/best_model.zip": "seed 1, its best evaluation",
+}
 HELD_OUT = ("--episodes", "300", "--seed", "1000")
 OTHER_SEEDS = ("--episodes", "300", "--seed", "5000")  #: seeds that took no part in choosing a recipe
 LOST = 10.0  #: m, an episode's MHE RMSE above which a slave's filters lost it (docs: Known limitations)
@@ -490,6 +497,15 @@ EXPERIMENTS: dict[str, Experiment] = {
         TRAIN, (*RESIDUAL_099, "--frame-stack", "4"), ("circle",), "residual", "PPO residual on circle, 4 frames"
     ),
     "other_seeds": other_seeds(),
+    "residual_sb3_noise": Experiment(  # the residual from SB3's initial noise: its final and best models
+        (
+            *((*TRAIN, *SB3_NOISE, "--seed", str(s), "--out", f"{{scratch}}/noise_s{s}") for s in (0, 1)),
+            ("evaluate", "--engine", "batched", "--policies", ",".join(("greedy", *NOISE_MODELS)), *HELD_OUT),
+        ),
+        policy_table,
+        (),
+        tuple((m, label) for m, label in NOISE_MODELS.items()),
+    ),
     "residual_masters_3m": learned_masters(  # about 18 minutes on one core per training run
         TRAIN_3M, RESIDUAL, ("greedy", "circle"), "residual", "PPO residual on circle, 3M steps"
     ),
