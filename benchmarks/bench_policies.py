@@ -5,9 +5,9 @@
 The masters' observations of ``--rows`` envs of the default configuration (seeds 0 ...) are
 recorded for ``--steps`` steps while ``circle`` flies them; each policy then acts on that record,
 once as one batched copy given the ``(rows, dim)`` observations per step and once as ``rows``
-copies given one row each, the two interleaved round by round, in process CPU time (less
-disturbed than wall time by other processes on a shared machine); the best round of each is
-reported, with whether both gave the same actions bit for bit. A residual master (``coop-auv
+copies given one row each, after an untimed warm-up, the two interleaved round by round, in
+process CPU time (less disturbed than wall time by other processes on a shared machine); the
+best round of each is reported, with whether both gave the same actions bit for bit. A residual master (``coop-auv
 train --residual NAME``) pays the batched figure per training step of ``rows`` envs. The last
 line is one JSON object.
 """
@@ -66,6 +66,7 @@ def main() -> None:
     observations = record(args.rows, args.steps)
     results = {}
     for name in SCRIPTED:
+        fly_batched(name, observations[:2]), fly_copies(name, observations[:2])  # untimed: first-call costs
         batched, copies, identical = [], [], True
         for _ in range(args.rounds):
             seconds, one = fly_batched(name, observations)
