@@ -550,7 +550,7 @@ class Greedy(TrackingPolicy):
     predicted (:func:`predict_master`), each slave moves with its estimated velocity, its joint
     covariance is brought to now (the report's age, plus this master's last ping if it was heard,
     i.e. the report is fresh) and then updated with this master's pings of the lookahead at their
-    send times in its TDMA slot (:func:`ping_schedule`; slot ``master``, set per copy by
+    send times in its TDMA slot (:func:`ping_schedule`; slot ``master``, one per row, set per copy by
     :func:`coop_auv_env.dataset.own_copies`), propagated by :func:`predict_joint` in between;
     each ping is sent from the predicted path and scored with the estimators' slant-range model
     (:func:`ping_update`). Other masters' pings are left out: their positions are unknown here
