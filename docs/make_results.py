@@ -425,8 +425,8 @@ def other_seeds() -> Experiment:
     """Training seeds 0 and 1 of the default, of the discount 0.99 and of a residual on greedy,
     against greedy on :data:`OTHER_SEEDS`, with the medians and the lost episodes."""
     recipes = {
-        "gamma0995": ((*RESIDUAL_BASE, "--gamma", "0.995"), "residual on circle, gamma 0.995 (the default)"),
-        "gamma099": ((*RESIDUAL_BASE, "--gamma", "0.99"), "residual on circle, gamma 0.99"),
+        "gamma0995": (RESIDUAL, "residual on circle, gamma 0.995 (the default)"),
+        "gamma099": (RESIDUAL_099, "residual on circle, gamma 0.99"),
         "greedy": (("--residual", "greedy", "--log-std-init", "-1", "--gamma", "0.995"), "residual on greedy"),
     }
     runs = [(name, s) for name in recipes for s in (0, 1)]
