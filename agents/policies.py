@@ -633,20 +633,22 @@ class Greedy(TrackingPolicy):
         config, horizon = self.config, self.lookahead * self.config.decision_interval
         rate = step_process_noise(self.tracker.velocity, config) / config.decision_interval
         current = self.current_covariance(view, rate)
-        covariance = np.broadcast_to(current[:, None], path.shape[:2] + current.shape[1:])  # each candidate's
+        covariance = np.repeat(current[:, None], path.shape[1], axis=1)  # each candidate's
         velocity, rate, biases = self.water_velocity()[:, None], rate[:, None], self.biases
         depth = self.depth_difference(view)[:, None, None]
         slots, elapsed = self.slots(len(path)), np.zeros(len(path))
         for send, master in pings:
-            mine = slots == master
+            mine = slots == master  # only these rows' master sends this ping
             if not mine.any():
                 continue
-            grown = predict_joint(covariance, velocity, rate, (send - self.now - elapsed)[:, None, None], biases)
-            anchor = path_at(path, send - self.now, config)[..., None, :]
-            slaves = self.tracker.at(send)[:, None]
-            updated = ping_update(grown, anchor, slaves, depth, config, self.loss_weighting, biases)
-            covariance = np.where(mine[:, None, None, None, None], updated, covariance)
-            elapsed = np.where(mine, send - self.now, elapsed)
+            rows = slice(None) if mine.all() else np.flatnonzero(mine)
+            grown = predict_joint(
+                covariance[rows], velocity[rows], rate[rows], (send - self.now - elapsed[rows])[:, None, None], biases
+            )
+            anchor = path_at(path[rows], send - self.now, config)[..., None, :]
+            slaves = self.tracker.at(send)[rows][:, None]
+            covariance[rows] = ping_update(grown, anchor, slaves, depth[rows], config, self.loss_weighting, biases)
+            elapsed[rows] = send - self.now
         return predict_joint(covariance, velocity, rate, (horizon - elapsed)[:, None, None], biases)
 
     def command(self, view: MasterView) -> np.ndarray:

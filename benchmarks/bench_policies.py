@@ -7,9 +7,9 @@ recorded for ``--steps`` steps while ``circle`` flies them; each policy then act
 once as one batched copy given the ``(rows, dim)`` observations per step and once as ``rows``
 copies given one row each, after an untimed warm-up, the two interleaved round by round, in
 process CPU time (less disturbed than wall time by other processes on a shared machine); the
-best round of each is reported, with whether both gave the same actions bit for bit. A residual master (``coop-auv
-train --residual NAME``) pays the batched figure per training step of ``rows`` envs. The last
-line is one JSON object.
+best round of each is reported, with whether both gave the same actions bit for bit. A residual
+master (``coop-auv train --residual NAME``) pays the batched figure per training step of
+``rows`` envs. The last line is one JSON object.
 """
 
 from __future__ import annotations
@@ -23,13 +23,15 @@ import numpy as np
 from agents.policies import SCRIPTED, make_policy
 from coop_auv_env import coop_auv_v0, make_config
 
+CONFIG = make_config()  #: the default configuration, of the recorded envs and of every policy
+
 
 def record(rows: int, steps: int) -> np.ndarray:
     """``(steps, rows, dim)``: ``master_0``'s observations of ``rows`` envs flown by ``circle``."""
-    envs = [coop_auv_v0.parallel_env() for _ in range(rows)]
+    envs = [coop_auv_v0.parallel_env(config=CONFIG) for _ in range(rows)]
     observations = np.stack([env.reset(seed=k)[0]["master_0"] for k, env in enumerate(envs)])
     pilot = make_policy("circle")
-    pilot.reset(envs[0].unwrapped.config)
+    pilot.reset(CONFIG)
     out = []
     for _ in range(steps):
         out.append(observations)
@@ -41,7 +43,7 @@ def record(rows: int, steps: int) -> np.ndarray:
 def fly_batched(name: str, observations: np.ndarray) -> tuple[float, np.ndarray]:
     """CPU seconds and ``(steps, rows, 2)`` actions of one copy acting on every row at once."""
     policy = make_policy(name)
-    policy.reset(make_config())
+    policy.reset(CONFIG)
     start = time.process_time()
     actions = np.stack([policy.act(step) for step in observations])
     return time.process_time() - start, actions
@@ -51,7 +53,7 @@ def fly_copies(name: str, observations: np.ndarray) -> tuple[float, np.ndarray]:
     """CPU seconds and ``(steps, rows, 2)`` actions of a copy per row, each acting on its row."""
     copies = [make_policy(name) for _ in range(observations.shape[1])]
     for policy in copies:
-        policy.reset(make_config())
+        policy.reset(CONFIG)
     start = time.process_time()
     actions = np.stack([np.stack([p.act(o) for p, o in zip(copies, step)]) for step in observations])
     return time.process_time() - start, actions
@@ -66,7 +68,8 @@ def main() -> None:
     observations = record(args.rows, args.steps)
     results = {}
     for name in SCRIPTED:
-        fly_batched(name, observations[:2]), fly_copies(name, observations[:2])  # untimed: first-call costs
+        fly_batched(name, observations[:2])  # untimed: the first calls' costs
+        fly_copies(name, observations[:2])
         batched, copies, identical = [], [], True
         for _ in range(args.rounds):
             seconds, one = fly_batched(name, observations)
