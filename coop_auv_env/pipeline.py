@@ -153,7 +153,14 @@ class SlavePipeline:
         est = self.config.estimator
         self.filters = {
             "dr": DeadReckoning(mean, cov),
-            "ekf": ExtendedKalmanFilter(mean, cov, range_model=est.range_model, gate=est.gate, biases=self.biases),
+            "ekf": ExtendedKalmanFilter(
+                mean,
+                cov,
+                range_model=est.range_model,
+                gate=est.gate,
+                readmit_after=est.readmit_after,
+                biases=self.biases,
+            ),
             "mhe": MovingHorizonEstimator(
                 mean,
                 cov,
@@ -163,6 +170,7 @@ class SlavePipeline:
                 constraints=self.constraints,
                 backend=self.backend,
                 gate=est.gate,
+                readmit_after=est.readmit_after,
                 biases=self.biases,
                 huber=est.huber,
             ),

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
 from estimators.biases import NO_BIASES, BiasModel
-from estimators.measurements import Fixes, Motion, Ranges, check_covariance, finite_array
+from estimators.measurements import Fixes, Motion, Ranges, check_covariance, finite_array, is_count
 from estimators.models import Corrections, corrected, receiver_node, slot_residual_row, slot_residuals
 
 _corrected, _receiver_node = njit(corrected), njit(receiver_node)
@@ -97,12 +99,14 @@ def corrected_motion(theta: np.ndarray, displacement: np.ndarray, biases: BiasMo
 
 
 @njit(cache=True)
-def _update_rows(mean, cov, r, a, mask, gate, nis):
+def _update_rows(mean, cov, r, a, mask, gate, readmit, nis, inflation):
     """Scalar Kalman update of every row with a normalized residual ``r (B,)`` and gradient
     ``a (B, n)`` (unit variance), eq. (13)-(17) in Joseph form, in place.
 
     A heard slot (``mask``) is used unless its normalized innovation squared ``r^2 / S`` exceeds
-    ``gate`` or is undefined (NaN). Writes ``nis (B,)`` (NaN where not heard) and returns ``used``.
+    ``gate`` or is undefined (NaN); where ``readmit`` it is used after inflating the position
+    variance (:func:`_update_row`). Writes ``nis (B,)`` (NaN where not heard), adds the inflation
+    to ``inflation (B,)`` and returns ``used``.
     """
     batch, n = mean.shape
     used = np.zeros(batch, dtype=np.bool_)
@@ -110,13 +114,21 @@ def _update_rows(mean, cov, r, a, mask, gate, nis):
     for b in range(batch):
         nis[b] = np.nan
         if mask[b]:
-            nis[b], used[b] = _update_row(mean[b], cov[b], r[b], a[b], gate, scratch)
+            nis[b], used[b], added = _update_row(mean[b], cov[b], r[b], a[b], gate, readmit[b], -1, scratch)
+            inflation[b] += added
     return used
 
 
 @njit(cache=True)
-def _update_row(mean, cov, r, a, gate, scratch):
-    """:func:`_update_rows` of one row ``mean (n,)``, ``cov (n, n)``: returns ``(nis, used)``."""
+def _update_row(mean, cov, r, a, gate, readmit, delayed, scratch):
+    """:func:`_update_rows` of one row ``mean (n,)``, ``cov (n, n)``: returns ``(nis, used,
+    inflation)``.
+
+    A range over the gate is re-admitted where ``readmit``: the vehicle's position gains a common
+    offset of isotropic variance ``q``, on ``mean[:2]`` and, if ``delayed >= 0``, on the delayed
+    previous position ``mean[delayed:delayed + 2]`` too (so it was there before the step), that
+    brings the innovation to the gate, ``r^2 / (S + q |a_xy|^2) = gate`` with ``a_xy`` the
+    gradient in the offset; then the range is used. ``q`` is returned as ``inflation`` (0 if none)."""
     pa, gain, ikh, tmp = scratch
     n = len(mean)
     for i in range(n):
@@ -126,9 +138,23 @@ def _update_row(mean, cov, r, a, gate, scratch):
     s = 1.0  # eq. (15), R = 1 after normalization
     for i in range(n):
         s += a[i] * pa[i]
-    nis = r * r / s
+    nis, q = r * r / s, 0.0
     if not nis <= gate:
-        return nis, False
+        copies = 2 if delayed >= 0 else 1  # x_k, and x_{k-1} at ``delayed``
+        offset = np.zeros(2)
+        for axis in range(2):
+            for u in range(copies):
+                offset[axis] += a[axis + u * delayed]
+        along = offset[0] * offset[0] + offset[1] * offset[1]
+        if not (readmit and np.isfinite(nis) and along > 0.0):
+            return nis, False, 0.0
+        q = (r * r / gate - s) / along
+        for axis in range(2):
+            for u in range(copies):
+                pa[axis + u * delayed] += q * offset[axis]
+                for v in range(copies):
+                    cov[axis + u * delayed, axis + v * delayed] += q
+        s = r * r / gate
     for i in range(n):
         gain[i] = pa[i] / s  # eq. (16)
         mean[i] -= gain[i] * r  # eq. (17): K (z - h) with z - h = -r sigma
@@ -146,18 +172,22 @@ def _update_row(mean, cov, r, a, gate, scratch):
             for m in range(n):
                 v += tmp[i, m] * ikh[k, m]
             cov[i, k] = cov[k, i] = v
-    return nis, True
+    return nis, True, q
 
 
 @njit(cache=True)
-def _delayed_rows(joint_mean, joint_cov, linearization, displacement, ranges, fraction, mask, index, gate, squared):
+def _delayed_rows(
+    joint_mean, joint_cov, linearization, displacement, ranges, fraction, mask, index, gate, readmit, squared
+):
     """The slot loop of :func:`predict_update` on the joint ``(x_k, theta, x_{k-1})``
     ``(B, n + 2)``, in place; ``linearization`` ``(B, n + 2)`` in the same order, or an empty
-    array (linearize at the current joint mean). Returns ``used`` and ``nis`` ``(B, J)``."""
+    array (linearize at the current joint mean). Returns ``used``, ``nis`` ``(B, J)`` and the
+    inflation ``(B,)`` of ``x_{k-1}`` and ``x_k`` (:func:`_update_row`)."""
     batch, m = joint_mean.shape
     n, slots = m - 2, fraction.shape[1]
     i_heading, i_dvl, _ = index
     used, nis = np.zeros((batch, slots), dtype=np.bool_), np.full((batch, slots), np.nan)
+    inflation = np.zeros(batch)
     scratch = np.empty(m), np.empty(m), np.empty((m, m)), np.empty((m, m))
     point, receiver, a, grad = np.empty(m), np.empty(n), np.empty(n), np.empty(m)
     for j in range(slots):
@@ -184,8 +214,24 @@ def _delayed_rows(joint_mean, joint_cov, linearization, displacement, ranges, fr
             if len(linearization):
                 for i in range(m):
                     r += grad[i] * (joint_mean[b, i] - point[i])
-            nis[b, j], used[b, j] = _update_row(joint_mean[b], joint_cov[b], r, grad, gate, scratch)
-    return used, nis
+            nis[b, j], used[b, j], added = _update_row(
+                joint_mean[b], joint_cov[b], r, grad, gate, readmit[b, j], n, scratch
+            )
+            inflation[b] += added
+    return used, nis, inflation
+
+
+class FilterUpdate(NamedTuple):
+    """A filter update: ``mean`` ``(B, n)``, ``cov`` ``(B, n, n)``, the ``(B, J)`` mask of range
+    slots ``used`` and their normalized innovations squared ``nis`` (NIS, NaN where nothing was
+    heard; before any re-admission's inflation), and the position variance ``inflation`` ``(B,)``
+    m^2 that re-admitted ranges added (see :func:`update_ranges`)."""
+
+    mean: np.ndarray
+    cov: np.ndarray
+    used: np.ndarray
+    nis: np.ndarray
+    inflation: np.ndarray
 
 
 def update_ranges(
@@ -196,17 +242,18 @@ def update_ranges(
     gate: float | None = None,
     biases: BiasModel = NO_BIASES,
     linearization: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    readmit: np.ndarray | None = None,
+) -> FilterUpdate:
     """Sequential EKF update with each heard range slot, eq. (13)-(17), in Joseph form.
 
     ``mean`` ``(B, 2 + P)`` and ``cov`` hold positions and the parameters of ``biases``. A slot
     whose normalized innovation squared exceeds ``gate`` (a chi-square quantile with one degree
-    of freedom, e.g. 9 for 3 sigma) is rejected as an outlier. The range model is linearized at
-    the current mean, or at ``linearization`` ``(B, 2 + P)`` when given (a better estimate of the
-    same state, as in an iterated EKF): ``h(x) ~ h(x_l) + H (x - x_l)``.
-
-    Returns the updated mean and covariance, the ``(B, J)`` mask of slots actually used and the
-    ``(B, J)`` normalized innovations squared (NIS, NaN where nothing was heard).
+    of freedom, e.g. 9 for 3 sigma) is rejected as an outlier, unless ``readmit`` ``(B, J)``
+    marks it: then the position covariance gains the isotropic variance that brings the
+    innovation to the gate, and the range is used (a filter whose own error has outgrown its
+    covariance, shown by a run of rejections, takes the ranges back; :class:`RejectionRuns`). The
+    range model is linearized at the current mean, or at ``linearization`` ``(B, 2 + P)`` when
+    given (a better estimate of the same state, as in an iterated EKF): ``h(x) ~ h(x_l) + H (x - x_l)``.
     """
     mean, cov = np.array(mean, dtype=float), np.array(cov, dtype=float)
     n = 2 + biases.size
@@ -215,8 +262,8 @@ def update_ranges(
             f"mean, cov: expected shapes {(ranges.batch, n)} and {(ranges.batch, n, n)} (the ranges' batch), "
             f"got {mean.shape} and {cov.shape}"
         )
-    squared, gate = model == "squared", np.inf if gate is None else float(gate)
-    used, nis = np.zeros_like(ranges.mask), np.empty(ranges.mask.shape)
+    squared, gate, readmit = model == "squared", gate_threshold(gate), readmit_mask(readmit, ranges)
+    used, nis, inflation = np.zeros_like(ranges.mask), np.empty(ranges.mask.shape), np.zeros(ranges.batch)
     fields = slot_fields(ranges)
     column = np.empty(ranges.batch)
     for j in range(ranges.slots):
@@ -225,9 +272,21 @@ def update_ranges(
         else:
             r, a = slot_residuals(linearization, biases.index, fields, j, squared)
             r = r + np.einsum("bi,bi->b", a, mean - linearization)
-        used[:, j] = _update_rows(mean, cov, r, a, ranges.mask[:, j], gate, column)
+        used[:, j] = _update_rows(mean, cov, r, a, ranges.mask[:, j], gate, readmit[:, j], column, inflation)
         nis[:, j] = column
-    return mean, cov, used, nis
+    return FilterUpdate(mean, cov, used, nis, inflation)
+
+
+def gate_threshold(gate: float | None) -> float:
+    """The kernels' gate: ``inf`` for none."""
+    return np.inf if gate is None else float(gate)
+
+
+def readmit_mask(readmit: np.ndarray | None, ranges: Ranges) -> np.ndarray:
+    """``(B, J)`` bool: ``readmit``, or nowhere."""
+    if readmit is None:
+        return np.zeros(ranges.mask.shape, dtype=bool)
+    return np.ascontiguousarray(np.broadcast_to(readmit, ranges.mask.shape), dtype=bool)
 
 
 def predict_update(
@@ -240,26 +299,28 @@ def predict_update(
     biases: BiasModel = NO_BIASES,
     floor: float = 0.0,
     linearization: tuple[np.ndarray, np.ndarray] | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    readmit: np.ndarray | None = None,
+) -> FilterUpdate:
     """One filter step, eq. (9)-(17): predict ``(x, theta)`` ``(B, 2 + P)`` with ``motion`` (and
     ``floor`` m^2 added to the position covariance), then update with the ranges received during
-    the step, gated as in :func:`update_ranges`.
+    the step, gated (and re-admitted) as in :func:`update_ranges`.
 
     A range received a ``fraction`` ``alpha < 1`` into the step measures the slave at reception,
     :func:`estimators.models.receiver_node`, a function of ``x_{k-1}`` as well as ``x_k``: the
     previous position is kept as a delayed state through the update and marginalized out after
     it, which is exact for a linear model (the information form is :mod:`estimators.pcrlb`'s eq.
-    A4). At ``alpha = 1`` that is the plain update at the node (:func:`update_ranges`).
+    A4). At ``alpha = 1`` that is the plain update at the node (:func:`update_ranges`). A
+    re-admission's inflation is then a common offset of ``x_{k-1}`` and ``x_k``, as if the previous
+    position had been that much less certain.
 
     ``linearization``: ``(previous (B, 2), current (B, 2 + P))``, the points at which to linearize
     the range model and, at ``current``'s parameters, the motion (default: the current mean, as
-    an EKF does). Returns the updated mean and
-    covariance of ``(x_k, theta)``, the slots used and their NIS (see :func:`update_ranges`).
+    an EKF does). Returns the update of ``(x_k, theta)`` (:class:`FilterUpdate`).
     """
     theta = None if linearization is None else linearization[1][:, 2:]
     prediction = _predict(mean, cov, motion, biases, theta)
     prediction[1][:, :2, :2] += floor * np.eye(2)
-    return update_predicted(mean, cov, prediction, motion, ranges, model, gate, biases, linearization)
+    return update_predicted(mean, cov, prediction, motion, ranges, model, gate, biases, linearization, readmit)
 
 
 def update_predicted(
@@ -272,14 +333,15 @@ def update_predicted(
     gate: float | None = None,
     biases: BiasModel = NO_BIASES,
     linearization: tuple[np.ndarray, np.ndarray] | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    readmit: np.ndarray | None = None,
+) -> FilterUpdate:
     """:func:`predict_update`'s update, given the previous ``mean``, ``cov`` and their
     ``prediction`` (``_predict``'s mean, covariance and cross covariance with the previous position)."""
     prior_mean, prior_cov, cross = prediction
     heard = ranges.mask & (ranges.fraction < 1.0)
     if not heard.any():
         point = None if linearization is None else linearization[1]
-        return update_ranges(prior_mean, prior_cov, ranges, model, gate, biases, point)
+        return update_ranges(prior_mean, prior_cov, ranges, model, gate, biases, point, readmit)
     n = mean.shape[1]
     joint_mean = np.concatenate([prior_mean, mean[:, :2]], 1)  # (x_k, theta, x_{k-1})
     joint_cov = np.empty((len(mean), n + 2, n + 2))
@@ -287,12 +349,11 @@ def update_predicted(
     joint_cov[:, :n, n:] = cross
     joint_cov[:, n:, :n] = np.swapaxes(joint_cov[:, :n, n:], 1, 2)
     point = np.empty((0, n + 2)) if linearization is None else np.concatenate(linearization[::-1], 1)
-    gate = np.inf if gate is None else float(gate)
-    used, nis = _delayed_rows(
+    used, nis, inflation = _delayed_rows(
         joint_mean, joint_cov, point, motion.displacement, slot_fields(ranges), ranges.fraction, ranges.mask,
-        biases.index, gate, model == "squared",
+        biases.index, gate_threshold(gate), readmit_mask(readmit, ranges), model == "squared",
     )  # fmt: skip
-    return joint_mean[:, :n], np.ascontiguousarray(joint_cov[:, :n, :n]), used, nis
+    return FilterUpdate(joint_mean[:, :n], np.ascontiguousarray(joint_cov[:, :n, :n]), used, nis, inflation)
 
 
 def _receiver(previous, current, motion: Motion, alpha, biases: BiasModel):
@@ -369,6 +430,36 @@ def check_gate(gate: float | None) -> float | None:
     return gate
 
 
+class RejectionRuns:
+    """Consecutive gate rejections of each vehicle's range slots (one master's pings each).
+
+    After ``after`` rejections in a row a slot's next range is re-admitted even if it fails the
+    gate (:func:`update_ranges`'s ``readmit``): one outlier is rarely followed by another, so a run
+    of them says the filter's own error has outgrown its covariance, and a gate alone would lock
+    it out for good. A used range ends the run; a slot not heard leaves it as it is.
+
+    Parameters:
+        after: rejections in a row before the next range is re-admitted, ``>= 1``, or ``None``
+            (never re-admit).
+    """
+
+    def __init__(self, after: int | None) -> None:
+        if after is not None and not (is_count(after) and after >= 1):
+            raise ValueError(f"readmit_after: must be an integer >= 1 or None, got {after}")
+        self.after = None if after is None else int(after)
+        self.count = np.zeros((0, 0), dtype=int)  #: ``(B, J)`` rejections in a row
+
+    def readmit(self, ranges: Ranges) -> np.ndarray | None:
+        """``(B, J)``: the slots whose next range is re-admitted (``None`` if never)."""
+        if self.count.shape != ranges.mask.shape:
+            self.count = np.zeros(ranges.mask.shape, dtype=int)
+        return None if self.after is None else self.count >= self.after
+
+    def record(self, ranges: Ranges, used: np.ndarray) -> None:
+        """Count the step's heard but unused slots; reset the used ones."""
+        self.count = np.where(ranges.mask, np.where(used, 0, self.count + 1), self.count)
+
+
 class AugmentedState:
     """Positions and bias parameters of a batch of vehicles, with their joint covariance.
 
@@ -416,6 +507,8 @@ class ExtendedKalmanFilter(AugmentedState):
         cov: ``(B, 2, 2)`` m^2, initial covariances, positive definite.
         range_model: ``"range"`` (slant range) or ``"squared"`` (eq. 5).
         gate: optional chi-square gate on the normalized innovation (1 dof).
+        readmit_after: re-admit a slot's range after this many rejections in a row
+            (:class:`RejectionRuns`; default ``None``, never).
         biases: the parameters to estimate and their priors (default: none).
 
     Attributes:
@@ -423,18 +516,27 @@ class ExtendedKalmanFilter(AugmentedState):
         used: ``(B, J)`` mask of the range slots the last step accepted (``None`` if it had no ranges).
         nis: ``(B, J)`` their normalized innovations squared (NaN where nothing was heard; ``None``
             if the step had no ranges).
+        inflation: ``(B,)`` m^2, the position variance the last step's re-admitted ranges added.
         predicted_cov: ``(B, 2, 2)`` m^2, the last step's predicted position covariance
             ``P_{k+1,k}`` (eq. 10), before its update (eq. 13); the prior's before any step.
     """
 
     def __init__(
-        self, mean, cov, *, range_model: str = "range", gate: float | None = None, biases: BiasModel = NO_BIASES
+        self,
+        mean,
+        cov,
+        *,
+        range_model: str = "range",
+        gate: float | None = None,
+        readmit_after: int | None = None,
+        biases: BiasModel = NO_BIASES,
     ) -> None:
         self.range_model = check_range_model(range_model)
-        self.gate, self.biases = check_gate(gate), biases
+        self.gate, self.runs, self.biases = check_gate(gate), RejectionRuns(readmit_after), biases
         self.state, self.state_cov = augmented_prior(mean, cov, biases)
         self.used: np.ndarray | None = None
         self.nis: np.ndarray | None = None
+        self.inflation = np.zeros(self.batch)
         self.predicted_cov = self.cov.copy()
 
     def step(self, motion: Motion, ranges: Ranges | None = None, fixes: Fixes | None = None) -> np.ndarray:
@@ -444,15 +546,16 @@ class ExtendedKalmanFilter(AugmentedState):
             if data is not None:
                 check_batch(name, data.batch, self.batch)
         used = nis = None  # no ranges at this node: nothing used, no innovations
+        inflation = np.zeros(self.batch)
         prediction = _predict(self.state, self.state_cov, motion, self.biases)  # predicted once, updated below
         self.predicted_cov = prediction[1][:, :2, :2].copy()
         if ranges is None:
             mean, cov = prediction[:2]
         else:
-            mean, cov, used, nis = update_predicted(
-                self.state, self.state_cov, prediction, motion, ranges, self.range_model, self.gate, self.biases
-            )
+            args = motion, ranges, self.range_model, self.gate, self.biases, None, self.runs.readmit(ranges)
+            mean, cov, used, nis, inflation = update_predicted(self.state, self.state_cov, prediction, *args)
+            self.runs.record(ranges, used)
         if fixes is not None:
             mean, cov = update_fixes(mean, cov, fixes)
-        self.state, self.state_cov, self.used, self.nis = mean, cov, used, nis
+        self.state, self.state_cov, self.used, self.nis, self.inflation = mean, cov, used, nis, inflation
         return self.mean

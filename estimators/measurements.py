@@ -26,6 +26,11 @@ def real_array(name: str, value) -> np.ndarray:
     raise ValueError(f"{name}: expected real numbers, got {value!r:.80}")
 
 
+def is_count(value) -> bool:
+    """A whole number (int or numpy integer), not a bool or a float."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
 def finite_array(name: str, value, shape: tuple[int | None, ...]) -> np.ndarray:
     """``value`` as a float array of ``shape`` (``None`` matches any length), all finite."""
     array = real_array(name, value)

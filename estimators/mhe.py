@@ -13,13 +13,8 @@ from estimators import ekf
 from estimators.backends import FastBackend, IpoptBackend, make_backend
 from estimators.biases import NO_BIASES, BiasModel
 from estimators.constraints import Constraints
-from estimators.measurements import Fixes, Motion, Ranges
+from estimators.measurements import Fixes, Motion, Ranges, is_count
 from estimators.problem import RANGE_FIELDS, WindowArrays, WindowData, WindowProblem, range_block
-
-
-def is_count(value) -> bool:
-    """A whole number (int or numpy integer), not a bool or a float."""
-    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
 
 
 @lru_cache(maxsize=256)
@@ -253,9 +248,13 @@ class MovingHorizonEstimator(ekf.AugmentedState):
     iterate (``huber``: the threshold on the normalized residual), so a range rejected against a
     poor prediction counts again once the window has moved, and a vehicle locked out by its gate
     comes back; the lagging filter then weighs each range of a leaving node as the window's loss
-    did at its estimate (the Huber weight ``min(1, c / |r|)``, as a variance ``sigma^2 / w``). The
-    newest node's filter is also the fallback: a vehicle whose window does not converge gets the
-    filter's updated estimate, and ``status`` says so.
+    did at its estimate (the Huber weight ``min(1, c / |r|)``, as a variance ``sigma^2 / w``).
+    With the gate, ``readmit_after`` lets the newest node's filter re-admit a slot's range after a
+    run of rejections (:class:`estimators.ekf.RejectionRuns`); the position variance it adds to node
+    ``k - 1`` goes into the window's and the lagging filter's process noise of the step into that
+    node, so all three may follow the range. The newest node's filter is also the fallback: a
+    vehicle whose window does not converge gets the filter's updated estimate, and ``status`` says
+    so.
 
     Parameters:
         mean: ``(B, 2)`` m, prior mean of node 0.
@@ -266,6 +265,8 @@ class MovingHorizonEstimator(ekf.AugmentedState):
         backend: ``"fast"`` (compiled batched solver, default), ``"casadi"`` (IPOPT), or a
             backend instance.
         gate: optional chi-square gate (1 dof) on range innovations.
+        readmit_after: re-admit a slot's range after this many gate rejections in a row
+            (default ``None``, never).
 
     Attributes:
         state, mean, parameters: ``(B, 2 + P)`` the newest node's positions and ``theta``, and their views.
@@ -288,6 +289,7 @@ class MovingHorizonEstimator(ekf.AugmentedState):
         constraints: Constraints = Constraints(),
         backend: str | FastBackend | IpoptBackend = "fast",
         gate: float | None = None,
+        readmit_after: int | None = None,
         process_floor: float = 1e-6,
         biases: BiasModel = NO_BIASES,
         huber: float | None = None,
@@ -295,7 +297,7 @@ class MovingHorizonEstimator(ekf.AugmentedState):
         if not is_count(window) or window < 1:
             raise ValueError(f"window: must be an integer >= 1, got {window}")
         self.spec = EstimationProblemSpec(slots, fixes, range_model, constraints, process_floor, biases, huber)
-        self.window, self.gate = int(window), ekf.check_gate(gate)
+        self.window, self.gate, self.runs = int(window), ekf.check_gate(gate), ekf.RejectionRuns(readmit_after)
         self.backend = resolve_backend(backend)
         self.state, self.state_cov = ekf.augmented_prior(mean, cov, biases)
         b = self.batch
@@ -314,10 +316,16 @@ class MovingHorizonEstimator(ekf.AugmentedState):
         ranges, fixes = self.spec.node_inputs(self.batch, ranges, fixes)
         spec = self.spec
         # the newest node's filter steps from the MHE estimate, with the window's process covariance
-        post_mean, post_cov, used, nis = self._filter_step(self.state, self.state_cov, motion, ranges, fixes, self.gate)
+        readmit = None if ranges is None else self.runs.readmit(ranges)
+        post_mean, post_cov, used, nis, inflation = self._filter_step(
+            self.state, self.state_cov, motion, ranges, fixes, self.gate, readmit=readmit
+        )
         if ranges is not None:
             self.used, self.nis = used, nis
+            self.runs.record(ranges, used)
         window_mask = self.used if spec.huber is None or ranges is None else ranges.mask
+        if inflation.any():
+            self._inflate_previous(inflation)
         self._ring.push(motion, ranges, window_mask, fixes)
         if self._ring.count > self.window:  # node T_N - 1 left the window
             self._advance_arrival(post_mean)
@@ -334,6 +342,21 @@ class MovingHorizonEstimator(ekf.AugmentedState):
         positions[:, -1] = self.mean
         self.trajectory, self.state_cov = positions, post_cov
         return self.mean.copy()
+
+    def _inflate_previous(self, variance: np.ndarray) -> None:
+        """Add ``variance`` ``(B,)`` m^2 to node ``k - 1``'s position, as the newest node's filter
+        did on re-admitting a range (:func:`estimators.ekf.update_ranges`): to the process
+        covariance of the step into it, for the window and the lagging filter, or to the arrival
+        cost if node ``k - 1`` is the window's first node (before node ``k`` is pushed)."""
+        ring, extra = self._ring, variance[:, None, None] * np.eye(2)
+        previous = ring.count - 1
+        if previous == max(0, ring.count - self.window):
+            mean, cov = self._arrival
+            cov = cov.copy()
+            cov[:, :2, :2] += extra
+            self._arrival = mean, cov
+        else:
+            ring.process_cov[ring.row(previous)] += extra
 
     def _trusted_point(self, previous: np.ndarray, current: np.ndarray, motion: Motion):
         """The lagging filter's linearization point: the window's estimates ``(previous (B, 2),
@@ -378,21 +401,22 @@ class MovingHorizonEstimator(ekf.AugmentedState):
             nodes.append(nodes[-1] + step)
         return np.concatenate(nodes + [theta], 1)
 
-    def _filter_step(self, mean, cov, motion, ranges, fixes, gate, linearization=None):
+    def _filter_step(self, mean, cov, motion, ranges, fixes, gate, linearization=None, readmit=None):
         """A filter's step, :func:`estimators.ekf.predict_update` with the window's process floor,
-        then the fixes: ``(mean, cov, used, nis)`` (``used``, ``nis``: ``None`` without ranges)."""
+        then the fixes: ``(mean, cov, used, nis, inflation)`` (``used``, ``nis``: ``None``
+        without ranges)."""
         spec = self.spec
         used = nis = None
+        inflation = np.zeros(len(mean))
         if ranges is None:
             mean, cov = ekf.predict(mean, cov, motion, spec.biases)
             cov[:, :2, :2] += spec.process_floor * np.eye(2)
         else:
-            mean, cov, used, nis = ekf.predict_update(
-                mean, cov, motion, ranges, spec.range_model, gate, spec.biases, spec.process_floor, linearization
-            )
+            args = spec.range_model, gate, spec.biases, spec.process_floor, linearization, readmit
+            mean, cov, used, nis, inflation = ekf.predict_update(mean, cov, motion, ranges, *args)
         if fixes is not None:
             mean, cov = ekf.update_fixes(mean, cov, fixes)
-        return mean, cov, used, nis
+        return mean, cov, used, nis, inflation
 
     def _advance_arrival(self, newest: np.ndarray) -> None:
         """Step the lagging filter from node ``T_N - 1``, which just left the window, to the new

@@ -1,5 +1,7 @@
 """Bias-aware estimation: augmented EKF, MHE and full information with shared parameters."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.stats import chi2
@@ -163,6 +165,47 @@ def test_huber_window_recovers_from_a_gate_lock_out(rng):
         robust.step(motion, r)
     assert np.median(np.linalg.norm(gated.mean - truth[:, -1], axis=1)) > 30.0
     assert np.median(np.linalg.norm(robust.mean - truth[:, -1], axis=1)) < 10.0
+
+
+@pytest.mark.parametrize("window", [1, 2, 6])
+def test_readmission_brings_gated_filters_back_from_a_lock_out(rng, window):
+    """The lock-out above, gated: after ``readmit_after`` rejections in a row the EKF and the MHE
+    take the ranges back and return to the truth; without it the EKF stays lost. (Windows 1 and 2
+    put the MHE's inflation into its arrival cost, longer ones into the window's process noise.)"""
+    truth, motions, ranges, _, _ = biased_world(rng, 20, 100, heading=1e-9, scale=1e-9, rho=1e-9)
+    prior = truth[:, 0] + 60.0 / np.sqrt(2), np.broadcast_to(4.0 * np.eye(2), (20, 2, 2))
+    locked = ExtendedKalmanFilter(*prior, gate=9.0)
+    ekf = ExtendedKalmanFilter(*prior, gate=9.0, readmit_after=3)
+    mhe = MovingHorizonEstimator(*prior, window=window, gate=9.0, readmit_after=3)
+    for motion, r in zip(motions, ranges):
+        for f in (locked, ekf, mhe):
+            f.step(motion, r)
+    assert np.median(np.linalg.norm(locked.mean - truth[:, -1], axis=1)) > 30.0
+    for f in (ekf, mhe):
+        assert np.median(np.linalg.norm(f.mean - truth[:, -1], axis=1)) < 5.0
+
+
+def test_a_burst_of_outliers_shorter_than_the_run_changes_nothing(rng):
+    """Four early detections in a row (an interference burst: a third of the true range) against
+    ``readmit_after=4``: none is used, and every estimate is bit for bit the one without
+    re-admission; a fifth in a row is re-admitted."""
+    truth, motions, ranges, model, _ = biased_world(rng, 10, 40)
+    burst = [replace(r, range=r.range / 3) if 20 <= k < 24 else r for k, r in enumerate(ranges)]
+    prior = truth[:, 0], np.broadcast_to(4.0 * np.eye(2), (10, 2, 2))
+    kinds = (ExtendedKalmanFilter, {}), (MovingHorizonEstimator, {"window": 6})
+    for kind, options in kinds:
+        plain, readmitting = (kind(*prior, gate=9.0, biases=model, readmit_after=k, **options) for k in (None, 4))
+        for k, (motion, r) in enumerate(zip(motions, burst)):
+            plain.step(motion, r)
+            readmitting.step(motion, r)
+            if 20 <= k < 24:
+                assert not readmitting.used.any()
+            np.testing.assert_array_equal(readmitting.state, plain.state)
+            np.testing.assert_array_equal(readmitting.state_cov, plain.state_cov)
+    longer = ExtendedKalmanFilter(*prior, gate=9.0, biases=model, readmit_after=4)
+    for k, (motion, r) in enumerate(zip(motions[:25], ranges)):
+        longer.step(motion, replace(r, range=r.range / 3) if 20 <= k < 25 else r)
+    assert longer.used.all() and (longer.inflation > 0).all()
 
 
 def test_bias_model_validates_and_orders_its_parameters():

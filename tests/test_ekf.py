@@ -12,7 +12,7 @@ from estimators import (
     Ranges,
     SolveStatus,
 )
-from estimators.ekf import augmented_prior, predict_update, update_ranges
+from estimators.ekf import RejectionRuns, augmented_prior, predict_update, update_ranges
 
 
 def kalman_filter(mean, cov, motions, fixes):
@@ -81,11 +81,11 @@ def test_range_update_is_float_for_integer_input_and_skips_a_slot_at_its_anchor(
     """An integer prior is updated in floating point (not truncated); an estimate exactly at the
     anchor, where the range's gradient is undefined, leaves the slot unused instead of failing."""
     mean, cov = np.zeros((1, 2), int), np.eye(2, dtype=int)[None] * 100
-    updated, _, used, _ = update_ranges(mean, cov, one_range([30.5, 0.0]))
-    expected, _, _, _ = update_ranges(mean.astype(float), cov.astype(float), one_range([30.5, 0.0]))
+    updated, _, used, *_ = update_ranges(mean, cov, one_range([30.5, 0.0]))
+    expected, *_ = update_ranges(mean.astype(float), cov.astype(float), one_range([30.5, 0.0]))
     np.testing.assert_array_equal(updated, expected)
     assert used.all() and updated[0, 0] != round(updated[0, 0])
-    at_anchor, cov_after, used, _ = update_ranges(np.zeros((1, 2)), 100.0 * np.eye(2)[None], one_range([0.0, 0.0]))
+    at_anchor, cov_after, used, *_ = update_ranges(np.zeros((1, 2)), 100.0 * np.eye(2)[None], one_range([0.0, 0.0]))
     assert not used.any()
     np.testing.assert_array_equal(at_anchor, 0.0)
     np.testing.assert_array_equal(cov_after, 100.0 * np.eye(2)[None])
@@ -123,6 +123,89 @@ def test_pings_between_nodes_update_to_the_one_step_full_information_solution(rn
     optimum = np.concatenate([trajectory[:, 1], fie.parameters], 1)
     state, state_cov = augmented_prior(mean, cov, biases)
     point = trajectory[:, 0], optimum
-    updated, _, used, _ = predict_update(state, state_cov, motion, ranges, model, None, biases, floor, point)
+    updated, _, used, *_ = predict_update(state, state_cov, motion, ranges, model, None, biases, floor, point)
     assert used.all()
     np.testing.assert_allclose(updated, optimum, atol=1e-7)
+
+
+def far_range(mean: np.ndarray, anchor: np.ndarray, excess: float, fraction: float = 1.0) -> Ranges:
+    """One range per row from ``anchor`` ``(B, 2)``, ``excess`` m longer than the slant range at
+    ``mean`` (depth difference 30 m, sigma 1 m), received at ``fraction`` of the step."""
+    batch = len(mean)
+    slant = np.sqrt(((mean - anchor) ** 2).sum(-1) + 30.0**2)
+    return Ranges(
+        (slant + excess)[:, None], np.ones((batch, 1)), anchor[:, None], np.full((batch, 1), 30.0),
+        np.zeros((batch, 1, 2)), np.ones((batch, 1), bool), np.full((batch, 1), fraction),
+    )  # fmt: skip
+
+
+def test_after_a_run_of_rejections_the_next_range_is_the_kalman_update_that_brings_it_to_the_gate(rng):
+    """``readmit_after=2``: two ranges 40 m too long are rejected (the filter only predicts); the
+    third is used, and the step is the textbook EKF update (written out here) with the predicted
+    covariance plus ``q I``, ``q`` solved from its innovation so that its NIS is the gate."""
+    batch, gate = 4, 9.0
+    mean, cov = rng.normal(0, 10, (batch, 2)), np.tile([[4.0, 1.0], [1.0, 3.0]], (batch, 1, 1))
+    motion = Motion(rng.normal(0, 10, (batch, 2)), np.tile(0.5 * np.eye(2), (batch, 1, 1)))
+    f = ExtendedKalmanFilter(mean, cov, gate=gate, readmit_after=2)
+    for step in range(3):
+        x, p = mean + motion.displacement, cov + motion.covariance
+        anchor = x + rng.normal(0, 300, (batch, 2))
+        ranges = far_range(x, anchor, 40.0)
+        f.step(motion, ranges)
+        if step < 2:
+            assert not f.used.any() and not f.inflation.any()
+            np.testing.assert_allclose(f.mean, x, atol=1e-12)
+            mean, cov = x, p
+    delta = x - anchor
+    predicted = np.sqrt((delta**2).sum(-1) + 30.0**2)
+    h = delta / predicted[:, None]
+    innovation = ranges.range[:, 0] - predicted  # 40 m
+    q = (innovation**2 / gate - np.einsum("bi,bij,bj->b", h, p, h) - 1.0) / (h**2).sum(-1)
+    p_inflated = p + q[:, None, None] * np.eye(2)
+    s = np.einsum("bi,bij,bj->b", h, p_inflated, h) + 1.0
+    np.testing.assert_allclose(innovation**2 / s, gate)
+    gain = np.einsum("bij,bj->bi", p_inflated, h) / s[:, None]
+    i_kh = np.eye(2) - gain[:, :, None] * h[:, None, :]
+    assert f.used.all()
+    np.testing.assert_allclose(f.inflation, q, rtol=1e-9)
+    np.testing.assert_allclose(f.mean, x + gain * innovation[:, None], atol=1e-8)
+    np.testing.assert_allclose(f.cov, i_kh @ p_inflated, atol=1e-7)
+    np.testing.assert_allclose(f.nis[:, 0], innovation**2 / (s - q * (h**2).sum(-1)), rtol=1e-9)  # before it
+
+
+def test_a_range_between_nodes_is_readmitted_as_a_common_offset_of_both_positions(rng):
+    """Received early in the step (``fraction`` 0.1), a range mostly measures the previous
+    position: its re-admission inflates the previous and the current position alike, so the step
+    is the plain (ungated) update from the previous covariance plus ``q I`` on the position, whose
+    NIS is then the gate; parameters (compass, DVL, sound speed) included."""
+    batch, gate = 5, 9.0
+    biases = BiasModel(heading=0.02, dvl_scale=0.01, range_scale=0.005)
+    state, state_cov = augmented_prior(rng.normal(0, 10, (batch, 2)), np.tile(4.0 * np.eye(2), (batch, 1, 1)), biases)
+    motion = Motion(rng.normal(0, 15, (batch, 2)), np.tile(0.5 * np.eye(2), (batch, 1, 1)))
+    ranges = far_range(state[:, :2], state[:, :2] + rng.normal(0, 300, (batch, 2)), 40.0, fraction=0.1)
+    args = "range", gate, biases, 0.0, None
+    readmitted = predict_update(state, state_cov, motion, ranges, *args, np.ones((batch, 1), bool))
+    assert readmitted.used.all() and (readmitted.inflation > 0).all()
+    inflated = state_cov.copy()
+    inflated[:, :2, :2] += readmitted.inflation[:, None, None] * np.eye(2)
+    plain = predict_update(state, inflated, motion, ranges, "range", None, biases)
+    np.testing.assert_allclose(plain.nis, gate, rtol=1e-9)
+    np.testing.assert_allclose(readmitted.mean, plain.mean, atol=1e-9)
+    np.testing.assert_allclose(readmitted.cov, plain.cov, atol=1e-9)
+    rejected = predict_update(state, state_cov, motion, ranges, *args)
+    assert not rejected.used.any() and not rejected.inflation.any()
+    np.testing.assert_allclose(rejected.nis, readmitted.nis)
+
+
+def test_rejection_runs_count_heard_rejections_reset_on_a_used_range_and_validate():
+    runs = RejectionRuns(2)
+    heard = one_range([0.0, 0.0], rows=3)
+    assert not runs.readmit(heard).any()
+    runs.record(heard, np.array([[False], [False], [True]]))
+    runs.record(heard.with_mask(np.array([[True], [False], [True]])), np.zeros((3, 1), bool))
+    np.testing.assert_array_equal(runs.count, [[2], [1], [1]])  # row 1 not heard: its run goes on
+    np.testing.assert_array_equal(runs.readmit(heard), [[True], [False], [False]])
+    assert RejectionRuns(None).readmit(heard) is None
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match=r"readmit_after: must be an integer >= 1 or None"):
+            ExtendedKalmanFilter(np.zeros((1, 2)), np.eye(2)[None], gate=9.0, readmit_after=bad)
