@@ -221,7 +221,7 @@ class EstimatorConfig(Section):
     range_model: str = knob("range", choices=RANGE_MODELS)  #: "squared": squared ranges, eq. (5)
     paired: bool = knob(False, boolean=True)  #: eq. (4)-(5): each node also reuses the previous ping
     gate: float | None = knob(9.0, 0.0, math.inf, open_lo=True, optional=True)  #: chi2 (1 dof) gate
-    readmit_after: int | None = knob(None, 1, 10**6, integer=True, optional=True)  #: gate rejections in a row
+    readmit_after: int | None = knob(5, 3, 10**6, integer=True, optional=True)  #: agreeing rejections to re-admit
     constrain_area: bool = knob(True, boolean=True)  #: eq. (8): estimates stay in the area
     noise_bound: float | None = knob(None, 0.0, None, open_lo=True, optional=True)  #: sigma
     constrain_max_range: bool = knob(True, boolean=True)  #: eq. (8): heard ranges within max_range
@@ -378,8 +378,8 @@ def make_config(preset: str = "realistic", **overrides: Any) -> EnvConfig:
       ``max_speed_change``, ``slave_depth``, ``master_depth``, ``master_start``,
       ``master_start_heading``.
     - estimator: ``window``, ``backend`` ("fast" | "casadi"), ``range_model`` ("range" |
-      "squared"), ``paired``, ``gate``, ``readmit_after``, ``constrain_area``, ``noise_bound``, ``constrain_max_range``,
-      ``initial_sigma`` (m), ``estimate_heading_bias``, ``estimate_dvl_scale``,
+      "squared"), ``paired``, ``gate``, ``readmit_after``, ``constrain_area``, ``noise_bound``,
+      ``constrain_max_range``, ``initial_sigma`` (m), ``estimate_heading_bias``, ``estimate_dvl_scale``,
       ``estimate_range_scale``, ``bias_random_walk``, ``huber``.
     - reward: ``error_scale`` (m), ``error_weight``, ``area_exit_penalty``,
       ``contact_loss_penalty``, ``safety_distance`` (m), ``safety_penalty``, ``effort_weight``,

@@ -6,12 +6,12 @@ back. ``run_estimators`` replays the measurements through the pipeline's DR, EKF
 same numbers the env produced online, bit for bit) or through any estimator you bring;
 ``pcrlb`` gives the posterior Cramér-Rao bound along the recorded truths.
 
-Format (``FORMAT_VERSION = 4``), ``numpy.savez_compressed`` arrays, SI units, ``E`` episodes of
+Format (``FORMAT_VERSION = 5``), ``numpy.savez_compressed`` arrays, SI units, ``E`` episodes of
 ``K`` steps, ``S`` slaves, ``M`` masters; node ``k`` is the end of step ``k`` (node 0: the start):
 
 | key | shape | units | meaning |
 |---|---|---|---|
-| ``format_version`` | () | - | 4 (3 lacked ``true_parameters``, 2 also ``fraction``, ``navigation_sigma``, ...) |
+| ``format_version`` | () | - | 5 (4's estimators had no ``readmit_after``, 3 lacked ``true_parameters``, ...) |
 | ``config`` | () | - | JSON of the ``EnvConfig`` (``Dataset.config`` rebuilds it) |
 | ``seeds`` | (E,) | - | ``env.reset(seed=...)`` of each episode |
 | ``time`` | (K+1,) | s | node times |
@@ -60,7 +60,7 @@ from estimators import Motion, Ranges, SolveStatus, geometry, pcrlb_covariances
 from estimators.biases import PARAMETERS
 from estimators.pcrlb import BiasParameters
 
-FORMAT_VERSION = 4
+FORMAT_VERSION = 5
 RANGE_FIELDS = ("range", "sigma", "anchor", "depth_difference", "offset", "mask", "fraction")
 
 _NODES, _STEPS, _SLOTS = ("E", "K+1", "S"), ("E", "K", "S"), ("E", "K", "S", "M")

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
 from numba import njit
+from scipy.stats import chi2
 
 from estimators.biases import NO_BIASES, BiasModel
 from estimators.measurements import Fixes, Motion, Ranges, check_covariance, finite_array, is_count
@@ -181,12 +183,14 @@ def _delayed_rows(
 ):
     """The slot loop of :func:`predict_update` on the joint ``(x_k, theta, x_{k-1})``
     ``(B, n + 2)``, in place; ``linearization`` ``(B, n + 2)`` in the same order, or an empty
-    array (linearize at the current joint mean). Returns ``used``, ``nis`` ``(B, J)`` and the
-    inflation ``(B,)`` of ``x_{k-1}`` and ``x_k`` (:func:`_update_row`)."""
+    array (linearize at the current joint mean). Returns ``used``, ``nis``, the reception states
+    ``(B, J, n)`` (:class:`FilterUpdate`) and the inflation ``(B,)`` of ``x_{k-1}`` and ``x_k``
+    (:func:`_update_row`)."""
     batch, m = joint_mean.shape
     n, slots = m - 2, fraction.shape[1]
     i_heading, i_dvl, _ = index
     used, nis = np.zeros((batch, slots), dtype=np.bool_), np.full((batch, slots), np.nan)
+    reception = np.full((batch, slots, n), np.nan)
     inflation = np.zeros(batch)
     scratch = np.empty(m), np.empty(m), np.empty((m, m)), np.empty((m, m))
     point, receiver, a, grad = np.empty(m), np.empty(n), np.empty(n), np.empty(m)
@@ -214,23 +218,27 @@ def _delayed_rows(
             if len(linearization):
                 for i in range(m):
                     r += grad[i] * (joint_mean[b, i] - point[i])
+            reception[b, j] = receiver
             nis[b, j], used[b, j], added = _update_row(
                 joint_mean[b], joint_cov[b], r, grad, gate, readmit[b, j], n, scratch
             )
             inflation[b] += added
-    return used, nis, inflation
+    return used, nis, reception, inflation
 
 
 class FilterUpdate(NamedTuple):
     """A filter update: ``mean`` ``(B, n)``, ``cov`` ``(B, n, n)``, the ``(B, J)`` mask of range
-    slots ``used`` and their normalized innovations squared ``nis`` (NIS, NaN where nothing was
-    heard; before any re-admission's inflation), and the position variance ``inflation`` ``(B,)``
-    m^2 that re-admitted ranges added (see :func:`update_ranges`)."""
+    slots ``used``, their normalized innovations squared ``nis`` (NIS; before any re-admission's
+    inflation), the ``reception`` states ``(B, J, n)`` at which each slot's range model was
+    evaluated (the slave's position at reception and the parameters, at the linearization point;
+    NaN where nothing was heard), and the position variance ``inflation`` ``(B,)`` m^2 that
+    re-admitted ranges added (see :func:`update_ranges`)."""
 
     mean: np.ndarray
     cov: np.ndarray
     used: np.ndarray
     nis: np.ndarray
+    reception: np.ndarray
     inflation: np.ndarray
 
 
@@ -264,17 +272,19 @@ def update_ranges(
         )
     squared, gate, readmit = model == "squared", gate_threshold(gate), readmit_mask(readmit, ranges)
     used, nis, inflation = np.zeros_like(ranges.mask), np.empty(ranges.mask.shape), np.zeros(ranges.batch)
+    reception = np.full(ranges.mask.shape + (n,), np.nan)
     fields = slot_fields(ranges)
     column = np.empty(ranges.batch)
     for j in range(ranges.slots):
-        if linearization is None:
-            r, a = slot_residuals(mean, biases.index, fields, j, squared)
-        else:
-            r, a = slot_residuals(linearization, biases.index, fields, j, squared)
+        point = mean if linearization is None else linearization
+        r, a = slot_residuals(point, biases.index, fields, j, squared)
+        if linearization is not None:
             r = r + np.einsum("bi,bi->b", a, mean - linearization)
-        used[:, j] = _update_rows(mean, cov, r, a, ranges.mask[:, j], gate, readmit[:, j], column, inflation)
+        heard = ranges.mask[:, j]
+        reception[heard, j] = point[heard]
+        used[:, j] = _update_rows(mean, cov, r, a, heard, gate, readmit[:, j], column, inflation)
         nis[:, j] = column
-    return FilterUpdate(mean, cov, used, nis, inflation)
+    return FilterUpdate(mean, cov, used, nis, reception, inflation)
 
 
 def gate_threshold(gate: float | None) -> float:
@@ -349,11 +359,11 @@ def update_predicted(
     joint_cov[:, :n, n:] = cross
     joint_cov[:, n:, :n] = np.swapaxes(joint_cov[:, :n, n:], 1, 2)
     point = np.empty((0, n + 2)) if linearization is None else np.concatenate(linearization[::-1], 1)
-    used, nis, inflation = _delayed_rows(
+    used, nis, reception, inflation = _delayed_rows(
         joint_mean, joint_cov, point, motion.displacement, slot_fields(ranges), ranges.fraction, ranges.mask,
         biases.index, gate_threshold(gate), readmit_mask(readmit, ranges), model == "squared",
     )  # fmt: skip
-    return FilterUpdate(joint_mean[:, :n], np.ascontiguousarray(joint_cov[:, :n, :n]), used, nis, inflation)
+    return FilterUpdate(joint_mean[:, :n], np.ascontiguousarray(joint_cov[:, :n, :n]), used, nis, reception, inflation)
 
 
 def _receiver(previous, current, motion: Motion, alpha, biases: BiasModel):
@@ -430,34 +440,96 @@ def check_gate(gate: float | None) -> float | None:
     return gate
 
 
-class RejectionRuns:
-    """Consecutive gate rejections of each vehicle's range slots (one master's pings each).
+AGREEMENT = 0.999  #: the chi-square quantile a run of rejected ranges must pass to be re-admitted
+SLOT_FIELDS = ("range", "sigma", "anchor_x", "anchor_y", "depth_difference", "offset_x", "offset_y")  #: a kept slot
 
-    After ``after`` rejections in a row a slot's next range is re-admitted even if it fails the
-    gate (:func:`update_ranges`'s ``readmit``): one outlier is rarely followed by another, so a run
-    of them says the filter's own error has outgrown its covariance, and a gate alone would lock
-    it out for good. A used range ends the run; a slot not heard leaves it as it is.
+
+class RejectionRuns:
+    """Runs of gate rejections of each vehicle's range slots (one master's pings each), and when
+    one says that the filter, not the ranges, is wrong.
+
+    ``after`` rejected ranges in a row that one common offset of the vehicle's positions
+    explains (under the range model, eq. 4, at the filter's reception states; their least-squares
+    misfit, :func:`offset_misfit`, passes a chi-square test with ``after - 2`` degrees of freedom
+    at :data:`AGREEMENT`) say that the filter's own error has outgrown its covariance, which a
+    gate alone would lock out for good: the run's last range is re-admitted
+    (:func:`update_ranges`'s ``readmit``). Multipath outliers and interference bursts give
+    rejected ranges that disagree with one another. A used range ends a run; a slot not heard
+    leaves it as it is.
 
     Parameters:
-        after: rejections in a row before the next range is re-admitted, ``>= 1``, or ``None``
-            (never re-admit).
+        after: the length of an agreeing run, ``>= 3`` (the offset has two components), or
+            ``None`` (never re-admit).
+        biases, range_model: the filter's (the range model the run is fitted with).
     """
 
-    def __init__(self, after: int | None) -> None:
-        if after is not None and not (is_count(after) and after >= 1):
-            raise ValueError(f"readmit_after: must be an integer >= 1 or None, got {after}")
-        self.after = None if after is None else int(after)
+    def __init__(self, after: int | None, biases: BiasModel = NO_BIASES, range_model: str = "range") -> None:
+        if after is not None and not (is_count(after) and after >= 3):
+            raise ValueError(f"readmit_after: must be an integer >= 3 or None, got {after}")
+        self.after, self.index, self.squared = after, biases.index, range_model == "squared"
+        self.threshold = np.inf if after is None else float(chi2.ppf(AGREEMENT, after - 2))
         self.count = np.zeros((0, 0), dtype=int)  #: ``(B, J)`` rejections in a row
+        #: ``(B, J, after - 1, n)`` and ``(B, J, after - 1, 7)``: the latest rejections' reception
+        #: states and slot fields (:data:`SLOT_FIELDS`), a ring per slot
+        self.states, self.fields = np.zeros((0, 0, 0, 0)), np.zeros((0, 0, 0, len(SLOT_FIELDS)))
 
-    def readmit(self, ranges: Ranges) -> np.ndarray | None:
-        """``(B, J)``: the slots whose next range is re-admitted (``None`` if never)."""
-        if self.count.shape != ranges.mask.shape:
+    def update(self, step: Callable[[np.ndarray | None], FilterUpdate], ranges: Ranges) -> FilterUpdate:
+        """``step(None)``, a filter update with ``ranges``; then, if some rejected range ends an
+        agreeing run, ``step(readmit)`` re-admitting those (the other rows come out the same);
+        the verdicts recorded."""
+        if self.after is None:
+            return step(None)
+        update = step(None)
+        if self.count.shape != ranges.mask.shape:  # a new batch or slot layout: no runs yet
             self.count = np.zeros(ranges.mask.shape, dtype=int)
-        return None if self.after is None else self.count >= self.after
+            self.states = np.zeros(ranges.mask.shape + (self.after - 1, update.reception.shape[-1]))
+            self.fields = np.zeros(ranges.mask.shape + (self.after - 1, len(SLOT_FIELDS)))
+        again = ranges.mask & ~update.used & (self.count >= self.after - 1)
+        if again.any():
+            b, j = np.nonzero(again)
+            states = np.concatenate([self.states[b, j], update.reception[b, j, None]], 1)
+            fields = np.concatenate([self.fields[b, j], kept_fields(ranges)[b, j, None]], 1)
+            again[b, j] = offset_misfit(states, fields, self.index, self.squared) <= self.threshold
+            if again.any():
+                update = step(again)
+        self._record(ranges, update)
+        return update
 
-    def record(self, ranges: Ranges, used: np.ndarray) -> None:
-        """Count the step's heard but unused slots; reset the used ones."""
-        self.count = np.where(ranges.mask, np.where(used, 0, self.count + 1), self.count)
+    def _record(self, ranges: Ranges, update: FilterUpdate) -> None:
+        """Keep the step's rejections in each slot's ring, count them; reset the used slots."""
+        b, j = np.nonzero(ranges.mask & ~update.used)
+        ring = self.count[b, j] % (self.after - 1)
+        self.states[b, j, ring], self.fields[b, j, ring] = update.reception[b, j], kept_fields(ranges)[b, j]
+        self.count = np.where(ranges.mask, np.where(update.used, 0, self.count + 1), self.count)
+
+
+def kept_fields(ranges: Ranges) -> np.ndarray:
+    """``(B, J, 7)``: every slot's :data:`SLOT_FIELDS`."""
+    r = ranges
+    return np.concatenate([np.stack([r.range, r.sigma], -1), r.anchor, r.depth_difference[..., None], r.offset], -1)
+
+
+def offset_misfit(
+    states: np.ndarray, fields: np.ndarray, index: tuple[int, int, int], squared: bool, iterations: int = 8
+) -> np.ndarray:
+    """``(R,)``: ``min_d sum_k r_k(d)^2``, the least-squares misfit of runs of ``K`` ranges to one
+    common offset ``d`` of the reception positions of ``states`` ``(R, K, n)``, the slots' fields
+    ``(R, K, 7)`` (:data:`SLOT_FIELDS`), ``r_k`` the normalized residual of the range model
+    (:func:`estimators.models.slot_residuals`) with the parameters of ``index``; by Gauss-Newton
+    from ``d = 0``, the least misfit met (a rank-deficient step, pings from one bearing, moves
+    ``d`` along it only)."""
+    runs, k, n = states.shape
+    f = fields.reshape(runs * k, 1, len(SLOT_FIELDS))
+    flat = f[..., 0], f[..., 1], f[..., 2:4], f[..., 4], f[..., 5:7]
+    offset, best = np.zeros((runs, 2)), np.full(runs, np.inf)
+    for _ in range(iterations):
+        shifted = states.copy()
+        shifted[..., :2] += offset[:, None]
+        r, a = slot_residuals(shifted.reshape(runs * k, n), index, flat, 0, squared)
+        r, g = np.nan_to_num(r.reshape(runs, k), nan=np.inf), a[:, :2].reshape(runs, k, 2)
+        best = np.fmin(best, (r**2).sum(-1))
+        offset = offset - np.einsum("rik,rk->ri", np.linalg.pinv(g), np.where(np.isfinite(r), r, 0.0))
+    return best
 
 
 class AugmentedState:
@@ -507,8 +579,8 @@ class ExtendedKalmanFilter(AugmentedState):
         cov: ``(B, 2, 2)`` m^2, initial covariances, positive definite.
         range_model: ``"range"`` (slant range) or ``"squared"`` (eq. 5).
         gate: optional chi-square gate on the normalized innovation (1 dof).
-        readmit_after: re-admit a slot's range after this many rejections in a row
-            (:class:`RejectionRuns`; default ``None``, never).
+        readmit_after: re-admit the last of this many rejected ranges of a slot in a row that
+            agree with one another (:class:`RejectionRuns`; default ``None``, never).
         biases: the parameters to estimate and their priors (default: none).
 
     Attributes:
@@ -532,7 +604,8 @@ class ExtendedKalmanFilter(AugmentedState):
         biases: BiasModel = NO_BIASES,
     ) -> None:
         self.range_model = check_range_model(range_model)
-        self.gate, self.runs, self.biases = check_gate(gate), RejectionRuns(readmit_after), biases
+        self.gate, self.biases = check_gate(gate), biases
+        self.runs = RejectionRuns(readmit_after, biases, range_model)
         self.state, self.state_cov = augmented_prior(mean, cov, biases)
         self.used: np.ndarray | None = None
         self.nis: np.ndarray | None = None
@@ -552,9 +625,12 @@ class ExtendedKalmanFilter(AugmentedState):
         if ranges is None:
             mean, cov = prediction[:2]
         else:
-            args = motion, ranges, self.range_model, self.gate, self.biases, None, self.runs.readmit(ranges)
-            mean, cov, used, nis, inflation = update_predicted(self.state, self.state_cov, prediction, *args)
-            self.runs.record(ranges, used)
+
+            def filtered(readmit):
+                args = self.range_model, self.gate, self.biases
+                return update_predicted(self.state, self.state_cov, prediction, motion, ranges, *args, readmit=readmit)
+
+            mean, cov, used, nis, _, inflation = self.runs.update(filtered, ranges)
         if fixes is not None:
             mean, cov = update_fixes(mean, cov, fixes)
         self.state, self.state_cov, self.used, self.nis, self.inflation = mean, cov, used, nis, inflation

@@ -249,12 +249,12 @@ class MovingHorizonEstimator(ekf.AugmentedState):
     poor prediction counts again once the window has moved, and a vehicle locked out by its gate
     comes back; the lagging filter then weighs each range of a leaving node as the window's loss
     did at its estimate (the Huber weight ``min(1, c / |r|)``, as a variance ``sigma^2 / w``).
-    With the gate, ``readmit_after`` lets the newest node's filter re-admit a slot's range after a
-    run of rejections (:class:`estimators.ekf.RejectionRuns`); the position variance it adds to node
-    ``k - 1`` goes into the window's and the lagging filter's process noise of the step into that
-    node, so all three may follow the range. The newest node's filter is also the fallback: a
-    vehicle whose window does not converge gets the filter's updated estimate, and ``status`` says
-    so.
+    With the gate, ``readmit_after`` lets the newest node's filter re-admit a slot's range that
+    ends a run of rejections agreeing with one another (:class:`estimators.ekf.RejectionRuns`);
+    the position variance it adds to node ``k - 1`` goes into the window's and the lagging
+    filter's process noise of the step into that node, so all three may follow the range. The
+    newest node's filter is also the fallback: a vehicle whose window does not converge gets the
+    filter's updated estimate, and ``status`` says so.
 
     Parameters:
         mean: ``(B, 2)`` m, prior mean of node 0.
@@ -265,8 +265,8 @@ class MovingHorizonEstimator(ekf.AugmentedState):
         backend: ``"fast"`` (compiled batched solver, default), ``"casadi"`` (IPOPT), or a
             backend instance.
         gate: optional chi-square gate (1 dof) on range innovations.
-        readmit_after: re-admit a slot's range after this many gate rejections in a row
-            (default ``None``, never).
+        readmit_after: re-admit the last of this many rejected ranges of a slot in a row that agree
+            with one another (:class:`estimators.ekf.RejectionRuns`; default ``None``, never).
 
     Attributes:
         state, mean, parameters: ``(B, 2 + P)`` the newest node's positions and ``theta``, and their views.
@@ -297,7 +297,8 @@ class MovingHorizonEstimator(ekf.AugmentedState):
         if not is_count(window) or window < 1:
             raise ValueError(f"window: must be an integer >= 1, got {window}")
         self.spec = EstimationProblemSpec(slots, fixes, range_model, constraints, process_floor, biases, huber)
-        self.window, self.gate, self.runs = int(window), ekf.check_gate(gate), ekf.RejectionRuns(readmit_after)
+        self.window, self.gate = int(window), ekf.check_gate(gate)
+        self.runs = ekf.RejectionRuns(readmit_after, biases, range_model)
         self.backend = resolve_backend(backend)
         self.state, self.state_cov = ekf.augmented_prior(mean, cov, biases)
         b = self.batch
@@ -315,14 +316,16 @@ class MovingHorizonEstimator(ekf.AugmentedState):
         ekf.check_batch("motion", motion.batch, self.batch)
         ranges, fixes = self.spec.node_inputs(self.batch, ranges, fixes)
         spec = self.spec
+
         # the newest node's filter steps from the MHE estimate, with the window's process covariance
-        readmit = None if ranges is None else self.runs.readmit(ranges)
-        post_mean, post_cov, used, nis, inflation = self._filter_step(
-            self.state, self.state_cov, motion, ranges, fixes, self.gate, readmit=readmit
+        def newest(readmit):
+            return self._filter_step(self.state, self.state_cov, motion, ranges, fixes, self.gate, readmit=readmit)
+
+        post_mean, post_cov, used, nis, _, inflation = (
+            newest(None) if ranges is None else self.runs.update(newest, ranges)
         )
         if ranges is not None:
             self.used, self.nis = used, nis
-            self.runs.record(ranges, used)
         window_mask = self.used if spec.huber is None or ranges is None else ranges.mask
         if inflation.any():
             self._inflate_previous(inflation)
@@ -403,20 +406,20 @@ class MovingHorizonEstimator(ekf.AugmentedState):
 
     def _filter_step(self, mean, cov, motion, ranges, fixes, gate, linearization=None, readmit=None):
         """A filter's step, :func:`estimators.ekf.predict_update` with the window's process floor,
-        then the fixes: ``(mean, cov, used, nis, inflation)`` (``used``, ``nis``: ``None``
-        without ranges)."""
+        then the fixes: an :class:`estimators.ekf.FilterUpdate` (its range fields ``None`` and no
+        inflation without ranges)."""
         spec = self.spec
-        used = nis = None
-        inflation = np.zeros(len(mean))
         if ranges is None:
             mean, cov = ekf.predict(mean, cov, motion, spec.biases)
             cov[:, :2, :2] += spec.process_floor * np.eye(2)
+            update = ekf.FilterUpdate(mean, cov, None, None, None, np.zeros(len(mean)))
         else:
             args = spec.range_model, gate, spec.biases, spec.process_floor, linearization, readmit
-            mean, cov, used, nis, inflation = ekf.predict_update(mean, cov, motion, ranges, *args)
+            update = ekf.predict_update(mean, cov, motion, ranges, *args)
         if fixes is not None:
-            mean, cov = ekf.update_fixes(mean, cov, fixes)
-        return mean, cov, used, nis, inflation
+            mean, cov = ekf.update_fixes(update.mean, update.cov, fixes)
+            update = update._replace(mean=mean, cov=cov)
+        return update
 
     def _advance_arrival(self, newest: np.ndarray) -> None:
         """Step the lagging filter from node ``T_N - 1``, which just left the window, to the new

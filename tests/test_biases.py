@@ -185,27 +185,23 @@ def test_readmission_brings_gated_filters_back_from_a_lock_out(rng, window):
         assert np.median(np.linalg.norm(f.mean - truth[:, -1], axis=1)) < 5.0
 
 
-def test_a_burst_of_outliers_shorter_than_the_run_changes_nothing(rng):
-    """Four early detections in a row (an interference burst: a third of the true range) against
-    ``readmit_after=4``: none is used, and every estimate is bit for bit the one without
-    re-admission; a fifth in a row is re-admitted."""
+def test_a_burst_of_outliers_is_never_readmitted(rng):
+    """Eight early detections in a row (an interference burst: each a random fraction of the
+    true range) against ``readmit_after=4``: they disagree with one another, so none is used, and
+    every estimate is bit for bit the one without re-admission."""
     truth, motions, ranges, model, _ = biased_world(rng, 10, 40)
-    burst = [replace(r, range=r.range / 3) if 20 <= k < 24 else r for k, r in enumerate(ranges)]
+    fractions = iter(rng.uniform(0.05, 0.95, (8, 10, 1)))
+    burst = [replace(r, range=r.range * next(fractions)) if 20 <= k < 28 else r for k, r in enumerate(ranges)]
     prior = truth[:, 0], np.broadcast_to(4.0 * np.eye(2), (10, 2, 2))
-    kinds = (ExtendedKalmanFilter, {}), (MovingHorizonEstimator, {"window": 6})
-    for kind, options in kinds:
+    for kind, options in (ExtendedKalmanFilter, {}), (MovingHorizonEstimator, {"window": 6}):
         plain, readmitting = (kind(*prior, gate=9.0, biases=model, readmit_after=k, **options) for k in (None, 4))
         for k, (motion, r) in enumerate(zip(motions, burst)):
             plain.step(motion, r)
             readmitting.step(motion, r)
-            if 20 <= k < 24:
+            if 20 <= k < 28:
                 assert not readmitting.used.any()
             np.testing.assert_array_equal(readmitting.state, plain.state)
             np.testing.assert_array_equal(readmitting.state_cov, plain.state_cov)
-    longer = ExtendedKalmanFilter(*prior, gate=9.0, biases=model, readmit_after=4)
-    for k, (motion, r) in enumerate(zip(motions[:25], ranges)):
-        longer.step(motion, replace(r, range=r.range / 3) if 20 <= k < 25 else r)
-    assert longer.used.all() and (longer.inflation > 0).all()
 
 
 def test_bias_model_validates_and_orders_its_parameters():

@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from scipy.optimize import least_squares
+from scipy.stats import chi2
 
 from estimators import (
     BiasModel,
@@ -12,7 +14,7 @@ from estimators import (
     Ranges,
     SolveStatus,
 )
-from estimators.ekf import RejectionRuns, augmented_prior, predict_update, update_ranges
+from estimators.ekf import FilterUpdate, RejectionRuns, augmented_prior, offset_misfit, predict_update, update_ranges
 
 
 def kalman_filter(mean, cov, motions, fixes):
@@ -139,18 +141,21 @@ def far_range(mean: np.ndarray, anchor: np.ndarray, excess: float, fraction: flo
     )  # fmt: skip
 
 
-def test_after_a_run_of_rejections_the_next_range_is_the_kalman_update_that_brings_it_to_the_gate(rng):
-    """``readmit_after=2``: two ranges 40 m too long are rejected (the filter only predicts); the
-    third is used, and the step is the textbook EKF update (written out here) with the predicted
-    covariance plus ``q I``, ``q`` solved from its innovation so that its NIS is the gate."""
+def test_a_run_of_agreeing_rejections_ends_in_the_kalman_update_that_brings_its_last_range_to_the_gate(rng):
+    """A filter 30 m off with a 2 m sigma, exact ranges from anchors 1 km away: the first two are
+    rejected (it only predicts); the third, which with them fits one common offset, is used, and
+    the step is the textbook EKF update (written out here) with the predicted covariance plus
+    ``q I``, ``q`` solved from its innovation so that its NIS is the gate."""
     batch, gate = 4, 9.0
-    mean, cov = rng.normal(0, 10, (batch, 2)), np.tile([[4.0, 1.0], [1.0, 3.0]], (batch, 1, 1))
+    truth, cov = rng.normal(0, 10, (batch, 2)), np.tile([[4.0, 1.0], [1.0, 3.0]], (batch, 1, 1))
+    mean = truth + [24.0, -18.0]
     motion = Motion(rng.normal(0, 10, (batch, 2)), np.tile(0.5 * np.eye(2), (batch, 1, 1)))
-    f = ExtendedKalmanFilter(mean, cov, gate=gate, readmit_after=2)
+    f = ExtendedKalmanFilter(mean, cov, gate=gate, readmit_after=3)
     for step in range(3):
-        x, p = mean + motion.displacement, cov + motion.covariance
-        anchor = x + rng.normal(0, 300, (batch, 2))
-        ranges = far_range(x, anchor, 40.0)
+        x, p, truth = mean + motion.displacement, cov + motion.covariance, truth + motion.displacement
+        angle = np.arctan2(-18.0, 24.0) + 0.5 * (step - 1) + rng.normal(0, 0.05, batch)  # near the offset
+        anchor = truth + 1000.0 * np.stack([np.cos(angle), np.sin(angle)], -1)
+        ranges = far_range(truth, anchor, 0.0)
         f.step(motion, ranges)
         if step < 2:
             assert not f.used.any() and not f.inflation.any()
@@ -159,7 +164,7 @@ def test_after_a_run_of_rejections_the_next_range_is_the_kalman_update_that_brin
     delta = x - anchor
     predicted = np.sqrt((delta**2).sum(-1) + 30.0**2)
     h = delta / predicted[:, None]
-    innovation = ranges.range[:, 0] - predicted  # 40 m
+    innovation = ranges.range[:, 0] - predicted
     q = (innovation**2 / gate - np.einsum("bi,bij,bj->b", h, p, h) - 1.0) / (h**2).sum(-1)
     p_inflated = p + q[:, None, None] * np.eye(2)
     s = np.einsum("bi,bij,bj->b", h, p_inflated, h) + 1.0
@@ -197,15 +202,77 @@ def test_a_range_between_nodes_is_readmitted_as_a_common_offset_of_both_position
     np.testing.assert_allclose(rejected.nis, readmitted.nis)
 
 
-def test_rejection_runs_count_heard_rejections_reset_on_a_used_range_and_validate():
-    runs = RejectionRuns(2)
-    heard = one_range([0.0, 0.0], rows=3)
-    assert not runs.readmit(heard).any()
-    runs.record(heard, np.array([[False], [False], [True]]))
-    runs.record(heard.with_mask(np.array([[True], [False], [True]])), np.zeros((3, 1), bool))
-    np.testing.assert_array_equal(runs.count, [[2], [1], [1]])  # row 1 not heard: its run goes on
-    np.testing.assert_array_equal(runs.readmit(heard), [[True], [False], [False]])
-    assert RejectionRuns(None).readmit(heard) is None
-    for bad in (0, 2.5, True):
-        with pytest.raises(ValueError, match=r"readmit_after: must be an integer >= 1 or None"):
+def slant_run(rng, runs, k, offset, noise):
+    """``runs`` runs of ``k`` ranges (sigma 2 m, depth difference 30 m) from anchors 300-1500 m
+    away, measured from the reception states (no parameters) moved by ``offset`` ``(runs, 2)``,
+    plus ``noise`` m: the states ``(runs, k, 2)`` and fields ``(runs, k, 7)``."""
+    states = rng.normal(0, 50, (runs, k, 2))
+    angle, distance = rng.uniform(-0.6, 0.6, (runs, k)), rng.uniform(300, 1500, (runs, k))
+    anchor = states + distance[..., None] * np.stack([np.cos(angle), np.sin(angle)], -1)
+    true = np.sqrt(((states + offset[:, None] - anchor) ** 2).sum(-1) + 30.0**2)
+    z = true + noise * rng.normal(size=(runs, k))
+    fields = np.concatenate([np.stack([z, np.full_like(z, 2.0)], -1), anchor, np.full((runs, k, 1), 30.0)], -1)
+    return states, np.concatenate([fields, np.zeros((runs, k, 2))], -1)
+
+
+def test_offset_misfit_is_the_nonlinear_least_squares_minimum(rng):
+    """Runs of ranges from a vehicle 20-60 m off: the misfit is the minimum of the written-out
+    slant-range problem over a common offset, solved by SciPy; ranges that are random fractions
+    of the true ones (an interference burst) fit no offset."""
+    runs, k = 6, 5
+    offset = rng.uniform(20, 60, (runs, 1)) * np.stack([np.cos(a := rng.uniform(0, 6.3, runs)), np.sin(a)], -1)
+    states, fields = slant_run(rng, runs, k, offset, noise=2.0)
+    for row in range(runs):
+
+        def residual(d, row=row):
+            delta = states[row] + d - fields[row, :, 2:4]
+            return (np.sqrt((delta**2).sum(-1) + 30.0**2) - fields[row, :, 0]) / 2.0
+
+        solved = least_squares(residual, np.zeros(2), xtol=1e-12, ftol=1e-12)
+        np.testing.assert_allclose(
+            offset_misfit(states[row, None], fields[row, None], (-1, -1, -1), False), 2 * solved.cost, rtol=1e-6
+        )
+    burst = fields.copy()
+    burst[..., 0] *= rng.uniform(0.05, 0.95, (runs, k))
+    assert (offset_misfit(states, burst, (-1, -1, -1), False) > chi2.ppf(0.999, k - 2)).all()
+
+
+def fake_update(used, reception) -> FilterUpdate:
+    """A filter update that only carries what :class:`RejectionRuns` reads."""
+    return FilterUpdate(None, None, np.asarray(used), None, np.asarray(reception), None)
+
+
+def test_rejection_runs_readmit_only_the_last_of_a_run_that_agrees(rng):
+    """``after=3``, two slots: slot 0's rejected ranges come from one offset of the vehicle, slot
+    1's are a burst. The first two of each run are never re-admitted, the third only where the
+    run agrees; a slot not heard keeps its run, a used range ends it."""
+    states, fields = slant_run(rng, 2, 3, np.array([[30.0, -20.0], [30.0, -20.0]]), noise=0.0)
+    fields[1, :, 0] *= [0.3, 0.8, 0.5]
+    runs, calls = RejectionRuns(3), []
+
+    def ranges(k, heard=True):
+        f = fields[:, k]
+        return Ranges(
+            f[None, :, 0], f[None, :, 1], f[None, :, 2:4], f[None, :, 4], f[None, :, 5:7], np.full((1, 2), heard)
+        )
+
+    def step_at(k):
+        def step(readmit):
+            calls.append(readmit)
+            return fake_update([[False, False]] if readmit is None else readmit, states[None, :, k])
+
+        return step
+
+    for k in range(2):
+        runs.update(step_at(k), ranges(k))
+        assert calls[-1] is None and len(calls) == k + 1
+    runs.update(step_at(0), ranges(0, heard=False))  # nothing heard: the runs go on
+    np.testing.assert_array_equal(runs.count, [[2, 2]])
+    update = runs.update(step_at(2), ranges(2))
+    np.testing.assert_array_equal(calls[-1], [[True, False]])  # stepped again, re-admitting slot 0
+    np.testing.assert_array_equal(update.used, [[True, False]])
+    np.testing.assert_array_equal(runs.count, [[0, 3]])
+    assert RejectionRuns(None).update(lambda readmit: readmit, ranges(0)) is None
+    for bad in (2, 3.0, True):
+        with pytest.raises(ValueError, match=r"readmit_after: must be an integer >= 3 or None"):
             ExtendedKalmanFilter(np.zeros((1, 2)), np.eye(2)[None], gate=9.0, readmit_after=bad)
