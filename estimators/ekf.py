@@ -517,7 +517,8 @@ def offset_misfit(
     ``(R, K, 7)`` (:data:`SLOT_FIELDS`), ``r_k`` the normalized residual of the range model
     (:func:`estimators.models.slot_residuals`) with the parameters of ``index``; by Gauss-Newton
     from ``d = 0``, the least misfit met (a rank-deficient step, pings from one bearing, moves
-    ``d`` along it only)."""
+    ``d`` along it only). A run with an undefined residual (a broken row, a ping at its anchor)
+    has misfit ``inf``; none raises."""
     runs, k, n = states.shape
     f = fields.reshape(runs * k, 1, len(SLOT_FIELDS))
     flat = f[..., 0], f[..., 1], f[..., 2:4], f[..., 4], f[..., 5:7]
@@ -526,9 +527,11 @@ def offset_misfit(
         shifted = states.copy()
         shifted[..., :2] += offset[:, None]
         r, a = slot_residuals(shifted.reshape(runs * k, n), index, flat, 0, squared)
-        r, g = np.nan_to_num(r.reshape(runs, k), nan=np.inf), a[:, :2].reshape(runs, k, 2)
-        best = np.fmin(best, (r**2).sum(-1))
-        offset = offset - np.einsum("rik,rk->ri", np.linalg.pinv(g), np.where(np.isfinite(r), r, 0.0))
+        r, g = r.reshape(runs, k), a[:, :2].reshape(runs, k, 2)
+        defined = np.isfinite(r).all(-1) & np.isfinite(g).all((-1, -2))
+        best = np.where(defined, np.fmin(best, (r**2).sum(-1)), best)
+        step = np.einsum("rik,rk->ri", np.linalg.pinv(np.where(defined[:, None, None], g, 0.0)), np.nan_to_num(r))
+        offset = offset - np.where(defined[:, None], step, 0.0)
     return best
 
 

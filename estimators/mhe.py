@@ -275,6 +275,8 @@ class MovingHorizonEstimator(ekf.AugmentedState):
         trajectory: ``(B, n, 2)`` estimates of the nodes in the window (smoothed).
         used: ``(B, J)`` range slots of the newest node that passed the filter's gate.
         nis: ``(B, J)`` the filter's normalized innovations squared of the newest node's slots.
+        inflation: ``(B,)`` m^2, the position variance its re-admitted ranges added to node
+            ``k - 1`` in the last step (0 where none).
     """
 
     def __init__(
@@ -305,6 +307,7 @@ class MovingHorizonEstimator(ekf.AugmentedState):
         self.status = np.full(b, SolveStatus.OK)
         self.used = np.zeros((b, self.spec.slots), dtype=bool)
         self.nis = np.full((b, self.spec.slots), np.nan)
+        self.inflation = np.zeros(b)
         self._ring = WindowRing(self.window, b, self.spec.slots, self.spec.fixes)
         ranges, fixes = self.spec.node_inputs(b, None, None)
         self._ring.push(None, ranges, self.used, fixes)  # node 0: no measurements, the prior its arrival cost
@@ -321,14 +324,14 @@ class MovingHorizonEstimator(ekf.AugmentedState):
         def newest(readmit):
             return self._filter_step(self.state, self.state_cov, motion, ranges, fixes, self.gate, readmit=readmit)
 
-        post_mean, post_cov, used, nis, _, inflation = (
+        post_mean, post_cov, used, nis, _, self.inflation = (
             newest(None) if ranges is None else self.runs.update(newest, ranges)
         )
         if ranges is not None:
             self.used, self.nis = used, nis
         window_mask = self.used if spec.huber is None or ranges is None else ranges.mask
-        if inflation.any():
-            self._inflate_previous(inflation)
+        if self.inflation.any():
+            self._inflate_previous(self.inflation)
         self._ring.push(motion, ranges, window_mask, fixes)
         if self._ring.count > self.window:  # node T_N - 1 left the window
             self._advance_arrival(post_mean)

@@ -170,8 +170,8 @@ def test_huber_window_recovers_from_a_gate_lock_out(rng):
 @pytest.mark.parametrize("window", [1, 2, 6])
 def test_readmission_brings_gated_filters_back_from_a_lock_out(rng, window):
     """The lock-out above, gated: after ``readmit_after`` rejections in a row the EKF and the MHE
-    take the ranges back and return to the truth; without it the EKF stays lost. (Windows 1 and 2
-    put the MHE's inflation into its arrival cost, longer ones into the window's process noise.)"""
+    take the ranges back and return to the truth; without it the EKF stays lost. (A window of 1
+    puts the MHE's inflation into its arrival cost, longer ones into the window's process noise.)"""
     truth, motions, ranges, _, _ = biased_world(rng, 20, 100, heading=1e-9, scale=1e-9, rho=1e-9)
     prior = truth[:, 0] + 60.0 / np.sqrt(2), np.broadcast_to(4.0 * np.eye(2), (20, 2, 2))
     locked = ExtendedKalmanFilter(*prior, gate=9.0)
@@ -183,6 +183,22 @@ def test_readmission_brings_gated_filters_back_from_a_lock_out(rng, window):
     assert np.median(np.linalg.norm(locked.mean - truth[:, -1], axis=1)) > 30.0
     for f in (ekf, mhe):
         assert np.median(np.linalg.norm(f.mean - truth[:, -1], axis=1)) < 5.0
+
+
+def test_the_mhe_puts_a_readmission_on_the_step_into_the_previous_node(rng):
+    """The position variance the newest node's filter adds on re-admitting a range at node ``k``
+    is in the window's process covariance of the step into node ``k - 1``, and nowhere else."""
+    truth, motions, ranges, _, _ = biased_world(rng, 20, 30, heading=1e-9, scale=1e-9, rho=1e-9)
+    prior = truth[:, 0] + 60.0 / np.sqrt(2), np.broadcast_to(4.0 * np.eye(2), (20, 2, 2))
+    mhe = MovingHorizonEstimator(*prior, window=6, gate=9.0, readmit_after=3)
+    k = 0  # the node just added
+    while not mhe.inflation.any():
+        mhe.step(motions[k], ranges[k])
+        k += 1
+    assert 3 <= k < 6 and (mhe.inflation > 0).sum() > 10  # a full run first; the window not yet full
+    for node in range(1, k + 1):
+        extra = mhe.inflation[:, None, None] * np.eye(2) if node == k - 1 else 0.0
+        np.testing.assert_allclose(mhe._ring.process_cov[mhe._ring.row(node)], motions[node - 1].covariance + extra)
 
 
 def test_a_burst_of_outliers_is_never_readmitted(rng):

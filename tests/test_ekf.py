@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import subset
 from scipy.optimize import least_squares
 from scipy.stats import chi2
 
@@ -276,3 +277,44 @@ def test_rejection_runs_readmit_only_the_last_of_a_run_that_agrees(rng):
     for bad in (2, 3.0, True):
         with pytest.raises(ValueError, match=r"readmit_after: must be an integer >= 3 or None"):
             ExtendedKalmanFilter(np.zeros((1, 2)), np.eye(2)[None], gate=9.0, readmit_after=bad)
+
+
+def test_a_run_slides_past_its_disagreeing_start(rng):
+    """``after=3``, one slot: two burst ranges, then ranges from one offset of the vehicle. Each
+    rejection tests the last three, so the third agreeing range is the first re-admitted."""
+    states, fields = slant_run(rng, 1, 5, np.array([[30.0, -20.0]]), noise=0.0)
+    fields[0, :2, 0] *= [0.3, 0.7]
+    runs, readmitted = RejectionRuns(3), []
+    for k in range(5):
+        f = fields[:, None, k]
+        ranges = Ranges(f[..., 0], f[..., 1], f[..., 2:4], f[..., 4], f[..., 5:7], np.ones((1, 1), bool))
+
+        def step(readmit, k=k):
+            return fake_update(np.zeros((1, 1), bool) if readmit is None else readmit, states[:, None, k])
+
+        readmitted.append(bool(runs.update(step, ranges).used[0, 0]))
+    assert readmitted == [False, False, False, False, True]
+
+
+def test_a_broken_row_in_a_run_neither_raises_nor_changes_the_others(rng):
+    """A row whose state is NaN rejects every range, so its run reaches ``readmit_after``: its
+    misfit is undefined (``inf``), it is not re-admitted, and the healthy rows step as they would
+    alone."""
+    states, fields = slant_run(rng, 3, 4, np.tile([30.0, -20.0], (3, 1)), noise=0.0)
+    states[1, 2] = np.nan
+    misfit = offset_misfit(states, fields, (-1, -1, -1), False)
+    assert np.isinf(misfit[1]) and np.isfinite(misfit[[0, 2]]).all()
+    mean, cov, truth = np.zeros((3, 2)), np.tile(4.0 * np.eye(2), (3, 1, 1)), np.tile([25.0, -15.0], (3, 1))
+    broken, alone = (
+        ExtendedKalmanFilter(mean[rows], cov[rows], gate=9.0, readmit_after=3) for rows in ([0, 1, 2], [0, 2])
+    )
+    broken.state[1] = np.nan
+    motion, used = Motion(np.full((3, 2), 10.0), np.tile(0.5 * np.eye(2), (3, 1, 1))), []
+    for _ in range(5):
+        truth = truth + motion.displacement
+        ranges = far_range(truth, np.full((3, 2), 900.0), 0.0)
+        broken.step(motion, ranges)
+        alone.step(subset(motion, [0, 2]), subset(ranges, [0, 2]))
+        np.testing.assert_array_equal(broken.state[[0, 2]], alone.state)
+        used.append(broken.used[:, 0])
+    assert np.any(used, axis=0).tolist() == [True, False, True]  # the healthy rows were re-admitted

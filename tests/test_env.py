@@ -382,3 +382,11 @@ def test_true_parameters_in_infos_are_what_the_slaves_estimate():
         observations, _, _, _, infos = env.step({"master_0": policy.act(observations["master_0"])})
     for name in ("ekf", "mhe"):
         assert abs(infos["slave_0"]["parameters"][name]["heading"] - truth) < 0.2 * sigma
+
+
+def test_the_estimator_section_reaches_both_gated_filters():
+    """``gate`` and ``readmit_after`` of the configuration are the EKF's and the MHE's."""
+    pipeline = SlavePipeline(make_config(gate=4.0, readmit_after=7))
+    pipeline.reset(np.zeros((3, 2)), np.tile(np.eye(2), (3, 1, 1)))
+    for name in ("ekf", "mhe"):
+        assert (pipeline.filters[name].gate, pipeline.filters[name].runs.after) == (4.0, 7)
