@@ -498,8 +498,9 @@ class RejectionRuns:
     def _record(self, ranges: Ranges, update: FilterUpdate) -> None:
         """Keep the step's rejections in each slot's ring, count them; reset the used slots."""
         b, j = np.nonzero(ranges.mask & ~update.used)
-        ring = self.count[b, j] % (self.after - 1)
-        self.states[b, j, ring], self.fields[b, j, ring] = update.reception[b, j], kept_fields(ranges)[b, j]
+        if len(b):  # most steps reject nothing: no fields to keep
+            ring = self.count[b, j] % (self.after - 1)
+            self.states[b, j, ring], self.fields[b, j, ring] = update.reception[b, j], kept_fields(ranges)[b, j]
         self.count = np.where(ranges.mask, np.where(update.used, 0, self.count + 1), self.count)
 
 
