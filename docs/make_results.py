@@ -373,6 +373,7 @@ def soak_table(results: dict) -> str:
 PAPER = ("reproduce-paper", "--runs", "100")
 SWEEP = ("sweep", "--runs", "20")
 TRAIN = ("train", "--eval-episodes", "16", "--eval-freq", "100000", "--no-progress")
+TRAIN_2M = ("train", "--timesteps", "2000000", "--eval-episodes", "16", "--eval-freq", "200000", "--no-progress")
 TRAIN_3M = ("train", "--timesteps", "3000000", "--eval-episodes", "16", "--eval-freq", "250000", "--no-progress")
 ERRORS = ("fig5_errors.png", "Fig. 5: RMS error against time, with the bound")
 CELLS = ("sweep.png", "EKF and MHE RMSE over the bound, per cell")
@@ -505,6 +506,9 @@ EXPERIMENTS: dict[str, Experiment] = {
         policy_table,
         (),
         tuple((m, label) for m, label in NOISE_MODELS.items()),
+    ),
+    "residual_masters_2m": learned_masters(
+        TRAIN_2M, RESIDUAL, ("greedy", "circle"), "residual", "PPO residual on circle, 2M steps"
     ),
     "residual_masters_3m": learned_masters(  # about 18 minutes on one core per training run
         TRAIN_3M, RESIDUAL, ("greedy", "circle"), "residual", "PPO residual on circle, 3M steps"
