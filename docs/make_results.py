@@ -495,7 +495,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     ),
     # paired with circle, the base: greedy's episodes on these seeds are scripted_masters'
     "frame_stack_masters": learned_masters(
-        TRAIN, (*RESIDUAL_099, "--frame-stack", "4"), ("circle",), "residual", "PPO residual on circle, 4 frames"
+        TRAIN, (*RESIDUAL, "--frame-stack", "4"), ("circle",), "residual", "PPO residual on circle, 4 frames"
     ),
     "other_seeds": other_seeds(),
     "residual_sb3_noise": Experiment(  # the residual from SB3's initial noise: its final and best models
