@@ -406,14 +406,19 @@ DIAGNOSTICS = (
 
 
 def learned_masters(
-    train: tuple[str, ...], options: tuple[str, ...], baselines: tuple[str, ...], folder: str, label: str
+    train: tuple[str, ...],
+    options: tuple[str, ...],
+    baselines: tuple[str, ...],
+    folder: str,
+    label: str,
+    seeds: int = 3,
 ) -> Experiment:
-    """Three training seeds of ``train`` with ``options`` (into ``{scratch}/FOLDER_sS``), then their
-    models against ``baselines`` on the held-out seeds, paired with the first baseline."""
-    models = tuple(f"{{scratch}}/{folder}_s{s}/model.zip" for s in range(3))
+    """``seeds`` training seeds of ``train`` with ``options`` (into ``{scratch}/FOLDER_sS``), then
+    their models against ``baselines`` on the held-out seeds, paired with the first baseline."""
+    models = tuple(f"{{scratch}}/{folder}_s{s}/model.zip" for s in range(seeds))
     return Experiment(
         (
-            *((*train, *options, "--seed", str(s), "--out", f"{{scratch}}/{folder}_s{s}") for s in range(3)),
+            *((*train, *options, "--seed", str(s), "--out", f"{{scratch}}/{folder}_s{s}") for s in range(seeds)),
             ("evaluate", "--engine", "batched", "--policies", ",".join((*baselines, *models)), *HELD_OUT),
         ),
         policy_table,
@@ -496,6 +501,9 @@ EXPERIMENTS: dict[str, Experiment] = {
     # paired with circle, the base: greedy's episodes on these seeds are scripted_masters'
     "frame_stack_masters": learned_masters(
         TRAIN, (*RESIDUAL, "--frame-stack", "4"), ("circle",), "residual", "PPO residual on circle, 4 frames"
+    ),
+    "recurrent_masters": learned_masters(  # one seed: RecurrentPPO takes about three times the CPU
+        TRAIN, (*RESIDUAL, "--algo", "recurrentppo"), ("circle",), "residual", "RecurrentPPO residual on circle", 1
     ),
     "other_seeds": other_seeds(),
     "residual_sb3_noise": Experiment(  # the residual from SB3's initial noise: its final and best models
