@@ -427,21 +427,26 @@ def learned_masters(
     )
 
 
-def other_seeds() -> Experiment:
-    """Training seeds 0 and 1 of the default, of the discount 0.99 and of a residual on greedy,
-    against greedy on :data:`OTHER_SEEDS`, with the medians and the lost episodes."""
-    recipes = {
-        "gamma0995": (RESIDUAL, "residual on circle, gamma 0.995 (the default)"),
-        "gamma099": (RESIDUAL_099, "residual on circle, gamma 0.99"),
-        "greedy": (("--residual", "greedy", "--log-std-init", "-1", "--gamma", "0.995"), "residual on greedy"),
-    }
+OTHER_RECIPES = {
+    "gamma0995": (RESIDUAL, "residual on circle, gamma 0.995 (the default)"),
+    "gamma099": (RESIDUAL_099, "residual on circle, gamma 0.99"),
+    "greedy": (("--residual", "greedy", "--log-std-init", "-1", "--gamma", "0.995"), "residual on greedy"),
+}
+
+
+def other_seeds(
+    train: tuple[str, ...] = TRAIN, recipes: dict[str, tuple[tuple[str, ...], str]] = OTHER_RECIPES
+) -> Experiment:
+    """Training seeds 0 and 1 of each of ``recipes`` (folder: options, label; by default the default,
+    the discount 0.99 and a residual on greedy), against greedy on :data:`OTHER_SEEDS`, with the
+    medians and the lost episodes."""
     runs = [(name, s) for name in recipes for s in (0, 1)]
     models = {f"{{scratch}}/{name}_s{s}/model.zip": f"PPO {recipes[name][1]}, seed {s}" for name, s in runs}
-    train = tuple(
-        (*TRAIN, *recipes[name][0], "--seed", str(s), "--out", f"{{scratch}}/{name}_s{s}") for name, s in runs
+    commands = tuple(
+        (*train, *recipes[name][0], "--seed", str(s), "--out", f"{{scratch}}/{name}_s{s}") for name, s in runs
     )
     evaluate = ("evaluate", "--engine", "batched", "--policies", ",".join(("greedy", *models)), *OTHER_SEEDS)
-    return Experiment((*train, evaluate), tail_table, (TIME,), tuple(models.items()), ("mhe_rmse",))
+    return Experiment((*commands, evaluate), tail_table, (TIME,), tuple(models.items()), ("mhe_rmse",))
 
 
 EXPERIMENTS: dict[str, Experiment] = {
@@ -506,6 +511,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         TRAIN, (*RESIDUAL, "--algo", "recurrentppo"), ("circle",), "residual", "RecurrentPPO residual on circle", 1
     ),
     "other_seeds": other_seeds(),
+    "other_seeds_3m": other_seeds(TRAIN_3M, {"gamma099": (RESIDUAL_099, "residual on circle, 3M steps, gamma 0.99")}),
     "residual_sb3_noise": Experiment(  # the residual from SB3's initial noise: its final and best models
         (
             *((*TRAIN, *SB3_NOISE, "--seed", str(s), "--out", f"{{scratch}}/noise_s{s}") for s in (0, 1)),
