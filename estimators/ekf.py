@@ -488,7 +488,7 @@ class RejectionRuns:
         if again.any():
             b, j = np.nonzero(again)
             states = np.concatenate([self.states[b, j], update.reception[b, j, None]], 1)
-            fields = np.concatenate([self.fields[b, j], kept_fields(ranges)[b, j, None]], 1)
+            fields = np.concatenate([self.fields[b, j], kept_fields(ranges, b, j)[:, None]], 1)
             again[b, j] = offset_misfit(states, fields, self.index, self.squared) <= self.threshold
             if again.any():
                 update = step(again)
@@ -498,16 +498,18 @@ class RejectionRuns:
     def _record(self, ranges: Ranges, update: FilterUpdate) -> None:
         """Keep the step's rejections in each slot's ring, count them; reset the used slots."""
         b, j = np.nonzero(ranges.mask & ~update.used)
-        if len(b):  # most steps reject nothing: no fields to keep
-            ring = self.count[b, j] % (self.after - 1)
-            self.states[b, j, ring], self.fields[b, j, ring] = update.reception[b, j], kept_fields(ranges)[b, j]
+        ring = self.count[b, j] % (self.after - 1)
+        self.states[b, j, ring], self.fields[b, j, ring] = update.reception[b, j], kept_fields(ranges, b, j)
         self.count = np.where(ranges.mask, np.where(update.used, 0, self.count + 1), self.count)
 
 
-def kept_fields(ranges: Ranges) -> np.ndarray:
-    """``(B, J, 7)``: every slot's :data:`SLOT_FIELDS`."""
+def kept_fields(ranges: Ranges, b: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """``(R, 7)``: the :data:`SLOT_FIELDS` of the slots ``(b, j)`` (rows, slot indices), only those."""
     r = ranges
-    return np.concatenate([np.stack([r.range, r.sigma], -1), r.anchor, r.depth_difference[..., None], r.offset], -1)
+    return np.concatenate(
+        [np.stack([r.range[b, j], r.sigma[b, j]], -1), r.anchor[b, j], r.depth_difference[b, j, None], r.offset[b, j]],
+        -1,
+    )
 
 
 def offset_misfit(
