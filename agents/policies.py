@@ -436,12 +436,13 @@ def range_gradient(
     distance = slant_range(flat, anchor.reshape(-1, 2), depth_difference[:, 0])[:, None]
     fields = (
         distance,
-        np.full_like(distance, believed_range_sigma(distance, acoustic)),
+        believed_range_sigma(distance, acoustic),
         np.ascontiguousarray(anchor.reshape(-1, 1, 2)),
         np.ascontiguousarray(depth_difference, dtype=float),
         np.zeros((len(state), 1, 2)),
+        np.zeros((len(state), 1)),
     )
-    return slot_residuals(state, biases.index, fields, 0, False)[1].reshape(*shape[:-1], 2 + biases.size)
+    return slot_residuals(state, biases.index, -1, fields, 0, False)[1].reshape(*shape[:-1], 2 + biases.size)
 
 
 def range_update(covariance: np.ndarray, gradient: np.ndarray, weight: np.ndarray) -> np.ndarray:
@@ -541,8 +542,9 @@ class Greedy(TrackingPolicy):
 
     Bias-aware: each slave's state is its position and the bias parameters its estimators
     estimate (:func:`coop_auv_env.pipeline.estimated_biases`: compass bias, DVL scale, sound
-    speed), so a ping is worth both what it tells of the position now and what it tells of the
-    parameters that make the position drift later. The joint covariance is the slave's reported
+    speed; not the masters' drift, should they estimate it), so a ping is worth both what it
+    tells of the position now and what it tells of the parameters that make the position drift
+    later. The joint covariance is the slave's reported
     position covariance with the planner's own parameter and cross covariances
     (:func:`joint_covariance`; from the priors, updated with this master's pings that were heard).
 
@@ -582,7 +584,7 @@ class Greedy(TrackingPolicy):
 
     def reset(self, config: EnvConfig, seed: int | None = None) -> None:
         super().reset(config, seed)
-        self.biases = estimated_biases(config)
+        self.biases = estimated_biases(config).without_drift()
         p, n = self.biases.size, config.n_slaves
         self.cross = np.zeros((n, 2, p))  #: m, the planner's position-parameter covariances ``(..., S, 2, P)``
         self.parameter_covariance = np.broadcast_to(self.biases.prior_cov(), (n, p, p)).copy()

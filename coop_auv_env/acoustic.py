@@ -71,6 +71,7 @@ class ChannelState:
         anchor: ``(E, M, 2)`` m, the navigation position it broadcast.
         anchor_depth: ``(E, M)`` m, the measured depth it broadcast.
         anchor_sigma: ``(E, M)`` m, the navigation uncertainty it broadcast (std per axis).
+        anchor_travelled: ``(E, M)`` m, the distance it had travelled, which it broadcast too.
         pending: ``(E, S, M)`` bool, the latest ping has not reached the slave yet.
         burst: ``(E, S, 2)`` s, start and end of each slave's current interference burst.
         assumed_sound_speed: ``(E,)`` m/s, what the slaves use to convert travel times.
@@ -82,6 +83,7 @@ class ChannelState:
     anchor: np.ndarray
     anchor_depth: np.ndarray
     anchor_sigma: np.ndarray
+    anchor_travelled: np.ndarray
     pending: np.ndarray
     burst: np.ndarray
     assumed_sound_speed: np.ndarray
@@ -100,6 +102,7 @@ class ChannelState:
             anchor=np.zeros((e, m, 2)),
             anchor_depth=np.zeros((e, m)),
             anchor_sigma=np.zeros((e, m)),
+            anchor_travelled=np.zeros((e, m)),
             pending=np.zeros((e, n_slaves, m), dtype=bool),
             burst=np.full((e, n_slaves, 2), -np.inf),
             assumed_sound_speed=config.sound_speed * (1.0 + error),
@@ -141,14 +144,14 @@ class ReceiverData:
     dr_displacement: np.ndarray
 
 
-def believed_range_sigma(measured: np.ndarray, config: AcousticConfig, anchor_sigma: np.ndarray | float = 0.0):
-    """m, the range standard deviation a slave assumes: white noise, quantization
-    (``resolution^2 / 12``) and the navigation uncertainty the master broadcast with the ping
-    (``anchor_sigma`` m per axis, its variance along the line of sight at most ``anchor_sigma^2``);
-    at least 1 mm so noise-free setups stay valid. The sound-speed error, a scale error common to
-    every range, is not in it: the estimators model it (``coop_auv_env.pipeline``)."""
-    variance = config.range_sigma**2 + config.range_resolution**2 / 12.0 + np.square(anchor_sigma)
-    return np.maximum(np.sqrt(variance), 1e-3)
+def believed_range_sigma(measured: np.ndarray, config: AcousticConfig) -> np.ndarray:
+    """m, the range standard deviation a slave assumes, of the shape of ``measured``: white noise
+    and quantization (``resolution^2 / 12``); at least 1 mm so noise-free setups stay valid. The
+    sound-speed error, a scale error common to every range, and the master's navigation error,
+    common to its pings, are not in it: the estimators model them, or add them where they do not
+    (``coop_auv_env.pipeline.unmodelled_inputs``)."""
+    variance = config.range_sigma**2 + config.range_resolution**2 / 12.0
+    return np.full(np.shape(measured), max(np.sqrt(variance), 1e-3))
 
 
 def range_scale_sigma(config: AcousticConfig) -> float:
@@ -181,7 +184,8 @@ def channel_step(
 ) -> tuple[ChannelState, Ranges, PingLog]:
     """Deliver every ping that reaches a slave in ``(t0, t1]``.
 
-    ``new_pings = (send_time, sent, source, source_depth, anchor, anchor_depth, anchor_sigma)`` for each master:
+    ``new_pings = (send_time, sent, source, source_depth, anchor, anchor_depth, anchor_sigma,
+    anchor_travelled)`` for each master:
     the pings of this step, ``send_time`` and ``sent`` (masters that ping) ``(M,)`` as the
     schedule is shared, the rest ``(E, M, ...)``. The returned Ranges have one row per slave of
     every env (``E * S``, env-major), the estimators' batch. Each master has two candidate pings,
@@ -190,22 +194,31 @@ def channel_step(
     reception is lost with :func:`loss_probability`, gets Gaussian noise and quantization, and may
     be a multipath outlier (positive bias) or, during an interference burst, a false early detection.
     """
-    send_time, sent, source, source_depth, anchor, anchor_depth, anchor_sigma = new_pings
+    send_time, sent, source, source_depth, anchor, anchor_depth, anchor_sigma, anchor_travelled = new_pings
     e, s, m = state.pending.shape
     burst = state.burst.copy()  # updated in place by the kernel
     burst_start = -math.expm1(-config.burst_rate * (t1 - t0))  # Poisson: P(a burst starts in the step)
     heard, outlier, pending = (np.zeros((e, s, m), bool) for _ in range(3))
     log_send, log_reception, log_range = (np.full((e, s, m), np.nan) for _ in range(3))
-    measured, depth_difference, heard_sigma = np.ones((e, s, m)), np.zeros((e, s, m)), np.zeros((e, s, m))
+    measured, depth_difference = np.ones((e, s, m)), np.zeros((e, s, m))
+    heard_sigma, heard_travelled = np.zeros((e, s, m)), np.zeros((e, s, m))
     heard_anchor, offset = np.zeros((e, s, m, 2)), np.zeros((e, s, m, 2))
     constants = _Constants(
         t0, t1, config.sound_speed, config.range_sigma, config.range_resolution, config.max_range, config.loss_near,
         config.loss_far, config.multipath_rate, config.multipath_bias, burst_start, config.burst_duration,
     )  # fmt: skip
     _deliver(
-        (state.send_time, state.source, state.source_depth, state.anchor, state.anchor_depth, state.anchor_sigma),
+        (
+            state.send_time,
+            state.source,
+            state.source_depth,
+            state.anchor,
+            state.anchor_depth,
+            state.anchor_sigma,
+            state.anchor_travelled,
+        ),
         state.pending,
-        (send_time, sent, source, source_depth, anchor, anchor_depth, anchor_sigma),
+        new_pings,
         (receivers.track.times, receivers.track.positions, receivers.depth, receivers.measured_depth),
         receivers.dr_displacement,
         (noise.burst, noise.range, noise.channel),
@@ -213,18 +226,19 @@ def channel_step(
         constants,
         burst,
         (heard, outlier, pending, log_send, log_reception, log_range, measured, heard_anchor, depth_difference, offset),
-        heard_sigma,
+        (heard_sigma, heard_travelled),
     )
     fraction = np.where(heard, (log_reception - t0) / (t1 - t0), 1.0)
     rows = e * s
     ranges = Ranges(
         range=measured.reshape(rows, m),
-        sigma=believed_range_sigma(measured, config, heard_sigma).reshape(rows, m),
+        sigma=believed_range_sigma(measured, config).reshape(rows, m),
         anchor=heard_anchor.reshape(rows, m, 2),
         depth_difference=depth_difference.reshape(rows, m),
         offset=offset.reshape(rows, m, 2),
         mask=heard.reshape(rows, m),
         fraction=np.clip(fraction, 0.0, 1.0).reshape(rows, m),
+        travelled=heard_travelled.reshape(rows, m),
     )
     log = PingLog(log_send, log_reception, log_range, heard, outlier, np.where(heard, heard_sigma, 0.0))
     next_state = ChannelState(
@@ -234,6 +248,7 @@ def channel_step(
         anchor=np.where(sent[:, None], anchor, state.anchor),
         anchor_depth=np.where(sent, anchor_depth, state.anchor_depth),
         anchor_sigma=np.where(sent, anchor_sigma, state.anchor_sigma),
+        anchor_travelled=np.where(sent, anchor_travelled, state.anchor_travelled),
         pending=pending,
         burst=burst,
         assumed_sound_speed=state.assumed_sound_speed,
@@ -260,15 +275,16 @@ class _Constants(NamedTuple):
 
 @njit(cache=True)
 def _deliver(
-    old, old_pending, new, receivers, dr_displacement, noise, assumed_sound_speed, const, burst, out, out_sigma
+    old, old_pending, new, receivers, dr_displacement, noise, assumed_sound_speed, const, burst, out, out_broadcast
 ):
     """The kernel of :func:`channel_step`: fills the ``(E, S, M)`` arrays of ``out`` and starts
     interference bursts in ``burst``. ``old`` and ``new`` are the older and this step's pings as
     in :class:`ChannelState` (``new``'s times and flags ``(M,)``); master ``m``'s older ping
     draws noise column ``m``, its ping of this step column ``M + m``; ``const``: :class:`_Constants`.
-    ``out_sigma``: the navigation sigma broadcast with each heard ping."""
-    old_send, old_source, old_depth, old_anchor, old_anchor_depth, old_sigma = old
-    send_time, sent, source, source_depth, anchor, anchor_depth, anchor_sigma = new
+    ``out_broadcast``: the navigation sigma and the distance travelled broadcast with each heard ping."""
+    old_send, old_source, old_depth, old_anchor, old_anchor_depth, old_sigma, old_travelled = old
+    send_time, sent, source, source_depth, anchor, anchor_depth, anchor_sigma, anchor_travelled = new
+    out_sigma, out_travelled = out_broadcast
     times, track, receiver_depth, measured_depth = receivers
     burst_uniform, normal, uniform = noise
     heard, outlier, pending, log_send, log_reception, log_range, measured, heard_anchor, depth_difference, offset = out
@@ -292,11 +308,11 @@ def _deliver(
                 if new_arrives:
                     c, t_send, t_rx, distance = n_masters + m, send_time[m], t_new, d_new
                     where_x, where_y, where_depth = anchor[e, m, 0], anchor[e, m, 1], anchor_depth[e, m]
-                    where_sigma = anchor_sigma[e, m]
+                    where_sigma, where_travelled = anchor_sigma[e, m], anchor_travelled[e, m]
                 elif old_arrives:
                     c, t_send, t_rx, distance = m, old_send[e, m], t_old, d_old
                     where_x, where_y, where_depth = old_anchor[e, m, 0], old_anchor[e, m, 1], old_anchor_depth[e, m]
-                    where_sigma = old_sigma[e, m]
+                    where_sigma, where_travelled = old_sigma[e, m], old_travelled[e, m]
                 else:
                     continue
                 log_send[e, i, m], log_reception[e, i, m], log_range[e, i, m] = t_send, t_rx, distance
@@ -308,7 +324,7 @@ def _deliver(
                     heard[e, i, m], outlier[e, i, m] = True, multipath or jammed
                     measured[e, i, m], depth_difference[e, i, m] = r, measured_depth[e, i] - where_depth
                     heard_anchor[e, i, m, 0], heard_anchor[e, i, m, 1] = where_x, where_y
-                    out_sigma[e, i, m] = where_sigma
+                    out_sigma[e, i, m], out_travelled[e, i, m] = where_sigma, where_travelled
                     offset[e, i, m, 0], offset[e, i, m, 1] = _dead_reckoned_offset(t_rx, times, dr_displacement, e, i)
 
 

@@ -229,6 +229,7 @@ class EstimatorConfig(Section):
     estimate_heading_bias: bool = knob(True, boolean=True)  #: EKF/MHE estimate the compass bias
     estimate_dvl_scale: bool = knob(True, boolean=True)  #: ... the DVL scale factor
     estimate_range_scale: bool = knob(True, boolean=True)  #: ... the sound-speed (range scale) error
+    estimate_master_drift: bool = knob(True, boolean=True)  #: ... each master's navigation drift rate
     bias_random_walk: float = knob(0.0, 0.0, 1.0)  #: per step, fraction of each parameter's prior variance
     huber: float | None = knob(None, 0.0, None, open_lo=True, optional=True)  #: MHE Huber loss (None: gate)
 
@@ -380,7 +381,7 @@ def make_config(preset: str = "realistic", **overrides: Any) -> EnvConfig:
     - estimator: ``window``, ``backend`` ("fast" | "casadi"), ``range_model`` ("range" |
       "squared"), ``paired``, ``gate``, ``readmit_after``, ``constrain_area``, ``noise_bound``,
       ``constrain_max_range``, ``initial_sigma`` (m), ``estimate_heading_bias``, ``estimate_dvl_scale``,
-      ``estimate_range_scale``, ``bias_random_walk``, ``huber``.
+      ``estimate_range_scale``, ``estimate_master_drift``, ``bias_random_walk``, ``huber``.
     - reward: ``error_scale`` (m), ``error_weight``, ``area_exit_penalty``,
       ``contact_loss_penalty``, ``safety_distance`` (m), ``safety_penalty``, ``effort_weight``,
       ``progress_weight``.

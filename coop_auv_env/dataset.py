@@ -6,12 +6,12 @@ back. ``run_estimators`` replays the measurements through the pipeline's DR, EKF
 same numbers the env produced online, bit for bit) or through any estimator you bring;
 ``pcrlb`` gives the posterior Cramér-Rao bound along the recorded truths.
 
-Format (``FORMAT_VERSION = 5``), ``numpy.savez_compressed`` arrays, SI units, ``E`` episodes of
+Format (``FORMAT_VERSION = 6``), ``numpy.savez_compressed`` arrays, SI units, ``E`` episodes of
 ``K`` steps, ``S`` slaves, ``M`` masters; node ``k`` is the end of step ``k`` (node 0: the start):
 
 | key | shape | units | meaning |
 |---|---|---|---|
-| ``format_version`` | () | - | 5 (4's estimators had no ``readmit_after``, 3 lacked ``true_parameters``, ...) |
+| ``format_version`` | () | - | 6 (5 lacked ``travelled``, 4's estimators had no ``readmit_after``, ...) |
 | ``config`` | () | - | JSON of the ``EnvConfig`` (``Dataset.config`` rebuilds it) |
 | ``seeds`` | (E,) | - | ``env.reset(seed=...)`` of each episode |
 | ``time`` | (K+1,) | s | node times |
@@ -25,6 +25,7 @@ Format (``FORMAT_VERSION = 5``), ``numpy.savez_compressed`` arrays, SI units, ``
 | ``anchor``, ``offset`` | (E, K, S, M, 2) | m | broadcast master position, DR from reception to node |
 | ``mask`` | (E, K, S, M) | bool | a range was heard (other slots hold placeholders) |
 | ``fraction`` | (E, K, S, M) | - | when in step ``k`` it was heard, 0 (start) to 1 (end, also where none) |
+| ``travelled`` | (E, K, S, M) | m | the distance the master broadcast it had travelled, 0 where none |
 | ``send_time``, ``reception_time`` | (E, K, S, M) | s | of each heard ping, NaN where none |
 | ``navigation_sigma`` | (E, K, S, M) | m | the master's navigation sigma broadcast with the ping, 0 where none |
 | ``online_dr``, ``online_ekf``, ``online_mhe`` | (E, K+1, S, 2) | m | the env's own estimates |
@@ -60,8 +61,8 @@ from estimators import Motion, Ranges, SolveStatus, geometry, pcrlb_covariances
 from estimators.biases import PARAMETERS
 from estimators.pcrlb import BiasParameters
 
-FORMAT_VERSION = 5
-RANGE_FIELDS = ("range", "sigma", "anchor", "depth_difference", "offset", "mask", "fraction")
+FORMAT_VERSION = 6
+RANGE_FIELDS = ("range", "sigma", "anchor", "depth_difference", "offset", "mask", "fraction", "travelled")
 
 _NODES, _STEPS, _SLOTS = ("E", "K+1", "S"), ("E", "K", "S"), ("E", "K", "S", "M")
 #: Every array of the format: its axes (``E`` episodes, ``K`` steps, ``K+1`` nodes, ``S`` slaves,
@@ -81,7 +82,10 @@ SCHEMA: dict[str, tuple[tuple[str | int, ...], type]] = {
     **{name: (_SLOTS, np.floating) for name in ("range", "sigma", "depth_difference")},
     **{name: ((*_SLOTS, 2), np.floating) for name in ("anchor", "offset")},
     "mask": (_SLOTS, np.bool_),
-    **{name: (_SLOTS, np.floating) for name in ("fraction", "send_time", "reception_time", "navigation_sigma")},
+    **{
+        name: (_SLOTS, np.floating)
+        for name in ("fraction", "travelled", "send_time", "reception_time", "navigation_sigma")
+    },
     **{f"online_{name}": ((*_NODES, 2), np.floating) for name in ESTIMATORS},
     **{f"online_{name}_cov": ((*_NODES, 2, 2), np.floating) for name in ESTIMATORS},
     "mhe_status": (_STEPS, np.integer),
@@ -197,6 +201,7 @@ class Dataset:
     offset: np.ndarray
     mask: np.ndarray
     fraction: np.ndarray
+    travelled: np.ndarray
     send_time: np.ndarray
     reception_time: np.ndarray
     navigation_sigma: np.ndarray
@@ -443,7 +448,7 @@ def bound_assumptions_broken(config: EnvConfig) -> list[str]:
     sensors, acoustic = config.sensors, config.acoustic
     settings = {
         "physics sub-steps": config.substeps > 1,
-        "master navigation drift": sensors.master_nav_drift > 0,
+        "master navigation drift (its Jacobians at the broadcast positions)": sensors.master_nav_drift > 0,
         "sound-speed error (its uniform prior taken as Gaussian)": acoustic.sound_speed_error > 0,
         "range outliers": acoustic.multipath_rate > 0 or acoustic.burst_rate > 0,
     }
@@ -497,7 +502,11 @@ def bound_along(
     and :func:`bound_assumptions_broken` for when it is approximate."""
     sigmas = sensor_biases(config)
     parameters = BiasParameters(
-        PARAMETERS, tuple(getattr(sigmas, name) for name in PARAMETERS), true_parameters.reshape(len(truth), -1)
+        PARAMETERS,
+        tuple(getattr(sigmas, name) for name in PARAMETERS),
+        true_parameters.reshape(len(truth), -1),
+        drift_sigma=sigmas.master_drift,
+        masters=config.n_masters,
     )
     cov = pcrlb_covariances(prior_cov, list(motions), truth, list(ranges), parameters)[..., :2, :2]
     return np.sqrt(np.trace(cov, axis1=2, axis2=3))

@@ -25,6 +25,7 @@ def slave_measurements(step: StepResult, i: int, env: int = 0) -> dict:
             "depth_difference": float(r.depth_difference[row, j]),
             "offset": r.offset[row, j].copy(),
             "fraction": float(r.fraction[row, j]),
+            "travelled": float(r.travelled[row, j]),
             "navigation_sigma": float(log.navigation_sigma[env, i, j]),
             "send_time": float(log.send_time[env, i, j]),
             "reception_time": float(log.reception_time[env, i, j]),
@@ -58,6 +59,7 @@ def measurements_from_infos(infos: dict, slaves: list[str]) -> tuple[Motion, Ran
         "sigma": empty.sigma,
         "depth_difference": empty.depth_difference,
         "fraction": empty.fraction,
+        "travelled": empty.travelled,
     }
     anchor, offset, mask = empty.anchor, empty.offset, empty.mask
     for i, m in enumerate(logged):

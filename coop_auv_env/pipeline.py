@@ -14,11 +14,13 @@ estimated by the EKF and the MHE as bias parameters (:class:`estimators.BiasMode
 configuration says so; for each error an estimator does not model, its covariance is added to
 the estimator's inputs as if it were white (:func:`unmodelled_inputs`), so that the estimator is
 not overconfident. Dead reckoning models none. The master's own navigation error is common to
-all its pings and cannot be estimated by the slaves: it enters the range variance through the
-uncertainty the master broadcasts with each ping, and sets a floor on the slaves' accuracy. Being
-common to every ping, it does not average out as the range variance assumes: the EKF's and MHE's
-reported covariances add it as a consider term (:func:`consider_variance`), so that they stay
-honest about it, without changing the estimates.
+all its pings. With ``estimate_master_drift`` (the default) the EKF and the MHE estimate each
+master's drift rate from the distance it broadcasts with each ping (:class:`estimators.BiasModel`'s
+``master_drift``). Otherwise it enters the range variance (:func:`unmodelled_inputs`: the
+uncertainty the master broadcasts with each ping), and sets a floor on the slaves' accuracy.
+Being common to every ping, it does not average out as the range variance assumes: the EKF's
+and MHE's reported covariances then add it as a consider term (:func:`consider_variance`), so
+that they stay honest about it, without changing the estimates.
 """
 
 from __future__ import annotations
@@ -63,9 +65,17 @@ def estimator_constraints(config: EnvConfig) -> Constraints:
 
 
 def sensor_biases(config: EnvConfig) -> BiasModel:
-    """Every constant error of the slaves' sensors, with its prior sigma (what the slaves know of them)."""
+    """Every constant error of the slaves' sensors and the masters' navigation, with its prior
+    sigma (what the slaves know of them; the masters' drift: ``master_nav_drift / sqrt(2)`` per
+    axis, as :class:`coop_auv_env.sensors.SensorBiases` draws it)."""
     sensors = config.sensors
-    return BiasModel(sensors.heading_bias_sigma, sensors.dvl_scale_bias_sigma, range_scale_sigma(config.acoustic))
+    return BiasModel(
+        sensors.heading_bias_sigma,
+        sensors.dvl_scale_bias_sigma,
+        range_scale_sigma(config.acoustic),
+        master_drift=sensors.master_nav_drift / np.sqrt(2.0),
+        masters=config.n_masters,
+    )
 
 
 def estimated_biases(config: EnvConfig) -> BiasModel:
@@ -76,6 +86,8 @@ def estimated_biases(config: EnvConfig) -> BiasModel:
         every.dvl_scale if est.estimate_dvl_scale else 0.0,
         every.range_scale if est.estimate_range_scale else 0.0,
         random_walk=est.bias_random_walk,
+        master_drift=every.master_drift if est.estimate_master_drift else 0.0,
+        masters=config.n_masters,
     )
 
 
@@ -93,10 +105,16 @@ def unmodelled_motion(motion: Motion, every: BiasModel, modelled: BiasModel) -> 
 
 def unmodelled_inputs(motion: Motion, ranges: Ranges, every: BiasModel, modelled: BiasModel) -> tuple[Motion, Ranges]:
     """:func:`unmodelled_motion`, and ``ranges`` with an unmodelled range scale error's
-    ``(sigma_rho z)^2`` added to each range's variance."""
+    ``(sigma_rho z)^2`` and an unmodelled master drift's ``(sigma_d s)^2`` (``s`` the slot's
+    ``travelled``: the navigation variance the master broadcasts, per axis, the most it adds
+    along the line of sight) added to each range's variance."""
+    added = np.zeros(ranges.range.shape)
     if every.range_scale and not modelled.range_scale:
-        sigma = np.sqrt(ranges.sigma**2 + (every.range_scale * ranges.range) ** 2)
-        ranges = Ranges._of_checked(**{**vars(ranges), "sigma": sigma})
+        added += (every.range_scale * ranges.range) ** 2
+    if every.master_drift and not modelled.master_drift:
+        added += (every.master_drift * ranges.travelled) ** 2
+    if added.any():
+        ranges = Ranges._of_checked(**{**vars(ranges), "sigma": np.sqrt(ranges.sigma**2 + added)})
     return unmodelled_motion(motion, every, modelled), ranges
 
 
@@ -196,7 +214,9 @@ class SlavePipeline:
     def estimates(self) -> Estimates:
         mhe, ekf = self.filters["mhe"], self.filters["ekf"]
         augmented = {"ekf": ekf, "mhe": mhe}
-        consider = consider_variance(self.navigation_variance)[:, None, None] * np.eye(2)
+        consider = 0.0  # with the drift estimated it is in the covariance already
+        if not self.biases.master_drift:
+            consider = consider_variance(self.navigation_variance)[:, None, None] * np.eye(2)
         return Estimates(
             mean={name: f.mean.copy() for name, f in self.filters.items()},
             cov={name: f.cov + consider if name in augmented else f.cov.copy() for name, f in self.filters.items()},

@@ -244,7 +244,7 @@ class Simulator:
             cfg.acoustic,
             t0,
             t1,
-            (send_time, sent, source, vehicles.depth[:, :m], anchor, master_depth, anchor_sigma),
+            (send_time, sent, source, vehicles.depth[:, :m], anchor, master_depth, anchor_sigma, travelled),
             receivers,
             noise,
         )

@@ -8,8 +8,16 @@ carry them as parameters ``theta``, in this order, each switched on by a prior s
 - ``dvl_scale``: ``kappa``, the true displacement is ``(1 + kappa)`` times the measured one;
 - ``range_scale``: ``rho``, a heard range is ``(1 + rho)`` times the true slant distance.
 
+A master's navigation error is its own: it grows with the distance it travels, ``d s`` after ``s``
+metres for a drift vector ``d`` (m per m, about 0.1 % for a high-grade INS) that is constant over
+an episode. With ``master_drift`` the slaves estimate each master's ``d`` as two more parameters,
+``drift_x_m``, ``drift_y_m``, from the distance it broadcasts with each ping
+(:attr:`estimators.measurements.Ranges.travelled`): the ping was sent from ``a - d s``, not from the
+broadcast ``a``. Range slot ``j`` is master ``j % masters``'s (one slot per master, and the paired
+model's second set of slots in the same order).
+
 Process model (eq. 2 with the corrections): ``X_{k+1} = X_k + (1 + kappa) R(beta) Gamma_k + w_k``;
-range model (eq. 4): ``z = (1 + rho) |X - (1 + kappa) R(beta) o - a|_slant + v``
+range model (eq. 4): ``z = (1 + rho) |X - (1 + kappa) R(beta) o - (a - d s)|_slant + v``
 (:func:`estimators.models.range_residual`). A compass reading ``phi + b``, a DVL reading
 ``(1 + s) v`` and an assumed sound speed ``c_a`` for the true ``c`` give ``beta = -b``,
 ``kappa = 1 / (1 + s) - 1``, ``rho = c_a / c - 1`` (:meth:`BiasModel.true_values`).
@@ -17,12 +25,32 @@ range model (eq. 4): ``z = (1 + rho) |X - (1 + kappa) R(beta) o - a|_slant + v``
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-PARAMETERS = ("heading", "dvl_scale", "range_scale")
+PARAMETERS = ("heading", "dvl_scale", "range_scale")  #: the slave's own sensor parameters, in order
+
+
+def drift_names(masters: int) -> tuple[str, ...]:
+    """The names of the masters' drift parameters, ``drift_x_0, drift_y_0, drift_x_1, ...``."""
+    return tuple(f"drift_{axis}_{m}" for m in range(masters) for axis in "xy")
+
+
+def check_names(names: tuple[str, ...]) -> tuple[str, ...]:
+    """``names`` if they are estimated parameters in the order a :class:`BiasModel` holds them (some
+    of :data:`PARAMETERS`, then the drift of masters ``0 .. M-1``); ``ValueError`` otherwise."""
+    names = tuple(names)
+    sensors = tuple(n for n in PARAMETERS if n in names)
+    masters = (len(names) - len(sensors)) // 2
+    if names != sensors + drift_names(masters):
+        raise ValueError(
+            f"parameters: must be distinct names of {PARAMETERS} in that order, then {drift_names(1)[0]}, "
+            f"{drift_names(1)[1]}, ... for each master, got {names}"
+        )
+    return names
 
 
 @dataclass(frozen=True)
@@ -36,24 +64,36 @@ class BiasModel:
         random_walk: each parameter's random-walk variance per estimation step, as a fraction of
             its prior variance (``0``: constant). Only the filters use it; inside an MHE window
             the parameters are constant (shared by every node).
+        master_drift: m per m, prior sigma of each axis of each master's drift ``d`` (``0``: not
+            estimated).
+        masters: the number of masters whose drift is estimated (with ``master_drift``).
     """
 
     heading: float = 0.0
     dvl_scale: float = 0.0
     range_scale: float = 0.0
     random_walk: float = 0.0
+    master_drift: float = 0.0
+    masters: int = 1
 
     def __post_init__(self) -> None:
-        for name in (*PARAMETERS, "random_walk"):
+        for name in (*PARAMETERS, "random_walk", "master_drift"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value < math.inf:
                 raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}")
             object.__setattr__(self, name, float(value))
+        if isinstance(self.masters, bool) or not isinstance(self.masters, int) or self.masters < 1:
+            raise ValueError(f"masters: must be an integer >= 1, got {self.masters!r}")
+
+    @property
+    def sensor_names(self) -> tuple[str, ...]:
+        """The slave's own estimated sensor parameters, in :data:`PARAMETERS` order."""
+        return tuple(name for name in PARAMETERS if getattr(self, name) > 0)
 
     @property
     def names(self) -> tuple[str, ...]:
-        """The estimated parameters, in :data:`PARAMETERS` order."""
-        return tuple(name for name in PARAMETERS if getattr(self, name) > 0)
+        """The estimated parameters: :attr:`sensor_names`, then the masters' drift (:func:`drift_names`)."""
+        return self.sensor_names + (drift_names(self.masters) if self.master_drift > 0 else ())
 
     @property
     def size(self) -> int:
@@ -66,9 +106,21 @@ class BiasModel:
         names = self.names
         return tuple(names.index(n) if n in names else -1 for n in PARAMETERS)
 
+    def drift_column(self, slot: int) -> int:
+        """Position in ``theta`` of ``drift_x`` of range slot ``slot``'s master (``drift_y`` follows;
+        ``-1``: the drift is not estimated)."""
+        if not self.master_drift:
+            return -1
+        return len(self.sensor_names) + 2 * (slot % self.masters)
+
+    def drift_columns(self, slots: int) -> np.ndarray:
+        """``(slots,)`` int, :meth:`drift_column` of each slot."""
+        return np.array([self.drift_column(j) for j in range(slots)], dtype=np.int64)
+
     @property
     def sigmas(self) -> np.ndarray:
-        return np.array([getattr(self, name) for name in self.names])
+        sensors = [getattr(self, name) for name in self.sensor_names]
+        return np.array(sensors + [self.master_drift] * (self.size - len(sensors)))
 
     def prior_cov(self) -> np.ndarray:
         """``(P, P)`` prior covariance of ``theta``."""
@@ -87,6 +139,10 @@ class BiasModel:
             "dvl_scale": 1.0 / (1.0 + np.asarray(dvl_scale_error, dtype=float)) - 1.0,
             "range_scale": np.asarray(range_scale_error, dtype=float),
         }
+
+    def without_drift(self) -> BiasModel:
+        """The same model with the masters' drift not estimated."""
+        return dataclasses.replace(self, master_drift=0.0)
 
     def select(self, values: dict[str, np.ndarray]) -> np.ndarray:
         """``(..., P)`` of the estimated parameters from a dict of all of them."""

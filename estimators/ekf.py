@@ -179,11 +179,12 @@ def _update_row(mean, cov, r, a, gate, readmit, delayed, scratch):
 
 @njit(cache=True)
 def _delayed_rows(
-    joint_mean, joint_cov, linearization, displacement, ranges, fraction, mask, index, gate, readmit, squared
+    joint_mean, joint_cov, linearization, displacement, ranges, fraction, mask, index, drift, gate, readmit, squared
 ):
     """The slot loop of :func:`predict_update` on the joint ``(x_k, theta, x_{k-1})``
     ``(B, n + 2)``, in place; ``linearization`` ``(B, n + 2)`` in the same order, or an empty
-    array (linearize at the current joint mean). Returns ``used``, ``nis``, the reception states
+    array (linearize at the current joint mean); ``drift`` ``(J,)``, each slot's drift column
+    (:meth:`BiasModel.drift_columns`). Returns ``used``, ``nis``, the reception states
     ``(B, J, n)`` (:class:`FilterUpdate`) and the inflation ``(B,)`` of ``x_{k-1}`` and ``x_k``
     (:func:`_update_row`)."""
     batch, m = joint_mean.shape
@@ -207,7 +208,7 @@ def _delayed_rows(
             share = 1.0 - fraction[b, j]
             receiver[:2] = _receiver_node(point[n:], point[:2], np.array([gx, gy]), fraction[b, j])
             receiver[2:] = point[2:n]
-            r = slot_residual_row(receiver, index, ranges, b, j, squared, a)
+            r = slot_residual_row(receiver, index, drift[j], ranges, b, j, squared, a)
             grad[0], grad[1], grad[n], grad[n + 1] = (1 - share) * a[0], (1 - share) * a[1], share * a[0], share * a[1]
             for i in range(2, n):
                 grad[i] = a[i]
@@ -277,7 +278,7 @@ def update_ranges(
     column = np.empty(ranges.batch)
     for j in range(ranges.slots):
         point = mean if linearization is None else linearization
-        r, a = slot_residuals(point, biases.index, fields, j, squared)
+        r, a = slot_residuals(point, biases.index, biases.drift_column(j), fields, j, squared)
         if linearization is not None:
             r = r + np.einsum("bi,bi->b", a, mean - linearization)
         heard = ranges.mask[:, j]
@@ -361,7 +362,8 @@ def update_predicted(
     point = np.empty((0, n + 2)) if linearization is None else np.concatenate(linearization[::-1], 1)
     used, nis, reception, inflation = _delayed_rows(
         joint_mean, joint_cov, point, motion.displacement, slot_fields(ranges), ranges.fraction, ranges.mask,
-        biases.index, gate_threshold(gate), readmit_mask(readmit, ranges), model == "squared",
+        biases.index, biases.drift_columns(ranges.slots), gate_threshold(gate), readmit_mask(readmit, ranges),
+        model == "squared",
     )  # fmt: skip
     return FilterUpdate(joint_mean[:, :n], np.ascontiguousarray(joint_cov[:, :n, :n]), used, nis, reception, inflation)
 
@@ -376,7 +378,7 @@ def _receiver(previous, current, motion: Motion, alpha, biases: BiasModel):
 
 def slot_fields(ranges: Ranges) -> tuple:
     """The fields :func:`estimators.models.slot_residuals` takes."""
-    return ranges.range, ranges.sigma, ranges.anchor, ranges.depth_difference, ranges.offset
+    return ranges.range, ranges.sigma, ranges.anchor, ranges.depth_difference, ranges.offset, ranges.travelled
 
 
 def receiver_residuals(
@@ -393,7 +395,7 @@ def receiver_residuals(
     out = np.empty(ranges.mask.shape)
     for j in range(ranges.slots):
         receiver, _ = _receiver(previous, current, motion, ranges.fraction[:, j, None], biases)
-        out[:, j] = slot_residuals(receiver, biases.index, fields, j, squared)[0]
+        out[:, j] = slot_residuals(receiver, biases.index, biases.drift_column(j), fields, j, squared)[0]
     return out
 
 
@@ -441,7 +443,8 @@ def check_gate(gate: float | None) -> float | None:
 
 
 AGREEMENT = 0.999  #: the chi-square quantile a run of rejected ranges must pass to be re-admitted
-SLOT_FIELDS = ("range", "sigma", "anchor_x", "anchor_y", "depth_difference", "offset_x", "offset_y")  #: a kept slot
+#: a kept slot's fields
+SLOT_FIELDS = ("range", "sigma", "anchor_x", "anchor_y", "depth_difference", "offset_x", "offset_y", "travelled")
 
 
 class RejectionRuns:
@@ -466,10 +469,10 @@ class RejectionRuns:
     def __init__(self, after: int | None, biases: BiasModel = NO_BIASES, range_model: str = "range") -> None:
         if after is not None and not (is_count(after) and after >= 3):
             raise ValueError(f"readmit_after: must be an integer >= 3 or None, got {after}")
-        self.after, self.index, self.squared = after, biases.index, range_model == "squared"
+        self.after, self.biases, self.squared = after, biases, range_model == "squared"
         self.threshold = np.inf if after is None else float(chi2.ppf(AGREEMENT, after - 2))
         self.count = np.zeros((0, 0), dtype=int)  #: ``(B, J)`` rejections in a row
-        #: ``(B, J, after - 1, n)`` and ``(B, J, after - 1, 7)``: the latest rejections' reception
+        #: ``(B, J, after - 1, n)`` and ``(B, J, after - 1, 8)``: the latest rejections' reception
         #: states and slot fields (:data:`SLOT_FIELDS`), a ring per slot
         self.states, self.fields = np.zeros((0, 0, 0, 0)), np.zeros((0, 0, 0, len(SLOT_FIELDS)))
 
@@ -489,11 +492,19 @@ class RejectionRuns:
             b, j = np.nonzero(again)
             states = np.concatenate([self.states[b, j], update.reception[b, j, None]], 1)
             fields = np.concatenate([self.fields[b, j], kept_fields(ranges, b, j)[:, None]], 1)
-            again[b, j] = offset_misfit(states, fields, self.index, self.squared) <= self.threshold
+            again[b, j] = self._misfit(states, fields, j) <= self.threshold
             if again.any():
                 update = step(again)
         self._record(ranges, update)
         return update
+
+    def _misfit(self, states: np.ndarray, fields: np.ndarray, slots: np.ndarray) -> np.ndarray:
+        """:func:`offset_misfit` of each run, its slot's master's drift columns with it."""
+        drift, misfit = self.biases.drift_columns(int(slots.max()) + 1)[slots], np.empty(len(slots))
+        for column in np.unique(drift):
+            runs = drift == column
+            misfit[runs] = offset_misfit(states[runs], fields[runs], self.biases.index, int(column), self.squared)
+        return misfit
 
     def _record(self, ranges: Ranges, update: FilterUpdate) -> None:
         """Keep the step's rejections in each slot's ring, count them; reset the used slots."""
@@ -504,32 +515,37 @@ class RejectionRuns:
 
 
 def kept_fields(ranges: Ranges, b: np.ndarray, j: np.ndarray) -> np.ndarray:
-    """``(R, 7)``: the :data:`SLOT_FIELDS` of the slots ``(b, j)`` (rows, slot indices), only those."""
+    """``(R, 8)``: the :data:`SLOT_FIELDS` of the slots ``(b, j)`` (rows, slot indices), only those."""
     r = ranges
+    scalars = np.stack([r.range[b, j], r.sigma[b, j]], -1)
     return np.concatenate(
-        [np.stack([r.range[b, j], r.sigma[b, j]], -1), r.anchor[b, j], r.depth_difference[b, j, None], r.offset[b, j]],
-        -1,
+        [scalars, r.anchor[b, j], r.depth_difference[b, j, None], r.offset[b, j], r.travelled[b, j, None]], -1
     )
 
 
 def offset_misfit(
-    states: np.ndarray, fields: np.ndarray, index: tuple[int, int, int], squared: bool, iterations: int = 8
+    states: np.ndarray,
+    fields: np.ndarray,
+    index: tuple[int, int, int],
+    drift: int,
+    squared: bool,
+    iterations: int = 8,
 ) -> np.ndarray:
     """``(R,)``: ``min_d sum_k r_k(d)^2``, the least-squares misfit of runs of ``K`` ranges to one
     common offset ``d`` of the reception positions of ``states`` ``(R, K, n)``, the slots' fields
-    ``(R, K, 7)`` (:data:`SLOT_FIELDS`), ``r_k`` the normalized residual of the range model
-    (:func:`estimators.models.slot_residuals`) with the parameters of ``index``; by Gauss-Newton
+    ``(R, K, 8)`` (:data:`SLOT_FIELDS`), ``r_k`` the normalized residual of the range model
+    (:func:`estimators.models.slot_residuals`) with the parameters of ``index`` and ``drift``; by Gauss-Newton
     from ``d = 0``, the least misfit met (a rank-deficient step, pings from one bearing, moves
     ``d`` along it only). A run with an undefined residual (a broken row, a ping at its anchor)
     has misfit ``inf``; none raises."""
     runs, k, n = states.shape
     f = fields.reshape(runs * k, 1, len(SLOT_FIELDS))
-    flat = f[..., 0], f[..., 1], f[..., 2:4], f[..., 4], f[..., 5:7]
+    flat = f[..., 0], f[..., 1], f[..., 2:4], f[..., 4], f[..., 5:7], f[..., 7]
     offset, best = np.zeros((runs, 2)), np.full(runs, np.inf)
     for _ in range(iterations):
         shifted = states.copy()
         shifted[..., :2] += offset[:, None]
-        r, a = slot_residuals(shifted.reshape(runs * k, n), index, flat, 0, squared)
+        r, a = slot_residuals(shifted.reshape(runs * k, n), index, drift, flat, 0, squared)
         r, g = r.reshape(runs, k), a[:, :2].reshape(runs, k, 2)
         defined = np.isfinite(r).all(-1) & np.isfinite(g).all((-1, -2))
         best = np.where(defined, np.fmin(best, (r**2).sum(-1)), best)

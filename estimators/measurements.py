@@ -141,6 +141,9 @@ class Ranges:
             then measures the slave between the two nodes, with its share of the step's process
             noise (:func:`estimators.models.receiver_node`): the MHE holds both nodes, the
             filters carry the previous one as a delayed state (:func:`estimators.ekf.predict_update`).
+        travelled: ``(B, J)`` m, >= 0, the distance the master had travelled at send time, which it
+            broadcasts with the ping (default 0): its navigation error is its drift rate times
+            this (:class:`estimators.biases.BiasModel`'s ``master_drift``).
     """
 
     range: np.ndarray
@@ -150,6 +153,7 @@ class Ranges:
     offset: np.ndarray
     mask: np.ndarray
     fraction: np.ndarray | None = None
+    travelled: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         r = finite_array("range", self.range, (None, None))
@@ -172,6 +176,10 @@ class Ranges:
         if np.any((fraction < 0) | (fraction > 1)):
             raise ValueError("fraction: must be in [0, 1] (0: received at the previous node, 1: at this one)")
         object.__setattr__(self, "fraction", fraction)
+        travelled = np.zeros((b, j)) if self.travelled is None else finite_array("travelled", self.travelled, (b, j))
+        if np.any(travelled < 0):
+            raise ValueError("travelled: must be >= 0 (m the master had travelled when it sent the ping)")
+        object.__setattr__(self, "travelled", travelled)
 
     @property
     def batch(self) -> int:
@@ -192,6 +200,7 @@ class Ranges:
             offset=np.zeros((batch, slots, 2)),
             mask=np.zeros((batch, slots), dtype=bool),
             fraction=np.ones((batch, slots)),
+            travelled=np.zeros((batch, slots)),
         )
 
     @classmethod
@@ -223,6 +232,7 @@ class Ranges:
             "depth_difference": self.depth_difference[:, j],
             "offset_x": self.offset[:, j, 0],
             "offset_y": self.offset[:, j, 1],
+            "travelled": self.travelled[:, j],
         }
 
 
@@ -274,4 +284,5 @@ def paired_ranges(current: Ranges, previous: Ranges, motion: Motion) -> Ranges:
         offset=np.concatenate([current.offset, shifted], 1),
         mask=np.concatenate([current.mask, previous.mask], 1),
         fraction=np.concatenate([current.fraction, np.ones_like(previous.fraction)], 1),
+        travelled=np.concatenate([current.travelled, previous.travelled], 1),
     )

@@ -204,7 +204,17 @@ def slot_offset(m: dict, c: Corrections | None) -> tuple[Scalar, Scalar]:
     return (m["offset_x"], m["offset_y"]) if c is None else corrected(m["offset_x"], m["offset_y"], c)
 
 
-def range_residual(x: Scalar, y: Scalar, m: dict, model: str, c: Corrections | None = None) -> Scalar:
+def slot_anchor(m: dict, drift: tuple[Scalar, Scalar] | None) -> tuple[Scalar, Scalar]:
+    """Where a slot's ping was sent from: the broadcast ``anchor``, less the master's navigation
+    error ``d s`` if its drift ``d`` is estimated (``s``: the slot's ``travelled``)."""
+    if drift is None:
+        return m["anchor_x"], m["anchor_y"]
+    return m["anchor_x"] - m["travelled"] * drift[0], m["anchor_y"] - m["travelled"] * drift[1]
+
+
+def range_residual(
+    x: Scalar, y: Scalar, m: dict, model: str, c: Corrections | None = None, drift: tuple[Scalar, Scalar] | None = None
+) -> Scalar:
     """Normalized residual ``(h(x) - z) / sigma`` of one range slot: the one definition of the
     range model, which the MHE problem differentiates symbolically (:func:`slot_residuals` is its
     compiled value and gradient).
@@ -212,9 +222,10 @@ def range_residual(x: Scalar, y: Scalar, m: dict, model: str, c: Corrections | N
     ``m`` maps the slot's fields (see :class:`estimators.measurements.Ranges`) to arrays or
     symbols. ``model`` is ``"range"`` (one-way-travel-time slant range, known depths: ``h = (1 +
     rho) sqrt(q)``) or ``"squared"`` (the paper's squared range, eq. 5, ``h = (1 + rho)^2 q``
-    against ``z^2`` with ``sigma_{r^2} = 2 z sigma_r``). ``c``: the bias parameters, if estimated.
+    against ``z^2`` with ``sigma_{r^2} = 2 z sigma_r``). ``c``: the bias parameters, if estimated;
+    ``drift``: the slot's master's drift ``d``, if estimated (:func:`slot_anchor`).
     """
-    q = squared_slant_range(x, y, m["anchor_x"], m["anchor_y"], m["depth_difference"], *slot_offset(m, c))
+    q = squared_slant_range(x, y, *slot_anchor(m, drift), m["depth_difference"], *slot_offset(m, c))
     z, sigma = m["range"], m["sigma"]
     scale = 1.0 if c is None else c.range
     if model == "range":
@@ -226,27 +237,29 @@ _corrected, _reception_offset = njit(corrected), njit(reception_offset)  # the s
 
 
 @njit(cache=True)
-def slot_residuals(state, index, ranges, j, squared):
+def slot_residuals(state, index, drift, ranges, j, squared):
     """Value and gradient of :func:`range_residual` for slot ``j`` of every row, compiled.
 
     ``state``: ``(B, 2 + P)`` positions and parameters; ``index``: the positions of ``heading``,
-    ``dvl_scale``, ``range_scale`` in ``theta`` (``-1``: not estimated); ``ranges``: the slot
-    fields as ``(range, sigma, anchor, depth_difference, offset)``. Returns ``r (B,)`` and the
-    gradient ``a = dr/dstate (B, 2 + P)`` (eq. 7 over ``sigma``, and the parameters' columns). A
-    slot at its anchor (undefined gradient) gets a NaN residual, so that it is skipped.
+    ``dvl_scale``, ``range_scale`` in ``theta`` (``-1``: not estimated); ``drift``: the position of
+    the slot's master's ``drift_x`` in ``theta`` (``drift_y`` follows; ``-1``: not estimated);
+    ``ranges``: the slot fields as ``(range, sigma, anchor, depth_difference, offset, travelled)``.
+    Returns ``r (B,)`` and the gradient ``a = dr/dstate (B, 2 + P)`` (eq. 7 over ``sigma``, and
+    the parameters' columns). A slot at its anchor (undefined gradient) gets a NaN residual, so
+    that it is skipped.
     """
     batch, n = state.shape
     r, grad = np.empty(batch), np.zeros((batch, n))
     for b in range(batch):
-        r[b] = slot_residual_row(state[b], index, ranges, b, j, squared, grad[b])
+        r[b] = slot_residual_row(state[b], index, drift, ranges, b, j, squared, grad[b])
     return r, grad
 
 
 @njit(cache=True)
-def slot_residual_row(state, index, ranges, b, j, squared, grad):
+def slot_residual_row(state, index, drift, ranges, b, j, squared, grad):
     """:func:`slot_residuals` of row ``b`` at ``state`` ``(2 + P,)``: returns ``r`` and writes
     ``dr/dstate`` into ``grad`` ``(2 + P,)`` (zeros where ``r`` is NaN)."""
-    z, sigma, anchor, depth_difference, offset = ranges
+    z, sigma, anchor, depth_difference, offset, travelled = ranges
     i_heading, i_dvl, i_range = index
     for i in range(len(grad)):
         grad[i] = 0.0
@@ -256,7 +269,10 @@ def slot_residual_row(state, index, ranges, b, j, squared, grad):
     cos, sin = np.cos(beta), np.sin(beta)
     ox, oy = offset[b, j, 0], offset[b, j, 1]
     cx, cy = _corrected(ox, oy, Corrections(cos, sin, dvl, scale))
-    ex, ey = _reception_offset(state[0], state[1], anchor[b, j, 0], anchor[b, j, 1], cx, cy)
+    ax, ay, s = anchor[b, j, 0], anchor[b, j, 1], travelled[b, j]
+    if drift >= 0:  # the ping was sent from a - d s (slot_anchor)
+        ax, ay = ax - s * state[2 + drift], ay - s * state[3 + drift]
+    ex, ey = _reception_offset(state[0], state[1], ax, ay, cx, cy)
     q = ex * ex + ey * ey + depth_difference[b, j] ** 2
     zb, sb = z[b, j], sigma[b, j]
     if squared:
@@ -276,4 +292,6 @@ def slot_residual_row(state, index, ranges, b, j, squared, grad):
         grad[2 + i_dvl] = -w * (ex * (cos * ox - sin * oy) + ey * (sin * ox + cos * oy))
     if i_range >= 0:
         grad[2 + i_range] = d_scale
+    if drift >= 0:  # d(ex, ey) / d(d) = s I
+        grad[2 + drift], grad[3 + drift] = w * ex * s, w * ey * s
     return r

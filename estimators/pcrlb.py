@@ -61,6 +61,13 @@ complement (eq. A4). A random-walk ``theta`` is not combined with it: ``theta_k`
 would both enter that joint information, which then needs ``Q_theta^-1``, singular whenever a
 parameter is constant.
 
+**Master drift.** A master's broadcast position is off by its drift ``d`` times the distance it
+broadcasts it has travelled, ``s`` (:class:`estimators.biases.BiasModel`'s ``master_drift``):
+with ``drift_sigma`` each master's ``d ~ N(0, drift_sigma^2 I)`` joins the state as two more
+constants, and a slot of master ``m`` adds ``s a`` to its columns (``a`` the slot's gradient in the
+position, eq. A2 with ``a - d s`` for ``a``). These columns are evaluated at the broadcast anchor,
+``d = 0`` (the true ``d`` is not recorded; it moves the anchor by ``d s``, metres at kilometre ranges).
+
 ``F`` and ``H`` are evaluated at the true ``theta`` and true positions, as the white-noise
 Jacobians are, and at the measured ``Gamma_k`` (``Motion.displacement``): in eq. A1 the measured
 displacement is the known input the transition density is conditioned on (the estimators get the
@@ -79,7 +86,7 @@ import numpy as np
 
 from estimators.biases import PARAMETERS, BiasModel
 from estimators.ekf import corrected_motion
-from estimators.measurements import Fixes, Motion, Ranges, finite_array
+from estimators.measurements import Fixes, Motion, Ranges, finite_array, is_count
 from estimators.models import slot_residuals
 
 """The bias parameters ``theta = (beta, kappa, rho)``, in the order the state holds them."""
@@ -102,12 +109,17 @@ class BiasParameters:
         truth: ``(B, p)`` true values, where the Jacobians are evaluated.
         walk_sigma: ``(p,)`` per-step standard deviations of a random walk ``theta_{k+1} = theta_k
             + eps_k``; ``None``: constant (zero walk).
+        drift_sigma: m per m, the prior sigma of each axis of each master's drift (``0``: none;
+            the module docstring's *Master drift*); its ``2 masters`` constants follow ``theta``.
+        masters: the number of masters (range slot ``j`` is master ``j % masters``'s).
     """
 
     enabled: tuple[str, ...]
     prior_sigma: tuple[float, ...]
     truth: np.ndarray
     walk_sigma: tuple[float, ...] | None = None
+    drift_sigma: float = 0.0
+    masters: int = 1
 
     def __post_init__(self) -> None:
         enabled = tuple(self.enabled)
@@ -120,6 +132,10 @@ class BiasParameters:
             raise ValueError("prior_sigma, walk_sigma: must be >= 0")
         if np.any((sigma == 0) & (walk > 0)):
             raise ValueError("walk_sigma: a parameter known exactly (prior_sigma 0) cannot walk")
+        if not (np.isfinite(self.drift_sigma) and self.drift_sigma >= 0):
+            raise ValueError(f"drift_sigma: must be a finite number >= 0, got {self.drift_sigma!r}")
+        if not (is_count(self.masters) and self.masters >= 1):
+            raise ValueError(f"masters: must be an integer >= 1, got {self.masters!r}")
         object.__setattr__(self, "enabled", enabled)
         object.__setattr__(self, "prior_sigma", tuple(sigma.tolist()))
         object.__setattr__(self, "walk_sigma", tuple(walk.tolist()))
@@ -151,6 +167,20 @@ class BiasParameters:
         """Indices into ``(beta, kappa, rho)`` of the estimated parameters."""
         return [PARAMETERS.index(self.enabled[i]) for i in self.free]
 
+    @property
+    def drifts(self) -> int:
+        """The number of drift constants in the state, ``2 masters`` (0 without drift)."""
+        return 2 * self.masters if self.drift_sigma > 0 else 0
+
+    def drift_jacobian(self, position: np.ndarray, ranges: Ranges) -> np.ndarray:
+        """``(B, J, drifts)``: each slot's gradient in its master's drift, ``s a`` (``position``
+        ``(B, J, 2)``, the slots' gradients ``a`` in the position)."""
+        out = np.zeros(position.shape[:2] + (self.drifts,))
+        for j in range(ranges.slots if self.drifts else 0):
+            m = j % self.masters
+            out[:, j, 2 * m : 2 * m + 2] = ranges.travelled[:, j, None] * position[:, j]
+        return out
+
 
 ALL_PARAMETERS = BiasModel(1.0, 1.0, 1.0)  #: every parameter in theta, so the shared models give all columns
 
@@ -168,11 +198,12 @@ def range_jacobian(receivers: np.ndarray, offset: np.ndarray, theta: np.ndarray,
     of the estimators' range model (:func:`estimators.models.slot_residuals`, slant ranges).
     """
     receivers = finite_array("receivers", receivers, (ranges.batch, ranges.slots, 2))
-    fields = (ranges.range, ranges.sigma, ranges.anchor, ranges.depth_difference, np.ascontiguousarray(offset, float))
+    offset = np.ascontiguousarray(offset, float)
+    fields = (ranges.range, ranges.sigma, ranges.anchor, ranges.depth_difference, offset, ranges.travelled)
     jacobian = np.empty((ranges.batch, ranges.slots, 2 + len(PARAMETERS)))
     for j in range(ranges.slots):
         state = np.concatenate([receivers[:, j], theta], 1)
-        jacobian[:, j] = slot_residuals(state, ALL_PARAMETERS.index, fields, j, False)[1]
+        jacobian[:, j] = slot_residuals(state, ALL_PARAMETERS.index, -1, fields, j, False)[1]
     return np.where(ranges.mask[..., None], jacobian, 0.0)
 
 
@@ -207,13 +238,14 @@ class PosteriorCRLB:
         self.parameters = BiasParameters.none(len(cov)) if parameters is None else parameters
         if self.parameters.batch != len(cov):
             raise ValueError(f"parameters: batch size {self.parameters.batch} does not match the prior's {len(cov)}")
-        free = self.parameters.free
-        self._theta = self.parameters.theta
-        self._columns = self.parameters.columns
-        self._walk = np.diag(np.square(self.parameters.walk_sigma)[free])
-        joint = np.zeros((len(cov), 2 + len(free), 2 + len(free)))
+        given, free, drifts = self.parameters, self.parameters.free, self.parameters.drifts
+        self._theta = given.theta
+        self._columns = given.columns
+        self._walk = np.diag(np.concatenate([np.square(given.walk_sigma)[free], np.zeros(drifts)]))
+        prior = np.square(np.concatenate([np.asarray(given.prior_sigma)[free], np.full(drifts, given.drift_sigma)]))
+        joint = np.zeros((len(cov), 2 + len(prior), 2 + len(prior)))
         joint[:, :2, :2] = cov
-        joint[:, 2:, 2:] = np.diag(np.square(self.parameters.prior_sigma)[free])
+        joint[:, 2:, 2:] = np.diag(prior)
         self.information = np.linalg.inv(joint)
         self.truth = None if truth is None else finite_array("truth", truth, (len(cov), 2))
 
@@ -223,11 +255,13 @@ class PosteriorCRLB:
 
     @property
     def joint_covariance(self) -> np.ndarray:
-        """``(B, 2 + p, 2 + p)``, ``J_k^-1`` over the position and every enabled parameter (zero
-        rows and columns for those known exactly): the lower bound on the joint error covariance."""
+        """``(B, 2 + p + d, 2 + p + d)``, ``J_k^-1`` over the position, every enabled parameter (zero
+        rows and columns for those known exactly) and the ``d`` drift constants: the lower bound on
+        the joint error covariance."""
         inverse = np.linalg.inv(self.information)
-        index = np.array([0, 1] + [2 + i for i in self.parameters.free])
-        out = np.zeros((self.batch, 2 + len(self.parameters.enabled), 2 + len(self.parameters.enabled)))
+        p, d = len(self.parameters.enabled), self.parameters.drifts
+        index = np.array([0, 1] + [2 + i for i in self.parameters.free] + [2 + p + i for i in range(d)])
+        out = np.zeros((self.batch, 2 + p + d, 2 + p + d))
         out[:, index[:, None], index] = inverse
         return out
 
@@ -244,7 +278,8 @@ class PosteriorCRLB:
 
     @property
     def parameter_rmse(self) -> np.ndarray:
-        """``(B, p)``, the bound on each enabled parameter's RMSE (its units; 0 where known)."""
+        """``(B, p + d)``, the bound on the RMSE of each enabled parameter and drift constant (its
+        units; 0 where known)."""
         return np.sqrt(np.diagonal(self.joint_covariance, axis1=1, axis2=2)[:, 2:])
 
     def step(
@@ -266,6 +301,7 @@ class PosteriorCRLB:
                 raise ValueError(f"{name}: batch size {data.batch} does not match the bound's {self.batch}")
         truth = finite_array("truth", truth, (self.batch, 2))
         g = process_jacobian(motion, self._theta)[:, :, self._columns]  # dg/dtheta, (B, 2, m)
+        g = np.concatenate([g, np.zeros((self.batch, 2, self.parameters.drifts))], 2)  # the drift does not move it
         if ranges is None or np.all(ranges.fraction == 1.0):
             information = self._at_node(motion, g, truth, ranges)
         else:
@@ -288,9 +324,17 @@ class PosteriorCRLB:
         information = np.linalg.inv(f @ np.linalg.inv(self.information) @ np.swapaxes(f, 1, 2) + noise)
         if ranges is not None:
             receivers = np.broadcast_to(truth[:, None], ranges.offset.shape)
-            jacobian = range_jacobian(receivers, ranges.offset, self._theta, ranges)
-            information = information + outer(jacobian[..., [0, 1] + [2 + i for i in self._columns]])
+            jacobian = self._range_jacobian(receivers, ranges.offset, ranges)
+            information = information + outer(jacobian)
         return information
+
+    def _range_jacobian(self, receivers: np.ndarray, offset: np.ndarray, ranges: Ranges) -> np.ndarray:
+        """``(B, J, 2 + m + d)``: :func:`range_jacobian` in the position and the estimated
+        parameters, then in the drift constants (:meth:`BiasParameters.drift_jacobian`)."""
+        jacobian = range_jacobian(receivers, offset, self._theta, ranges)
+        theta = jacobian[..., [2 + i for i in self._columns]]
+        drift = self.parameters.drift_jacobian(jacobian[..., :2], ranges)
+        return np.concatenate([jacobian[..., :2], theta, drift], -1)
 
     def _between_nodes(self, motion: Motion, g: np.ndarray, truth: np.ndarray, ranges: Ranges) -> np.ndarray:
         """``D22 - D21 (J_k + D11)^-1 D12`` over ``(x_{k+1}, theta)`` with ranges heard at
@@ -303,8 +347,8 @@ class PosteriorCRLB:
         alpha = ranges.fraction
         receivers = (1 - alpha[..., None]) * self.truth[:, None] + alpha[..., None] * truth[:, None]
         at_node = (alpha == 1.0)[..., None]  # received at the node: moved there by its offset, as in _at_node
-        jacobian = range_jacobian(receivers, np.where(at_node, ranges.offset, 0.0), self._theta, ranges)
-        a, c = jacobian[..., :2], jacobian[..., [2 + i for i in self._columns]]
+        jacobian = self._range_jacobian(receivers, np.where(at_node, ranges.offset, 0.0), ranges)
+        a, c = jacobian[..., :2], jacobian[..., 2:]
         q_inv = np.linalg.inv(motion.covariance)
         qg = q_inv @ g
         prior = self.information

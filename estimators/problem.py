@@ -31,7 +31,7 @@ import casadi as ca
 import numpy as np
 from numba import njit
 
-from estimators.biases import PARAMETERS
+from estimators.biases import PARAMETERS, check_names
 from estimators.constraints import Constraints
 from estimators.ekf import check_range_model
 from estimators.measurements import Fixes, Motion, Ranges
@@ -40,6 +40,7 @@ from estimators.models import (
     corrected,
     range_residual,
     receiver_node,
+    slot_anchor,
     slot_offset,
     squared_slant_range,
 )
@@ -54,6 +55,7 @@ RANGE_FIELDS = (
     "offset_y",
     "fraction",
     "mask",
+    "travelled",
 )
 
 
@@ -167,7 +169,8 @@ def range_block(r: Ranges, mask: np.ndarray | None = None) -> np.ndarray:
     ``mask``, default ``r.mask``, as 0/1)."""
     mask = r.mask if mask is None else mask
     fields = [r.range[..., None], r.sigma[..., None], r.anchor, r.depth_difference[..., None], r.offset]
-    return np.concatenate(fields + [r.fraction[..., None], mask[..., None]], axis=-1, dtype=float)
+    tail = [r.fraction[..., None], mask[..., None], r.travelled[..., None]]
+    return np.concatenate(fields + tail, axis=-1, dtype=float)
 
 
 class WindowArrays(NamedTuple):
@@ -266,8 +269,9 @@ class WindowProblem:
         fixes: whether nodes may carry position fixes.
         range_model: ``"range"`` or ``"squared"``.
         kinds: which constraints are imposed, ``Constraints.kinds``.
-        parameters: the bias parameters shared by every node (:data:`estimators.biases.PARAMETERS`
-            order); they follow the positions in ``z``, and the arrival cost covers them jointly.
+        parameters: the bias parameters shared by every node, in :class:`estimators.BiasModel`
+            order (:func:`estimators.biases.check_names`; slot ``j`` is the ``j % M``-th master's
+            of ``M`` drifts); they follow the positions in ``z``, and the arrival cost covers them jointly.
         robust: range residuals pass through the Huber loss (threshold: the ``huber`` segment).
     """
 
@@ -283,8 +287,7 @@ class WindowProblem:
         if self.nodes < 1:
             raise ValueError(f"nodes: must be >= 1, got {self.nodes}")
         check_range_model(self.range_model)
-        if tuple(p for p in PARAMETERS if p in self.parameters) != tuple(self.parameters):
-            raise ValueError(f"parameters: must be distinct names of {PARAMETERS} in that order, got {self.parameters}")
+        object.__setattr__(self, "parameters", check_names(self.parameters))
 
     @property
     def n_theta(self) -> int:
@@ -346,9 +349,18 @@ class WindowProblem:
         z = self.symbols[0]
         return [z[2 * self.nodes + k] for k in range(self.n_theta)]
 
+    def _drift(self, j: int) -> tuple[ca.SX, ca.SX] | None:
+        """Slot ``j``'s master's drift ``d`` (``None`` if not estimated)."""
+        theta = dict(zip(self.parameters, self._theta()))
+        masters = sum(name.startswith("drift_x_") for name in self.parameters)
+        if not masters:
+            return None
+        return theta[f"drift_x_{j % masters}"], theta[f"drift_y_{j % masters}"]
+
     def _corrections(self) -> Corrections | None:
-        """The models' view of ``theta`` (``None`` without parameters, so the expressions are the plain model's)."""
-        if not self.parameters:
+        """The models' view of ``theta`` (``None`` without sensor parameters: the expressions are
+        then the plain model's)."""
+        if not set(self.parameters) & set(PARAMETERS):
             return None
         theta = dict(zip(self.parameters, self._theta()))
         beta = theta.get("heading", 0.0)
@@ -389,7 +401,7 @@ class WindowProblem:
             for j in range(self.slots):
                 slot = self._slot(par, i, j)
                 node = x[i] if i == 0 else receiver_node(x[i - 1], x[i], steps[i - 1], slot["fraction"])
-                r = range_residual(*self._heard_position(node, slot), slot, self.range_model, c)
+                r = range_residual(*self._heard_position(node, slot), slot, self.range_model, c, self._drift(j))
                 res.append(slot["mask"] * (huber(r, par["huber"][0]) if self.robust else r))
             if self.fixes:
                 whitened = par["fix_sqrt_info"][i] @ (x[i] - par["fix_position"][i])
@@ -415,13 +427,9 @@ class WindowProblem:
                 for j in range(self.slots):
                     s = self._slot(par, i, j)
                     q = squared_slant_range(
-                        x[i, 0],
-                        x[i, 1],
-                        s["anchor_x"],
-                        s["anchor_y"],
-                        s["depth_difference"],
+                        x[i, 0], x[i, 1], *slot_anchor(s, self._drift(j)), s["depth_difference"],
                         *slot_offset(s, corrections),
-                    )
+                    )  # fmt: skip
                     g.append(s["mask"] * (q - r_max * r_max) / (2 * r_max) + (s["mask"] - 1))
         return ca.vertcat(*g) if g else ca.SX(0, 1)
 

@@ -7,13 +7,16 @@ import pytest
 from scipy.stats import chi2
 
 from estimators import (
+    PARAMETERS,
     BiasModel,
+    BiasParameters,
     ExtendedKalmanFilter,
     Fixes,
     FullInformationEstimator,
     Motion,
     MovingHorizonEstimator,
     Ranges,
+    pcrlb_covariances,
 )
 
 FLOOR = 1e-6  # the estimators' default process floor, m^2
@@ -59,12 +62,15 @@ def test_mhe_with_a_dvl_scale_parameter_is_the_augmented_kalman_filter_on_a_line
     np.testing.assert_allclose(fie.parameters, x[:, 2:], atol=1e-10)
 
 
-def biased_world(rng, batch, steps, *, heading=0.01745, scale=0.003, rho=0.00577, dt=15.0):
+def biased_world(rng, batch, steps, *, heading=0.01745, scale=0.003, rho=0.00577, drift=0.0, dt=15.0):
     """Slaves on curved paths whose compass, DVL and sound speed carry constant errors drawn from
     their priors (default: 1 deg, 0.3 %, 1 % / sqrt 3), a master circling each at 400 m and
-    pinging every node (range at the node)."""
+    pinging every node (range at the node); with ``drift`` (m per m, per axis) the master's
+    broadcast position is off by a drift vector drawn from it times the 12 m per step it broadcasts
+    it has travelled."""
     b, s, r = rng.normal(0, heading, batch), rng.normal(0, scale, batch), rng.normal(0, rho, batch)
-    true = {"heading": -b, "dvl_scale": 1 / (1 + s) - 1, "range_scale": r}
+    d = rng.normal(0, drift, (batch, 2))
+    true = {"heading": -b, "dvl_scale": 1 / (1 + s) - 1, "range_scale": r, "drift_x_0": d[:, 0], "drift_y_0": d[:, 1]}
     pos, phi, speed = rng.uniform(-100, 100, (batch, 2)), rng.uniform(-np.pi, np.pi, batch), 1.5
     sigma_v, sigma_phi, sigma_r = 0.01, np.deg2rad(2.0), 1.0
     truth, motions, ranges = [pos.copy()], [], []
@@ -83,23 +89,25 @@ def biased_world(rng, batch, steps, *, heading=0.01745, scale=0.003, rho=0.00577
         anchor = pos + 400 * np.stack([np.cos(angle), np.sin(angle)], -1)
         slant = np.sqrt(((pos - anchor) ** 2).sum(-1) + 30.0**2)
         z = (1 + r) * slant + sigma_r * rng.normal(size=batch)
+        travelled = np.full((batch, 1), 12.0 * (k + 1))
         ranges.append(
             Ranges(
-                z[:, None], np.full((batch, 1), sigma_r), anchor[:, None], np.full((batch, 1), 30.0),
-                np.zeros((batch, 1, 2)), np.ones((batch, 1), bool),
+                z[:, None], np.full((batch, 1), sigma_r), (anchor + travelled * d)[:, None], np.full((batch, 1), 30.0),
+                np.zeros((batch, 1, 2)), np.ones((batch, 1), bool), travelled=travelled,
             )
         )  # fmt: skip
         truth.append(pos.copy())
-    model = BiasModel(heading, scale, rho)
+    model = BiasModel(heading, scale, rho, master_drift=drift)
     return np.stack(truth, 1), motions, ranges, model, model.select(true)
 
 
-def test_bias_aware_filters_learn_the_biases_and_are_consistent_where_white_noise_ones_are_not(rng):
-    """A long synthetic run with every bias drawn from its prior: the augmented EKF and the MHE
-    recover the parameters within their reported sigmas and their mean NEES lies in its 99.9 %
-    chi-square band; the same filters told only white noise are overconfident."""
+@pytest.mark.parametrize("drift", [0.0, 0.003])
+def test_bias_aware_filters_learn_the_biases_and_are_consistent_where_white_noise_ones_are_not(rng, drift):
+    """A long synthetic run with every bias (and the master's drift) drawn from its prior: the
+    augmented EKF and the MHE recover the parameters within their reported sigmas and their mean
+    NEES lies in its 99.9 % chi-square band; the same filters told only white noise are overconfident."""
     batch, steps = 200, 150
-    truth, motions, ranges, model, theta = biased_world(rng, batch, steps)
+    truth, motions, ranges, model, theta = biased_world(rng, batch, steps, drift=drift)
     prior = truth[:, 0] + 5.0 * rng.normal(size=(batch, 2)), np.broadcast_to(25.0 * np.eye(2), (batch, 2, 2))
     ekf = ExtendedKalmanFilter(*prior, biases=model)
     mhe = MovingHorizonEstimator(*prior, window=6, biases=model)
@@ -121,10 +129,39 @@ def test_bias_aware_filters_learn_the_biases_and_are_consistent_where_white_nois
     assert np.einsum("bi,bi->b", error, np.linalg.solve(white.cov, error[..., None])[..., 0]).mean() > 3 * hi
 
 
-def test_mhe_with_parameters_equals_full_information_over_the_whole_history(rng):
+def test_drift_aware_ekf_covariance_is_the_posterior_crlb_of_the_augmented_state(rng):
+    """Accurate ranges from 400 m and a 5 m prior: the models are nearly linear at the filter's
+    estimates, so the EKF's covariance of position, sensor parameters and the master's drift is the
+    information bound along the truth (:mod:`estimators.pcrlb`, information form, its own drift
+    Jacobian): to 1 % on average, 6 % for each vehicle; and the drift is learned only in part
+    (weakly observable here)."""
+    batch, steps, drift = 100, 150, 0.003
+    truth, motions, ranges, model, theta = biased_world(rng, batch, steps, drift=drift)
+    prior = truth[:, 0] + 5.0 * rng.normal(size=(batch, 2)), np.broadcast_to(25.0 * np.eye(2), (batch, 2, 2))
+    ekf = ExtendedKalmanFilter(*prior, biases=model)
+    for motion, r in zip(motions, ranges):
+        ekf.step(motion, r)
+    sigmas = tuple(getattr(model, name) for name in PARAMETERS)
+    parameters = BiasParameters(PARAMETERS, sigmas, theta[:, :3], drift_sigma=drift, masters=1)
+    bound = pcrlb_covariances(prior[1], motions, truth, ranges, parameters)[:, -1]
+
+    def correlation(cov):
+        sigma = np.sqrt(np.diagonal(cov, axis1=-2, axis2=-1))
+        return cov / sigma[..., :, None] / sigma[..., None, :]
+
+    variances = [np.diagonal(c, axis1=1, axis2=2) for c in (ekf.state_cov, bound)]
+    np.testing.assert_allclose(*variances, rtol=0.06)  # each vehicle: linearized at its estimate
+    np.testing.assert_allclose(*(v.mean(0) for v in variances), rtol=0.01)
+    np.testing.assert_allclose(correlation(ekf.state_cov.mean(0)), correlation(bound.mean(0)), atol=0.01)
+    learned = np.sqrt(np.diagonal(bound[:, 5:, 5:], axis1=1, axis2=2))
+    assert np.all((learned > 0.5 * drift) & (learned < 0.95 * drift))
+
+
+@pytest.mark.parametrize("drift", [0.0, 0.003])
+def test_mhe_with_parameters_equals_full_information_over_the_whole_history(rng, drift):
     """With a window longer than the history the MHE solves the full-information problem (eq. 18)
     with the same shared parameters, so their newest node and parameters agree."""
-    truth, motions, ranges, model, _ = biased_world(rng, 6, 9)
+    truth, motions, ranges, model, _ = biased_world(rng, 6, 9, drift=drift)
     prior = truth[:, 0] + 5.0 * rng.normal(size=(6, 2)), np.broadcast_to(25.0 * np.eye(2), (6, 2, 2))
     mhe = MovingHorizonEstimator(*prior, window=20, biases=model)
     fie = FullInformationEstimator(*prior, biases=model, backend="fast")
@@ -137,9 +174,9 @@ def test_mhe_with_parameters_equals_full_information_over_the_whole_history(rng)
     np.testing.assert_allclose(mhe.parameters, fie.parameters, atol=1e-9)
 
 
-@pytest.mark.parametrize("huber", [None, 1.5])
-def test_fast_backend_equals_ipopt_with_bias_parameters(rng, huber):
-    truth, motions, ranges, model, _ = biased_world(rng, 3, 7)
+@pytest.mark.parametrize("huber, drift", [(None, 0.0), (1.5, 0.0), (None, 0.003)])
+def test_fast_backend_equals_ipopt_with_bias_parameters(rng, huber, drift):
+    truth, motions, ranges, model, _ = biased_world(rng, 3, 7, drift=drift)
     prior = truth[:, 0] + 5.0 * rng.normal(size=(3, 2)), np.broadcast_to(25.0 * np.eye(2), (3, 2, 2))
     fast, ipopt = (
         FullInformationEstimator(*prior, biases=model, backend=name, huber=huber) for name in ("fast", "casadi")

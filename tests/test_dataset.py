@@ -98,15 +98,18 @@ def test_pcrlb_of_a_dataset_is_per_episode_node_and_slave(recorded):
     assert np.all(bound[:, -1] < bound[:, 0])
 
 
-def _bound_with(data: dataset.Dataset, sigmas: tuple[float, ...]) -> np.ndarray:
+def _bound_with(data: dataset.Dataset, sigmas: tuple[float, ...], drift: float = 0.0) -> np.ndarray:
     """``(E * S, K + 1)`` the bound of ``data`` with the three bias parameters' prior ``sigmas``
-    (0: known at their recorded true values), straight from :mod:`estimators.pcrlb`."""
+    (0: known at their recorded true values) and the masters' drift sigma ``drift`` (0: none),
+    straight from :mod:`estimators.pcrlb`."""
     e, n, s = data.truth.shape[:3]
     rows = lambda a, k: a[:, k].reshape(e * s, *a.shape[3:])  # noqa: E731
     motions = [Motion(rows(data.displacement, k), rows(data.process_cov, k)) for k in range(n - 1)]
     ranges = [Ranges(**{f: rows(getattr(data, f), k) for f in dataset.RANGE_FIELDS}) for k in range(n - 1)]
     truth = np.swapaxes(data.truth, 1, 2).reshape(e * s, n, 2)
-    theta = BiasParameters(PARAMETERS, sigmas, data.true_parameters.reshape(e * s, 3))
+    theta = BiasParameters(
+        PARAMETERS, sigmas, data.true_parameters.reshape(e * s, 3), drift_sigma=drift, masters=data.config.n_masters
+    )
     cov = pcrlb_covariances(data.prior_cov.reshape(e * s, 2, 2), motions, truth, ranges, theta)
     return np.sqrt(np.trace(cov[..., :2, :2], axis1=2, axis2=3))
 
@@ -122,8 +125,12 @@ def test_the_bound_of_a_biased_world_has_the_biases_unknown(recorded):
         np.testing.assert_allclose(bound, known, rtol=1e-12)
         return
     sigmas = pipeline.sensor_biases(config)
-    np.testing.assert_allclose(bound, _bound_with(data, (sigmas.heading, sigmas.dvl_scale, sigmas.range_scale)))
+    unknown = _bound_with(data, (sigmas.heading, sigmas.dvl_scale, sigmas.range_scale), sigmas.master_drift)
+    np.testing.assert_allclose(bound, unknown)
     assert np.all(bound >= known * (1 - 1e-9)) and np.any(bound > known * 1.01)  # never below theta known
+    if sigmas.master_drift:  # nor below the masters' broadcast positions taken as exact
+        exact = _bound_with(data, (sigmas.heading, sigmas.dvl_scale, sigmas.range_scale))
+        assert np.all(bound >= exact * (1 - 1e-9)) and np.any(bound > exact * 1.01)
 
 
 def test_the_recorded_true_parameters_are_the_episodes(recorded):

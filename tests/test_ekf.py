@@ -213,7 +213,7 @@ def slant_run(rng, runs, k, offset, noise):
     true = np.sqrt(((states + offset[:, None] - anchor) ** 2).sum(-1) + 30.0**2)
     z = true + noise * rng.normal(size=(runs, k))
     fields = np.concatenate([np.stack([z, np.full_like(z, 2.0)], -1), anchor, np.full((runs, k, 1), 30.0)], -1)
-    return states, np.concatenate([fields, np.zeros((runs, k, 2))], -1)
+    return states, np.concatenate([fields, np.zeros((runs, k, 3))], -1)
 
 
 def test_offset_misfit_is_the_nonlinear_least_squares_minimum(rng):
@@ -231,11 +231,11 @@ def test_offset_misfit_is_the_nonlinear_least_squares_minimum(rng):
 
         solved = least_squares(residual, np.zeros(2), xtol=1e-12, ftol=1e-12)
         np.testing.assert_allclose(
-            offset_misfit(states[row, None], fields[row, None], (-1, -1, -1), False), 2 * solved.cost, rtol=1e-6
+            offset_misfit(states[row, None], fields[row, None], (-1, -1, -1), -1, False), 2 * solved.cost, rtol=1e-6
         )
     burst = fields.copy()
     burst[..., 0] *= rng.uniform(0.05, 0.95, (runs, k))
-    assert (offset_misfit(states, burst, (-1, -1, -1), False) > chi2.ppf(0.999, k - 2)).all()
+    assert (offset_misfit(states, burst, (-1, -1, -1), -1, False) > chi2.ppf(0.999, k - 2)).all()
 
 
 def fake_update(used, reception) -> FilterUpdate:
@@ -302,7 +302,7 @@ def test_a_broken_row_in_a_run_neither_raises_nor_changes_the_others(rng):
     alone."""
     states, fields = slant_run(rng, 3, 4, np.tile([30.0, -20.0], (3, 1)), noise=0.0)
     states[1, 2] = np.nan
-    misfit = offset_misfit(states, fields, (-1, -1, -1), False)
+    misfit = offset_misfit(states, fields, (-1, -1, -1), -1, False)
     assert np.isinf(misfit[1]) and np.isfinite(misfit[[0, 2]]).all()
     mean, cov, truth = np.zeros((3, 2)), np.tile(4.0 * np.eye(2), (3, 1, 1)), np.tile([25.0, -15.0], (3, 1))
     broken, alone = (

@@ -152,12 +152,16 @@ def test_consider_variance_combines_the_masters_broadcasts_by_inverse_variance()
     np.testing.assert_allclose(consider_variance(variance), [4.0, 1 / (1 / 4 + 1 / 12), 0.0, 9.0])
 
 
-def test_the_masters_drift_is_in_the_reported_covariance_and_keeps_the_mhe_consistent():
-    """Master navigation drift alone (2 episodes, second half of 160 steps): the MHE's mean NEES
-    lies in [1, 3], where without the consider term it is about 10 (the drift is common to every
-    ping and does not average out as the white range variance assumes)."""
+@pytest.mark.parametrize("estimate", [True, False])
+def test_the_masters_drift_estimated_or_considered_keeps_the_mhe_consistent(estimate):
+    """Master navigation drift alone (2 episodes, second half of 160 steps, one physics sub-step per
+    step, where the filters' reception model is exact): the MHE's mean NEES lies in [1, 3] with the
+    drift estimated (``estimate_master_drift``) and with it in the range variance and the consider
+    term instead; with neither it is about 10 (the drift is common to every ping and does not
+    average out as the white range variance assumes)."""
     off = dict(heading_bias_sigma=0.0, dvl_scale_bias_sigma=0.0, sound_speed_error=0.0, max_cycles=160)
-    config = make_config(**off)
+    config = make_config(**off, estimate_master_drift=estimate)
+    config = make_config(**off, estimate_master_drift=estimate, physics_dt=config.decision_interval)
     core = EnvCore(config, 2)
     core.reset([np.random.default_rng(e) for e in range(2)])
     actions, nees = np.random.default_rng(0), []
@@ -166,7 +170,7 @@ def test_the_masters_drift_is_in_the_reported_covariance_and_keeps_the_mhe_consi
         nees += list(step.nees["mhe"].ravel()) if k >= config.max_cycles // 2 else []
     log = step.result.ping_log
     assert log.navigation_sigma[log.heard].min() > 1.0 and (log.navigation_sigma[~log.heard] == 0).all()
-    assert 1.0 < np.mean(nees) < 3.0
+    assert 1.0 < np.mean(nees) < 3.0, np.mean(nees)
 
 
 def test_noise_free_dead_reckoning_equals_truth():

@@ -174,6 +174,7 @@ def _random_window(rng, batch, nodes, slots):
             rng.normal(0, 5, (batch, slots, 2)),
             rng.random((batch, slots)) < 0.5,
             rng.uniform(0, 1, (batch, slots)),
+            rng.uniform(0, 5000, (batch, slots)),
         )
         for _ in range(nodes)
     ]
@@ -215,6 +216,7 @@ def test_packed_parameters_follow_the_segments_and_a_ring_packs_like_the_list(rn
             *np.moveaxis(r.offset, -1, 0),
             r.fraction,
             r.mask,
+            r.travelled,
         ]
         np.testing.assert_array_equal(blocks["ranges"][:, i], np.stack(fields, -1))
     np.testing.assert_array_equal(blocks["fix_position"], np.stack([f.position for f in data.fixes], 1))

@@ -38,14 +38,19 @@ def _slot(rng, b):
         "depth_difference": rng.normal(0, 30, b),
         "offset_x": rng.normal(0, 5, b),
         "offset_y": rng.normal(0, 5, b),
+        "travelled": rng.uniform(0, 8000, b),
     }
 
 
 @pytest.mark.parametrize("model", ["range", "squared"])
-@pytest.mark.parametrize("index", [(-1, -1, -1), (0, 1, 2), (0, -1, 1), (-1, 0, -1)])
-def test_compiled_residual_and_gradient_are_the_model_and_its_casadi_derivative(rng, model, index):
-    """slot_residuals (the EKF's) against CasADi's automatic derivative of range_residual (the MHE's)."""
-    b, p = 6, sum(i >= 0 for i in index)
+@pytest.mark.parametrize(
+    "index, drift",
+    [((-1, -1, -1), -1), ((0, 1, 2), -1), ((0, -1, 1), -1), ((-1, 0, -1), -1), ((-1, -1, -1), 0), ((0, 1, 2), 3)],
+)
+def test_compiled_residual_and_gradient_are_the_model_and_its_casadi_derivative(rng, model, index, drift):
+    """slot_residuals (the EKF's) against CasADi's automatic derivative of range_residual (the MHE's),
+    with the sensor parameters of ``index`` and the master's drift at column ``drift`` (-1: none)."""
+    b, p = 6, sum(i >= 0 for i in index) + 2 * (drift >= 0)
     slot, x = _slot(rng, b), rng.normal(0, 300, (b, 2))
     state = np.concatenate([x, rng.normal(0, 0.03, (b, p))], 1)
     fields = (
@@ -54,16 +59,19 @@ def test_compiled_residual_and_gradient_are_the_model_and_its_casadi_derivative(
         np.stack([slot["anchor_x"], slot["anchor_y"]], -1)[:, None],
         slot["depth_difference"][:, None],
         np.stack([slot["offset_x"], slot["offset_y"]], -1)[:, None],
+        slot["travelled"][:, None],
     )
-    r, grad = slot_residuals(state, index, fields, 0, model == "squared")
+    r, grad = slot_residuals(state, index, drift, fields, 0, model == "squared")
     z = ca.SX.sym("z", 2 + p)
 
     def theta(i):
         return z[2 + i] if i >= 0 else 0.0
 
     c = Corrections(ca.cos(theta(index[0])), ca.sin(theta(index[0])), 1 + theta(index[1]), 1 + theta(index[2]))
+    d = (z[2 + drift], z[3 + drift]) if drift >= 0 else None
     for row in range(b):
-        expr = range_residual(z[0], z[1], {k: v[row] for k, v in slot.items()}, model, c if p else None)
+        sensors = max(index) >= 0
+        expr = range_residual(z[0], z[1], {k: v[row] for k, v in slot.items()}, model, c if sensors else None, d)
         value, jac = ca.Function("f", [z], [expr, ca.jacobian(expr, z)])(state[row])
         np.testing.assert_allclose(r[row], float(value), rtol=1e-12)
         np.testing.assert_allclose(grad[row], np.asarray(jac).ravel(), rtol=1e-9, atol=1e-12)
