@@ -15,7 +15,7 @@ from coop_auv_env.core import EnvCore, Transition, checked_actions
 from coop_auv_env.logs import slave_measurements
 from coop_auv_env.pipeline import ESTIMATORS, range_slots
 from estimators import SolveStatus
-from estimators.biases import PARAMETERS
+from estimators.biases import PARAMETERS, drift_names
 
 RENDER_MODES = ("human", "rgb_array")
 INFO_FORMATS = ("rich", "flat")
@@ -129,7 +129,8 @@ class CoopAUVEnv(ParallelEnv):
     ``parameters`` (``ekf``/``mhe``: the estimated bias parameters by name, see
     :class:`estimators.BiasModel`), ``true_parameters`` (every parameter of
     :data:`estimators.biases.PARAMETERS` by name: the values that undo this episode's compass bias,
-    DVL scale error and sound-speed error),
+    DVL scale error and sound-speed error; and each master's drift, ``drift_x_0``, ``drift_y_0``, ...,
+    m of navigation error per m travelled),
     ``measurements`` (speed, heading, depth, the step's ``motion``, each master's ping or
     ``None``: see :mod:`coop_auv_env.logs`), ``solver_status`` (``SolveStatus`` name;
     not ``OK`` means the MHE fell back to its EKF), ``ranges_used`` (after outlier gating),
@@ -267,7 +268,8 @@ class CoopAUVEnv(ParallelEnv):
             for j, agent in enumerate(self.masters)
         }
         truth = self.core.sim.true_parameters()[0]  # constant over the episode: converted once
-        self._true_parameters = [dict(zip(PARAMETERS, row.tolist())) for row in truth]
+        drift = dict(zip(drift_names(len(self.masters)), state.biases.master_drift[0].ravel().tolist()))
+        self._true_parameters = [dict(zip(PARAMETERS, row.tolist())) | drift for row in truth]
         for i, agent in enumerate(self.slaves):
             infos[agent] = self._slave_info(i, state.slaves.position[0, i])
         return infos

@@ -17,7 +17,7 @@ heard. A nested level becomes an array axis in a fixed order:
 | slave | ``errors``, ``nees`` | (3,) | ``dr``, ``ekf``, ``mhe`` |
 | slave | ``nis`` | (2, M) | ``ekf``, ``mhe``; master |
 | slave | ``parameters`` | (2, P) | ``ekf``, ``mhe``; the estimated bias parameters |
-| slave | ``true_parameters`` | (3,) | :data:`estimators.biases.PARAMETERS` |
+| slave | ``true_parameters`` | (3 + 2 M,) | :data:`estimators.biases.PARAMETERS`, each master's drift |
 | slave | ``solver_status`` | () | :class:`estimators.SolveStatus` value |
 | slave | ``ranges_used`` | (J,) | the MHE's range slot (J = M, 2 M with ``paired``): 1 used, 0 not |
 | slave | ``mission_progress`` | () | m along its mission path |
@@ -36,7 +36,7 @@ import numpy as np
 from coop_auv_env.pipeline import ESTIMATORS
 from coop_auv_env.rewards import REWARD_TERMS
 from estimators import SolveStatus
-from estimators.biases import PARAMETERS
+from estimators.biases import PARAMETERS, drift_names
 
 FILTERS = ("ekf", "mhe")  #: the estimators with bias parameters and innovations
 
@@ -74,7 +74,7 @@ def layout(masters: Sequence[str], bias_names: Sequence[str], slots: int) -> dic
         "nees": Field(by_estimator),
         "nis": Field((FILTERS, masters)),
         "parameters": Field((FILTERS, bias_names)),
-        "true_parameters": Field((PARAMETERS,)),
+        "true_parameters": Field((PARAMETERS + drift_names(len(masters)),)),
         "solver_status": Field(encode=lambda name: SolveStatus[name].value),
         "ranges_used": Field(leaf=(slots,)),
         "mission_progress": Field(),

@@ -388,6 +388,26 @@ def test_true_parameters_in_infos_are_what_the_slaves_estimate():
         assert abs(infos["slave_0"]["parameters"][name]["heading"] - truth) < 0.2 * sigma
 
 
+def test_true_drift_in_infos_is_what_the_slaves_estimate():
+    """The infos' true master drift has the estimators' convention (m of navigation error per m
+    travelled, as :class:`estimators.BiasModel` estimates it): over a long episode circling, with a
+    drift of 1.7 prior sigmas along x, the EKF's and MHE's estimates come within 3 of their
+    reported sigmas of it, those well below the prior's (a wrong sign would be 10 sigmas off)."""
+    env = coop_auv_v0.parallel_env(n_slaves=1, max_cycles=300)
+    policy = make_policy("circle")
+    observations, infos = env.reset(seed=4)
+    policy.reset(env.config, 4)
+    truth, prior = infos["slave_0"]["true_parameters"]["drift_x_0"], env.core.pipeline.biases.master_drift
+    assert abs(truth) > 1.5 * prior
+    while env.agents:
+        observations, _, _, _, infos = env.step({"master_0": policy.act(observations["master_0"])})
+    column = env.core.pipeline.biases.names.index("drift_x_0")
+    for name in ("ekf", "mhe"):
+        sigma = env.core.estimates.parameter_sigma[name][0, column]
+        assert sigma < 0.3 * prior
+        assert abs(infos["slave_0"]["parameters"][name]["drift_x_0"] - truth) < 3 * sigma
+
+
 def test_the_estimator_section_reaches_both_gated_filters():
     """``gate`` and ``readmit_after`` of the configuration are the EKF's and the MHE's."""
     pipeline = SlavePipeline(make_config(gate=4.0, readmit_after=7))
