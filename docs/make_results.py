@@ -482,6 +482,11 @@ EXPERIMENTS: dict[str, Experiment] = {
         policy_table,
         (TIME,),
     ),
+    "scripted_drift_off": Experiment(  # the same masters with the drift not estimated (before it was)
+        (("evaluate", "--policies", "greedy,circle", *HELD_OUT, "--set", "estimate_master_drift=False"),),
+        policy_table,
+        (TIME,),
+    ),
     "plain_masters": learned_masters(TRAIN, PLAIN, ("greedy",), "ppo", "PPO, plain (`--residual none`)"),
     "residual_masters": learned_masters(TRAIN, RESIDUAL, ("greedy", "circle"), "residual", "PPO residual on circle"),
     "residual_masters_099": learned_masters(
