@@ -4,8 +4,9 @@
 
 For each world (every constant error source alone, all of them, none, and all of them with 10 cm
 ranges or an 11 degree compass bias) and each estimation model (``white``: the biases'
-covariance added as white noise, as a textbook filter does; ``bias``: the default, bias
-parameters estimated; both with the EKF gate's mask in the window), ``--episodes`` seeded
+covariance added as white noise, as a textbook filter does, the master's drift as its broadcast
+variance and a consider term; ``bias``: the default, bias parameters and the masters' drift
+estimated; both with the EKF gate's mask in the window), ``--episodes`` seeded
 episodes of the default configuration run side by side in one batched core, the master flown by
 a scripted policy (``random``: seeded uniform actions;
 ``greedy``: the information planner) and the slaves on their missions. Reported per estimator
@@ -35,7 +36,10 @@ SOURCES = {
     "sound speed": "sound_speed_error",
     "master drift": "master_nav_drift",
 }
-WHITE = {"estimate_heading_bias": False, "estimate_dvl_scale": False, "estimate_range_scale": False, "huber": None}
+WHITE = {  #: a textbook filter: no bias parameters, the biases as white noise
+    **{f"estimate_{name}": False for name in ("heading_bias", "dvl_scale", "range_scale", "master_drift")},
+    "huber": None,
+}
 
 
 def worlds() -> dict[str, dict[str, float]]:
