@@ -6,10 +6,9 @@ For each scripted master, ``--episodes`` seeded episodes of the default (realist
 are recorded (:func:`coop_auv_env.dataset.record`) with every error source on, and again with the
 masters' navigation drift off. Reported over the second half of the episodes: the RMSE of DR, EKF
 and MHE, the bias-aware posterior Cramér-Rao bound along the recorded truths
-(:func:`coop_auv_env.dataset.pcrlb`: compass bias, DVL scale and sound-speed error unknown
-constants with the configured priors), the MHE's ratio to it, and its mean NEES. The bound has
-no master drift in its model (the slaves cannot observe a drift common to every ping), so with
-drift on the ratio measures that floor. The last line is one JSON object.
+(:func:`coop_auv_env.dataset.pcrlb`: compass bias, DVL scale, sound-speed error and each master's
+drift unknown constants with the configured priors), the MHE's ratio to it, and its mean NEES.
+The last line is one JSON object.
 """
 
 from __future__ import annotations
