@@ -155,7 +155,7 @@ def test_consider_variance_combines_the_masters_broadcasts_by_inverse_variance()
 @pytest.mark.parametrize("estimate", [True, False])
 def test_the_masters_drift_estimated_or_considered_keeps_the_mhe_consistent(estimate):
     """Master navigation drift alone (2 episodes, second half of 160 steps, one physics sub-step per
-    step, where the filters' reception model is exact): the MHE's mean NEES lies in [1, 3] with the
+    step; with six a random master's is about 3): the MHE's mean NEES lies in [1, 3] with the
     drift estimated (``estimate_master_drift``) and with it in the range variance and the consider
     term instead; with neither it is about 10 (the drift is common to every ping and does not
     average out as the white range variance assumes)."""
