@@ -460,15 +460,17 @@ def pcrlb(dataset: Dataset) -> np.ndarray:
     along its recorded truth, each heard range counted once, as a measurement of the slave where
     it was received between two nodes (:mod:`estimators.pcrlb`).
 
-    The episode's compass bias, DVL scale error and sound-speed error are unknown constants of
-    the bound's state (:class:`estimators.pcrlb.BiasParameters` with the configured prior
-    sigmas, its Jacobians at the recorded ``true_parameters``), whether or not the estimators
-    estimate them: the bound of the world, not of one estimator's model. A bias whose sigma is 0
-    is known, so the paper preset's bound is the white-noise one.
+    The episode's compass bias, DVL scale error and sound-speed error and each master's drift are
+    unknown constants of the bound's state (:class:`estimators.pcrlb.BiasParameters` with the
+    configured prior sigmas, its Jacobians at the recorded ``true_parameters``, the drift's at the
+    broadcast positions), whether or not the estimators estimate them: the bound of the world, not
+    of one estimator's model. A bias whose sigma is 0 is known, so the paper preset's bound is the
+    white-noise one.
 
     It is a strict bound only for data that meet its assumptions: one physics sub-step per step,
-    no master navigation drift or outliers, and a Gaussian prior (the sound-speed error's is
-    uniform). Otherwise it warns: the models, which the bound uses, are then approximate.
+    no master navigation drift (its Jacobians are taken at the broadcast, not the true, master
+    positions) or outliers, and a Gaussian prior (the sound-speed error's is uniform). Otherwise it
+    warns: the models, which the bound uses, are then approximate.
     """
     d = dataset
     approximate = bound_assumptions_broken(d.config)

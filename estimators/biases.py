@@ -34,6 +34,12 @@ import numpy as np
 PARAMETERS = ("heading", "dvl_scale", "range_scale")  #: the slave's own sensor parameters, in order
 
 
+def slot_master(slot: int, masters: int) -> int:
+    """The master whose pings range slot ``slot`` holds: ``slot % masters`` (one slot per master,
+    the paired model's second set in the same order)."""
+    return slot % masters
+
+
 def drift_names(masters: int) -> tuple[str, ...]:
     """The names of the masters' drift parameters, ``drift_x_0, drift_y_0, drift_x_1, ...``."""
     return tuple(f"drift_{axis}_{m}" for m in range(masters) for axis in "xy")
@@ -62,8 +68,9 @@ class BiasModel:
         dvl_scale: prior sigma of ``kappa`` (``0``: not estimated).
         range_scale: prior sigma of ``rho`` (``0``: not estimated).
         random_walk: each parameter's random-walk variance per estimation step, as a fraction of
-            its prior variance (``0``: constant). Only the filters use it; inside an MHE window
-            the parameters are constant (shared by every node).
+            its prior variance (``0``: constant); the masters' drift is constant by construction
+            and never walks. Only the filters use it; inside an MHE window the parameters are
+            constant (shared by every node).
         master_drift: m per m, prior sigma of each axis of each master's drift ``d`` (``0``: not
             estimated).
         masters: the number of masters whose drift is estimated (with ``master_drift``).
@@ -82,8 +89,9 @@ class BiasModel:
             if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value < math.inf:
                 raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}")
             object.__setattr__(self, name, float(value))
-        if isinstance(self.masters, bool) or not isinstance(self.masters, int) or self.masters < 1:
+        if isinstance(self.masters, bool) or not isinstance(self.masters, int | np.integer) or self.masters < 1:
             raise ValueError(f"masters: must be an integer >= 1, got {self.masters!r}")
+        object.__setattr__(self, "masters", int(self.masters))
 
     @property
     def sensor_names(self) -> tuple[str, ...]:
@@ -111,10 +119,15 @@ class BiasModel:
         ``-1``: the drift is not estimated)."""
         if not self.master_drift:
             return -1
-        return len(self.sensor_names) + 2 * (slot % self.masters)
+        return len(self.sensor_names) + 2 * slot_master(slot, self.masters)
 
     def drift_columns(self, slots: int) -> np.ndarray:
-        """``(slots,)`` int, :meth:`drift_column` of each slot."""
+        """``(slots,)`` int, :meth:`drift_column` of each slot; ``ValueError`` if the slots are not
+        a whole number of sets of one per master."""
+        if self.master_drift and slots % self.masters:
+            raise ValueError(
+                f"ranges: {slots} slots are not one (or two, paired) per each of the {self.masters} masters"
+            )
         return np.array([self.drift_column(j) for j in range(slots)], dtype=np.int64)
 
     @property
@@ -127,8 +140,11 @@ class BiasModel:
         return np.diag(self.sigmas**2)
 
     def walk_cov(self) -> np.ndarray:
-        """``(P, P)`` random-walk covariance of one estimation step."""
-        return self.random_walk * self.prior_cov()
+        """``(P, P)`` random-walk covariance of one estimation step (zero for the masters' drift)."""
+        sensors = len(self.sensor_names)
+        variance = np.square(self.sigmas)
+        variance[sensors:] = 0.0
+        return self.random_walk * np.diag(variance)
 
     @staticmethod
     def true_values(heading_bias, dvl_scale_error, range_scale_error) -> dict[str, np.ndarray]:

@@ -274,11 +274,11 @@ def update_ranges(
     squared, gate, readmit = model == "squared", gate_threshold(gate), readmit_mask(readmit, ranges)
     used, nis, inflation = np.zeros_like(ranges.mask), np.empty(ranges.mask.shape), np.zeros(ranges.batch)
     reception = np.full(ranges.mask.shape + (n,), np.nan)
-    fields = slot_fields(ranges)
+    fields, drift = slot_fields(ranges), biases.drift_columns(ranges.slots)
     column = np.empty(ranges.batch)
     for j in range(ranges.slots):
         point = mean if linearization is None else linearization
-        r, a = slot_residuals(point, biases.index, biases.drift_column(j), fields, j, squared)
+        r, a = slot_residuals(point, biases.index, drift[j], fields, j, squared)
         if linearization is not None:
             r = r + np.einsum("bi,bi->b", a, mean - linearization)
         heard = ranges.mask[:, j]
@@ -391,11 +391,11 @@ def receiver_residuals(
 ) -> np.ndarray:
     """``(B, J)`` normalized residuals ``(h - z) / sigma`` of every slot with the slave at
     ``previous`` ``(B, 2)`` and ``current`` ``(B, 2 + P)`` before and after the step ``motion``."""
-    fields, squared = slot_fields(ranges), model == "squared"
+    fields, squared, drift = slot_fields(ranges), model == "squared", biases.drift_columns(ranges.slots)
     out = np.empty(ranges.mask.shape)
     for j in range(ranges.slots):
         receiver, _ = _receiver(previous, current, motion, ranges.fraction[:, j, None], biases)
-        out[:, j] = slot_residuals(receiver, biases.index, biases.drift_column(j), fields, j, squared)[0]
+        out[:, j] = slot_residuals(receiver, biases.index, drift[j], fields, j, squared)[0]
     return out
 
 

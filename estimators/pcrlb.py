@@ -66,7 +66,8 @@ broadcasts it has travelled, ``s`` (:class:`estimators.biases.BiasModel`'s ``mas
 with ``drift_sigma`` each master's ``d ~ N(0, drift_sigma^2 I)`` joins the state as two more
 constants, and a slot of master ``m`` adds ``s a`` to its columns (``a`` the slot's gradient in the
 position, eq. A2 with ``a - d s`` for ``a``). These columns are evaluated at the broadcast anchor,
-``d = 0`` (the true ``d`` is not recorded; it moves the anchor by ``d s``, metres at kilometre ranges).
+``d = 0`` (datasets do not record the true ``d``; it moves the anchor by ``d s``, a few metres,
+against ranges of hundreds of metres).
 
 ``F`` and ``H`` are evaluated at the true ``theta`` and true positions, as the white-noise
 Jacobians are, and at the measured ``Gamma_k`` (``Motion.displacement``): in eq. A1 the measured
@@ -84,7 +85,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimators.biases import PARAMETERS, BiasModel
+from estimators.biases import PARAMETERS, BiasModel, slot_master
 from estimators.ekf import corrected_motion
 from estimators.measurements import Fixes, Motion, Ranges, finite_array, is_count
 from estimators.models import slot_residuals
@@ -94,7 +95,8 @@ from estimators.models import slot_residuals
 
 @dataclass(frozen=True)
 class BiasParameters:
-    """The per-episode biases ``theta`` augmented to the state: a subset of :data:`PARAMETERS`.
+    """The per-episode biases ``theta`` augmented to the state: a subset of :data:`PARAMETERS`,
+    and with ``drift_sigma`` the masters' drift constants after them.
 
     ``beta`` (rad) corrects the heading, ``kappa`` the DVL scale, ``rho`` the range scale (eq. A1,
     A2 of the module docstring). In the environment ``beta = -b`` (compass bias ``b``), ``kappa =
@@ -172,13 +174,13 @@ class BiasParameters:
         """The number of drift constants in the state, ``2 masters`` (0 without drift)."""
         return 2 * self.masters if self.drift_sigma > 0 else 0
 
-    def drift_jacobian(self, position: np.ndarray, ranges: Ranges) -> np.ndarray:
-        """``(B, J, drifts)``: each slot's gradient in its master's drift, ``s a`` (``position``
+    def drift_jacobian(self, gradient: np.ndarray, ranges: Ranges) -> np.ndarray:
+        """``(B, J, drifts)``: each slot's gradient in its master's drift, ``s a`` (``gradient``
         ``(B, J, 2)``, the slots' gradients ``a`` in the position)."""
-        out = np.zeros(position.shape[:2] + (self.drifts,))
+        out = np.zeros(gradient.shape[:2] + (self.drifts,))
         for j in range(ranges.slots if self.drifts else 0):
-            m = j % self.masters
-            out[:, j, 2 * m : 2 * m + 2] = ranges.travelled[:, j, None] * position[:, j]
+            m = slot_master(j, self.masters)
+            out[:, j, 2 * m : 2 * m + 2] = ranges.travelled[:, j, None] * gradient[:, j]
         return out
 
 
@@ -372,9 +374,9 @@ def pcrlb_covariances(
     ranges: list[Ranges] | None = None,
     parameters: BiasParameters | None = None,
 ) -> np.ndarray:
-    """``(B, K + 1, 2 + p, 2 + p)``, the bound :attr:`PosteriorCRLB.joint_covariance` at nodes
-    ``0 .. K`` of one run: position (m^2) first, then the ``p`` enabled ``parameters`` (``(B, K
-    + 1, 2, 2)`` without them).
+    """``(B, K + 1, 2 + p + d, 2 + p + d)``, the bound :attr:`PosteriorCRLB.joint_covariance` at
+    nodes ``0 .. K`` of one run: position (m^2) first, then the ``p`` enabled ``parameters`` and
+    their ``d`` drift constants (``(B, K + 1, 2, 2)`` without them).
 
     ``motions`` and ``ranges`` hold the ``K`` steps (the ranges received in step ``k``, moved to
     node ``k + 1``, or between the nodes where their ``fraction`` says so: see

@@ -31,7 +31,7 @@ import casadi as ca
 import numpy as np
 from numba import njit
 
-from estimators.biases import PARAMETERS, check_names
+from estimators.biases import PARAMETERS, check_names, slot_master
 from estimators.constraints import Constraints
 from estimators.ekf import check_range_model
 from estimators.measurements import Fixes, Motion, Ranges
@@ -351,11 +351,12 @@ class WindowProblem:
 
     def _drift(self, j: int) -> tuple[ca.SX, ca.SX] | None:
         """Slot ``j``'s master's drift ``d`` (``None`` if not estimated)."""
-        theta = dict(zip(self.parameters, self._theta()))
         masters = sum(name.startswith("drift_x_") for name in self.parameters)
         if not masters:
             return None
-        return theta[f"drift_x_{j % masters}"], theta[f"drift_y_{j % masters}"]
+        theta = dict(zip(self.parameters, self._theta()))
+        m = slot_master(j, masters)
+        return theta[f"drift_x_{m}"], theta[f"drift_y_{m}"]
 
     def _corrections(self) -> Corrections | None:
         """The models' view of ``theta`` (``None`` without sensor parameters: the expressions are
@@ -381,11 +382,13 @@ class WindowProblem:
         return dict(zip(RANGE_FIELDS, par["ranges"][i, j]))
 
     @staticmethod
-    def _heard_position(x: np.ndarray, slot: dict) -> list:
-        """``x`` where ``slot`` is heard, else a fixed point 1 m from its anchor, so a masked slot
+    def _heard_position(x: np.ndarray, slot: dict, drift: tuple | None) -> list:
+        """``x`` where ``slot`` is heard, else a fixed point 1 m from where the model puts its
+        master (:func:`estimators.models.slot_anchor`, with the slot's ``drift``), so a masked slot
         (whose residual is multiplied by 0) has finite, zero derivatives: the range model's sqrt
         has none at the anchor, and ``0 * inf`` is NaN."""
-        near = [slot["anchor_x"] + slot["offset_x"] + 1.0, slot["anchor_y"] + slot["offset_y"]]
+        anchor = slot_anchor(slot, drift)
+        near = [anchor[0] + slot["offset_x"] + 1.0, anchor[1] + slot["offset_y"]]
         return [ca.if_else(slot["mask"], x[k], near[k]) for k in range(2)]
 
     @cached_property
@@ -401,7 +404,8 @@ class WindowProblem:
             for j in range(self.slots):
                 slot = self._slot(par, i, j)
                 node = x[i] if i == 0 else receiver_node(x[i - 1], x[i], steps[i - 1], slot["fraction"])
-                r = range_residual(*self._heard_position(node, slot), slot, self.range_model, c, self._drift(j))
+                drift = self._drift(j)
+                r = range_residual(*self._heard_position(node, slot, drift), slot, self.range_model, c, drift)
                 res.append(slot["mask"] * (huber(r, par["huber"][0]) if self.robust else r))
             if self.fixes:
                 whitened = par["fix_sqrt_info"][i] @ (x[i] - par["fix_position"][i])

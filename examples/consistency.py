@@ -3,8 +3,8 @@
     python examples/consistency.py [--episodes 4] [--steps 200] [--policy greedy]
 
 Runs the realistic preset as it is and with its per-episode biases switched off (compass bias,
-DVL scale factor, sound-speed error, master navigation drift): the filters model those biases
-only as white noise, which shows as a NEES well above 2.
+DVL scale factor, sound-speed error, master navigation drift): the filters estimate them, so
+both NEES should be near 2.
 """
 
 import argparse

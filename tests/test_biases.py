@@ -264,3 +264,19 @@ def test_bias_model_validates_and_orders_its_parameters():
     for bad in ({"heading": -1.0}, {"dvl_scale": float("nan")}, {"range_scale": float("inf")}, {"random_walk": True}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             BiasModel(**bad)
+
+
+def test_the_masters_drift_follows_the_sensor_parameters_one_pair_per_master():
+    """Slot ``j`` is master ``j % M``'s (the paired model's second set of slots in the same order);
+    the drift never walks; slots that are not whole sets of one per master are refused."""
+    model = BiasModel(heading=0.02, range_scale=0.01, random_walk=0.1, master_drift=0.001, masters=2)
+    assert model.names == ("heading", "range_scale", "drift_x_0", "drift_y_0", "drift_x_1", "drift_y_1")
+    np.testing.assert_array_equal(model.drift_columns(4), [2, 4, 2, 4])
+    np.testing.assert_allclose(np.diag(model.walk_cov()), [0.1 * 0.02**2, 0.1 * 0.01**2, 0, 0, 0, 0])
+    np.testing.assert_allclose(np.diag(model.prior_cov())[2:], 0.001**2)
+    assert model.without_drift().names == ("heading", "range_scale") and model.without_drift().drift_column(0) == -1
+    with pytest.raises(ValueError, match="3 slots"):
+        model.drift_columns(3)
+    for bad in ({"masters": 0}, {"masters": 1.5}, {"master_drift": -0.1}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            BiasModel(**bad)

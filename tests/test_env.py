@@ -160,8 +160,7 @@ def test_the_masters_drift_estimated_or_considered_keeps_the_mhe_consistent(esti
     term instead; with neither it is about 10 (the drift is common to every ping and does not
     average out as the white range variance assumes)."""
     off = dict(heading_bias_sigma=0.0, dvl_scale_bias_sigma=0.0, sound_speed_error=0.0, max_cycles=160)
-    config = make_config(**off, estimate_master_drift=estimate)
-    config = make_config(**off, estimate_master_drift=estimate, physics_dt=config.decision_interval)
+    config = make_config(**off, estimate_master_drift=estimate, physics_dt=make_config().decision_interval)
     core = EnvCore(config, 2)
     core.reset([np.random.default_rng(e) for e in range(2)])
     actions, nees = np.random.default_rng(0), []
