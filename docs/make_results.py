@@ -517,6 +517,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     ),
     "other_seeds": other_seeds(),
     "other_seeds_3m": other_seeds(TRAIN_3M, {"gamma099": (RESIDUAL_099, "residual on circle, 3M steps, gamma 0.99")}),
+    "other_seeds_default": other_seeds(TRAIN, {"gamma0995": OTHER_RECIPES["gamma0995"]}),  # with the drift estimated
     "residual_sb3_noise": Experiment(  # the residual from SB3's initial noise: its final and best models
         (
             *((*TRAIN, *SB3_NOISE, "--seed", str(s), "--out", f"{{scratch}}/noise_s{s}") for s in (0, 1)),
