@@ -27,7 +27,7 @@ from coop_auv_env.pipeline import Estimates, SlavePipeline
 
 
 def record(config: EnvConfig, n_envs: int, steps: int):
-    """The prior and ``steps`` (motion, ranges, navigation sigma) inputs the core feeds its pipeline."""
+    """The prior and ``steps`` (motion, ranges) inputs the core feeds its pipeline."""
     core = EnvCore(config, n_envs)
     core.reset([np.random.default_rng(seed) for seed in range(n_envs)])
     prior = core.pipeline.filters["dr"].mean.copy(), core.pipeline.filters["dr"].cov.copy()

@@ -145,8 +145,7 @@ class EnvCore:
         slave_actions = self.checked("slave_actions", slave_actions, cfg.n_slaves)
         previous, previous_time = self.estimates, self.sim.state.time
         result = self.sim.step(master_actions, slave_actions, self.rngs)
-        broadcast = result.ping_log.navigation_sigma.reshape(-1, cfg.n_masters)  # (E * S, M), the estimators' rows
-        self.estimates = self.pipeline.step(result.slave_motion, result.ranges, broadcast)
+        self.estimates = self.pipeline.step(result.slave_motion, result.ranges)
         self.heard.update(result)
         self.reports.update(result.ping_log.heard, previous, self.measured_velocity(), previous_time)
         truth = result.slaves.position

@@ -390,8 +390,7 @@ def replayed(dataset: Dataset, episode: int) -> Iterator[Estimates]:
     pipeline = SlavePipeline(dataset.config)
     yield pipeline.reset(dataset.prior_mean[episode], dataset.prior_cov[episode])
     for k in range(dataset.steps):
-        broadcast = dataset.navigation_sigma[episode, k]
-        yield pipeline.step(dataset.motion(episode, k), dataset.ranges(episode, k), broadcast)
+        yield pipeline.step(dataset.motion(episode, k), dataset.ranges(episode, k))
 
 
 def replay_pipeline(dataset: Dataset, episode: int) -> dict[str, np.ndarray]:

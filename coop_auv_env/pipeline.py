@@ -164,7 +164,8 @@ class SlavePipeline:
         self.backend = make_backend(config.estimator.backend)
         self.filters: dict[str, DeadReckoning | ExtendedKalmanFilter | MovingHorizonEstimator] = {}
         self.previous: Ranges | None = None
-        self.navigation_variance = np.zeros((0, config.n_masters))  #: last broadcast m^2 per master
+        #: m^2 per master, the navigation variance last heard (``(master_drift s)^2``; when the drift is not estimated)
+        self.navigation_variance = np.zeros((0, config.n_masters))
 
     def reset(self, mean: np.ndarray, cov: np.ndarray) -> Estimates:
         """Start every estimator from the same prior (the GPS fix before diving)."""
@@ -197,12 +198,11 @@ class SlavePipeline:
         self.navigation_variance = np.full((len(mean), self.config.n_masters), np.nan)
         return self.estimates()
 
-    def step(self, motion: Motion, ranges: Ranges, navigation_sigma: np.ndarray | None = None) -> Estimates:
-        """Feed one step's motion and the ranges heard in it to every estimator;
-        ``navigation_sigma`` ``(S, M)`` m: what each heard ping's master broadcast of its own
-        navigation uncertainty (ignored where nothing was heard)."""
-        if navigation_sigma is not None:
-            self.navigation_variance = np.where(ranges.mask, np.square(navigation_sigma), self.navigation_variance)
+    def step(self, motion: Motion, ranges: Ranges) -> Estimates:
+        """Feed one step's motion and the ranges heard in it (one slot per master) to every estimator."""
+        if not self.biases.master_drift:  # the consider term's: what each heard master broadcast
+            broadcast = np.square(self.every.master_drift * ranges.travelled)
+            self.navigation_variance = np.where(ranges.mask, broadcast, self.navigation_variance)
         if self.config.estimator.paired:
             ranges, self.previous = paired_ranges(ranges, self.previous, motion), ranges
         self.filters["dr"].step(unmodelled_motion(motion, self.every, NO_BIASES))

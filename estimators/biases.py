@@ -26,6 +26,7 @@ range model (eq. 4): ``z = (1 + rho) |X - (1 + kappa) R(beta) o - (a - d s)|_sla
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 
@@ -121,14 +122,15 @@ class BiasModel:
             return -1
         return len(self.sensor_names) + 2 * slot_master(slot, self.masters)
 
+    @functools.cache  # noqa: B019 (a frozen, hashable model: one array per layout, built once)
     def drift_columns(self, slots: int) -> np.ndarray:
-        """``(slots,)`` int, :meth:`drift_column` of each slot; ``ValueError`` if the slots are not
-        a whole number of sets of one per master."""
+        """``(slots,)`` int, :meth:`drift_column` of each slot (read-only); ``ValueError`` if the
+        slots are not a whole number of sets of one per master."""
         if self.master_drift and slots % self.masters:
-            raise ValueError(
-                f"ranges: {slots} slots are not one (or two, paired) per each of the {self.masters} masters"
-            )
-        return np.array([self.drift_column(j) for j in range(slots)], dtype=np.int64)
+            raise ValueError(f"ranges: {slots} slots are not one (or two, paired) for each of {self.masters} masters")
+        columns = np.array([self.drift_column(j) for j in range(slots)], dtype=np.int64)
+        columns.flags.writeable = False
+        return columns
 
     @property
     def sigmas(self) -> np.ndarray:
