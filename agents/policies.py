@@ -24,7 +24,7 @@ for a batch).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 import numpy as np
@@ -61,7 +61,7 @@ class MasterView:
 
     Attributes:
         position: ``(..., 2)`` m, own navigation. heading: ``(...)`` rad. speed: ``(...)`` m/s.
-        depth: ``(...)`` m, measured.
+        depth: ``(...)`` m, measured. navigation_sigma: ``(...)`` m, its INS's per-axis sigma.
         reported: ``(..., S, 2)`` m, the slaves' last reported MHE estimates (absolute).
         covariance: ``(..., S, 2, 2)`` m^2, their reported covariances.
         age: ``(..., S)`` s, time since each reported estimate was made.
@@ -72,6 +72,7 @@ class MasterView:
     heading: np.ndarray
     speed: np.ndarray
     depth: np.ndarray
+    navigation_sigma: np.ndarray
     reported: np.ndarray
     covariance: np.ndarray
     age: np.ndarray
@@ -90,6 +91,7 @@ def read_observation(observation: np.ndarray, n_slaves: int) -> MasterView:
         heading=np.arctan2(heading[..., 1], heading[..., 0]),
         speed=f["speed"][..., 0],
         depth=f["depth"][..., 0],
+        navigation_sigma=f["navigation_sigma"][..., 0],
         reported=position[..., None, :] + f["relative"],
         covariance=covariance,
         age=f["age"][..., 0],
@@ -374,13 +376,15 @@ def bias_transition(velocity: np.ndarray, elapsed: float | np.ndarray, biases: B
     """``(..., S, 2 + P, 2 + P)``, the transition of a slave's position and ``biases``' parameters
     over ``elapsed`` s (a number or an array broadcasting to ``(..., S)``) at ``velocity``
     ``(..., S, 2)`` m/s through water (eq. 2 with the corrections, linearized at zero: the
-    displacement ``g`` gains ``beta g_perp + kappa g``; the parameters are constant)."""
+    displacement ``g`` gains ``beta g_perp + kappa g``; the parameters are constant, and the range
+    scale and the masters' drift do not move the slave)."""
     g = np.asarray(elapsed, dtype=float)[..., None] * np.asarray(velocity, dtype=float)
-    columns = {"heading": np.stack([-g[..., 1], g[..., 0]], -1), "dvl_scale": g, "range_scale": np.zeros_like(g)}
+    moving = {"heading": np.stack([-g[..., 1], g[..., 0]], -1), "dvl_scale": g}
     n = 2 + biases.size
     transition = np.broadcast_to(np.eye(n), g.shape[:-1] + (n, n)).copy()
     for i, name in enumerate(biases.names):
-        transition[..., :2, 2 + i] = columns[name]
+        if name in moving:
+            transition[..., :2, 2 + i] = moving[name]
     return transition
 
 
@@ -423,14 +427,17 @@ def range_gradient(
     depth_difference: float | np.ndarray,
     acoustic: AcousticConfig,
     biases: BiasModel = NO_BIASES,
+    travelled: float | np.ndarray = 0.0,
 ):
     """``(..., 2 + P)``, the gradient ``a`` in the slave's position and its ``biases``' parameters
     (at zero, the prior mean) of the estimators' normalized range residual
     (:func:`estimators.models.slot_residuals`: slant range over the believed sigma) for a ping
-    sent at ``anchor`` ``(..., 2)`` with the vertical ``depth_difference`` (a number or ``(...)``):
+    sent at ``anchor`` ``(..., 2)`` with the vertical ``depth_difference`` and, by a master that
+    had ``travelled`` m (both numbers or ``(...)``; the drift of ``biases``' first master):
     one ping's Fisher information is ``a a^T``."""
     slaves, anchor = np.broadcast_arrays(np.asarray(slaves, dtype=float), np.asarray(anchor, dtype=float))
     depth_difference = np.broadcast_to(depth_difference, slaves.shape[:-1]).reshape(-1, 1)
+    travelled = np.broadcast_to(np.asarray(travelled, dtype=float), slaves.shape[:-1]).reshape(-1, 1)
     shape, flat = slaves.shape, slaves.reshape(-1, 2)
     state = np.ascontiguousarray(np.concatenate([flat, np.zeros((len(flat), biases.size))], 1))
     distance = slant_range(flat, anchor.reshape(-1, 2), depth_difference[:, 0])[:, None]
@@ -440,9 +447,11 @@ def range_gradient(
         np.ascontiguousarray(anchor.reshape(-1, 1, 2)),
         np.ascontiguousarray(depth_difference, dtype=float),
         np.zeros((len(state), 1, 2)),
-        np.zeros((len(state), 1)),
+        np.ascontiguousarray(travelled),
     )
-    return slot_residuals(state, biases.index, -1, fields, 0, False)[1].reshape(*shape[:-1], 2 + biases.size)
+    return slot_residuals(state, biases.index, biases.drift_column(0), fields, 0, False)[1].reshape(
+        *shape[:-1], 2 + biases.size
+    )
 
 
 def range_update(covariance: np.ndarray, gradient: np.ndarray, weight: np.ndarray) -> np.ndarray:
@@ -472,12 +481,14 @@ def ping_update(
     config: EnvConfig,
     loss_weighting: bool,
     biases: BiasModel = NO_BIASES,
+    travelled: float | np.ndarray = 0.0,
 ) -> np.ndarray:
     """Covariances ``(..., S, 2 + P, 2 + P)`` of the slaves' positions and ``biases``' parameters
-    after a ping sent at ``anchor`` ``(..., 1, 2)`` and heard at ``slaves`` ``(..., S, 2)`` (slant
-    geometry), weighted by :func:`reception_weight`."""
+    after a ping sent at ``anchor`` ``(..., 1, 2)`` by a master that had ``travelled`` m
+    (``(..., 1)`` or a number) and heard at ``slaves`` ``(..., S, 2)`` (slant geometry), weighted
+    by :func:`reception_weight`."""
     weight = reception_weight(slant_range(slaves, anchor, depth_difference), config.acoustic, loss_weighting)
-    gradient = range_gradient(slaves, anchor, depth_difference, config.acoustic, biases)
+    gradient = range_gradient(slaves, anchor, depth_difference, config.acoustic, biases, travelled)
     return range_update(covariance, gradient, weight)
 
 
@@ -496,6 +507,12 @@ def path_at(path: np.ndarray, t: float, config: EnvConfig) -> np.ndarray:
     u = t / (config.decision_interval / config.substeps)
     i = min(int(u), path.shape[-2] - 2)
     return path[..., i, :] + (u - i) * (path[..., i + 1, :] - path[..., i, :])
+
+
+def path_length(path: np.ndarray) -> np.ndarray:
+    """``(..., T)`` m, the distance flown along ``path`` ``(..., T, 2)`` from its start."""
+    steps = np.linalg.norm(np.diff(path, axis=-2), axis=-1)
+    return np.concatenate([np.zeros(steps.shape[:-1] + (1,)), np.cumsum(steps, axis=-1)], axis=-1)
 
 
 def step_penalties(path: np.ndarray, slaves: np.ndarray, config: EnvConfig) -> np.ndarray:
@@ -542,9 +559,11 @@ class Greedy(TrackingPolicy):
 
     Bias-aware: each slave's state is its position and the bias parameters its estimators
     estimate (:func:`coop_auv_env.pipeline.estimated_biases`: compass bias, DVL scale, sound
-    speed; not the masters' drift, should they estimate it), so a ping is worth both what it
-    tells of the position now and what it tells of the parameters that make the position drift
-    later. The joint covariance is the slave's reported
+    speed, and this master's navigation drift, of which each slave estimates its own copy; the
+    ping's sender had travelled the odometer the master's reported navigation sigma gives,
+    :func:`coop_auv_env.sensors.travelled_distance`, plus its path since), so a ping is worth both
+    what it tells of the position now and what it tells of the parameters that make the position
+    (or the ranges' anchor) drift later. The joint covariance is the slave's reported
     position covariance with the planner's own parameter and cross covariances
     (:func:`joint_covariance`; from the priors, updated with this master's pings that were heard).
 
@@ -584,11 +603,12 @@ class Greedy(TrackingPolicy):
 
     def reset(self, config: EnvConfig, seed: int | None = None) -> None:
         super().reset(config, seed)
-        self.biases = estimated_biases(config).without_drift()
+        self.biases = replace(estimated_biases(config), masters=1)  # this master's drift only
         p, n = self.biases.size, config.n_slaves
         self.cross = np.zeros((n, 2, p))  #: m, the planner's position-parameter covariances ``(..., S, 2, P)``
         self.parameter_covariance = np.broadcast_to(self.biases.prior_cov(), (n, p, p)).copy()
         self.last_ping = np.zeros(2)  #: m, where this master's last ping was sent (``(..., 2)``)
+        self.last_travelled = np.zeros(())  #: m, its odometer then (``(...)``)
         self.pinged = np.zeros((), dtype=bool)  #: whether it pinged in the last step (``(...)``)
 
     def act(self, observation: np.ndarray) -> np.ndarray:
@@ -608,6 +628,12 @@ class Greedy(TrackingPolicy):
         """``(R, S, 2)`` m/s, the slaves' estimated velocities through water (what their DVLs measure)."""
         return self.tracker.velocity - self.tracker.current
 
+    def odometer(self, view: MasterView, path: np.ndarray) -> np.ndarray:
+        """``(R, C, T)`` m, the distance the master will have travelled along the candidates'
+        ``path`` ``(R, C, T, 2)``: what its reported navigation sigma tells now, plus the path."""
+        now = sensors.travelled_distance(view.navigation_sigma, self.config.sensors)
+        return now[:, None, None] + path_length(path)
+
     def slots(self, rows: int) -> np.ndarray:
         """``(rows,)``, each row's TDMA slot."""
         return np.broadcast_to(np.asarray(self.master), (rows,))
@@ -623,15 +649,19 @@ class Greedy(TrackingPolicy):
         if heard.any():
             depth = self.depth_difference(view)[:, None]
             anchor = np.where(self.pinged[..., None], self.last_ping, view.position)[:, None]  # own where none
-            updated = ping_update(joint, anchor, view.reported, depth, self.config, False, self.biases)
+            travelled = self.last_travelled[..., None]
+            updated = ping_update(joint, anchor, view.reported, depth, self.config, False, self.biases, travelled)
             joint = np.where(heard[..., None, None], updated, joint)
         joint = predict_joint(joint, self.water_velocity(), rate, view.age, self.biases)
         self.cross, self.parameter_covariance = joint[..., :2, 2:], joint[..., 2:, 2:]
         return joint
 
-    def predicted_covariance(self, view: MasterView, path: np.ndarray, pings: list[tuple[float, int]]) -> np.ndarray:
+    def predicted_covariance(
+        self, view: MasterView, path: np.ndarray, odometer: np.ndarray, pings: list[tuple[float, int]]
+    ) -> np.ndarray:
         """``(R, C, S, 2 + P, 2 + P)`` at the end of the lookahead along the candidates' ``path``
-        ``(R, C, T, 2)``: each row updated with its own slot's ``pings`` only."""
+        ``(R, C, T, 2)`` (with the master's ``odometer`` ``(R, C, T)`` along it): each row updated
+        with its own slot's ``pings`` only."""
         config, horizon = self.config, self.lookahead * self.config.decision_interval
         rate = step_process_noise(self.tracker.velocity, config) / config.decision_interval
         current = self.current_covariance(view, rate)
@@ -648,8 +678,11 @@ class Greedy(TrackingPolicy):
                 covariance[rows], velocity[rows], rate[rows], (send - self.now - elapsed[rows])[:, None, None], biases
             )
             anchor = path_at(path[rows], send - self.now, config)[..., None, :]
+            travelled = path_at(odometer[rows][..., None], send - self.now, config)
             slaves = self.tracker.at(send)[rows][:, None]
-            covariance[rows] = ping_update(grown, anchor, slaves, depth[rows], config, self.loss_weighting, biases)
+            covariance[rows] = ping_update(
+                grown, anchor, slaves, depth[rows], config, self.loss_weighting, biases, travelled
+            )
             elapsed[rows] = send - self.now
         return predict_joint(covariance, velocity, rate, (horizon - elapsed)[:, None, None], biases)
 
@@ -659,26 +692,34 @@ class Greedy(TrackingPolicy):
         interval, k = config.decision_interval, config.substeps
         path = predict_master(view.position, view.heading, view.speed, self.commands, config, steps)
         pings = ping_schedule(self.now, self.now + steps * interval, config)
-        covariance = self.predicted_covariance(view, path, pings)
+        odometer = self.odometer(view, path)
+        covariance = self.predicted_covariance(view, path, odometer, pings)
         scored = covariance if self.parameters else covariance[..., :2, :2]
         slaves = self.tracker.positions(self.now + interval * np.arange(1, steps + 1))
         penalties = penalty_cost(
             step_penalties(path[..., k::k, :], slaves, config), view.covariance, config, self.criterion
         )
         best = np.argmin(uncertainty_cost(scored, self.criterion) + self.penalty * penalties, axis=-1)
-        self.remember_ping(path[np.arange(len(best)), best], pings)
+        chosen = np.arange(len(best)), best
+        self.remember_ping(path[chosen], odometer[chosen], pings)
         return self.commands[best]
 
-    def remember_ping(self, flown: np.ndarray, pings: list[tuple[float, int]]) -> None:
+    def remember_ping(self, flown: np.ndarray, odometer: np.ndarray, pings: list[tuple[float, int]]) -> None:
         """Store where each row's first own ping of this step is sent along its chosen path
-        ``flown`` ``(R, T, 2)`` (:attr:`last_ping`, :attr:`pinged`)."""
-        slots, interval = self.slots(len(flown)), self.config.decision_interval
-        self.pinged, self.last_ping = np.zeros(len(flown), dtype=bool), np.zeros((len(flown), 2))
+        ``flown`` ``(R, T, 2)`` and the ``odometer`` ``(R, T)`` then (:attr:`last_ping`,
+        :attr:`last_travelled`, :attr:`pinged`)."""
+        slots, interval, rows = self.slots(len(flown)), self.config.decision_interval, len(flown)
+        self.pinged, self.last_ping, self.last_travelled = (
+            np.zeros(rows, dtype=bool),
+            np.zeros((rows, 2)),
+            np.zeros(rows),
+        )
         for send, master in pings:
             if send >= self.now + interval:
                 break
             first = (slots == master) & ~self.pinged
             self.last_ping[first] = path_at(flown[first], send - self.now, self.config)
+            self.last_travelled[first] = path_at(odometer[first][..., None], send - self.now, self.config)[..., 0]
             self.pinged |= first
 
 

@@ -93,3 +93,10 @@ def navigation_sigma(travelled: np.ndarray, config: SensorConfig) -> np.ndarray:
     """m, the per-axis std of a master's navigation error after ``travelled`` m, as its INS
     reports it: the drift of :class:`SensorBiases` is ``master_nav_drift / sqrt(2)`` per axis and metre."""
     return config.master_nav_drift / np.sqrt(2.0) * travelled
+
+
+def travelled_distance(sigma: np.ndarray, config: SensorConfig) -> np.ndarray:
+    """m, the distance a master has travelled when its INS reports ``sigma`` (the inverse of
+    :func:`navigation_sigma`; zeros without navigation drift, where it cannot be told)."""
+    per_metre = config.master_nav_drift / np.sqrt(2.0)
+    return np.asarray(sigma, dtype=float) / per_metre if per_metre > 0 else np.zeros_like(sigma, dtype=float)

@@ -25,7 +25,6 @@ range model (eq. 4): ``z = (1 + rho) |X - (1 + kappa) R(beta) o - (a - d s)|_sla
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 from dataclasses import dataclass
@@ -157,10 +156,6 @@ class BiasModel:
             "dvl_scale": 1.0 / (1.0 + np.asarray(dvl_scale_error, dtype=float)) - 1.0,
             "range_scale": np.asarray(range_scale_error, dtype=float),
         }
-
-    def without_drift(self) -> BiasModel:
-        """The same model with the masters' drift not estimated."""
-        return dataclasses.replace(self, master_drift=0.0)
 
     def select(self, values: dict[str, np.ndarray]) -> np.ndarray:
         """``(..., P)`` of the estimated parameters from a dict of all of them."""

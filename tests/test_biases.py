@@ -274,7 +274,6 @@ def test_the_masters_drift_follows_the_sensor_parameters_one_pair_per_master():
     np.testing.assert_array_equal(model.drift_columns(4), [2, 4, 2, 4])
     np.testing.assert_allclose(np.diag(model.walk_cov()), [0.1 * 0.02**2, 0.1 * 0.01**2, 0, 0, 0, 0])
     np.testing.assert_allclose(np.diag(model.prior_cov())[2:], 0.001**2)
-    assert model.without_drift().names == ("heading", "range_scale") and model.without_drift().drift_column(0) == -1
     with pytest.raises(ValueError, match="3 slots"):
         model.drift_columns(3)
     for bad in ({"masters": 0}, {"masters": 1.5}, {"master_drift": -0.1}):

@@ -32,6 +32,7 @@ from estimators.biases import BiasModel
 from estimators.models import Corrections, corrected, range_residual
 
 ALL_BIASES = BiasModel(0.05, 0.02, 0.003)
+WITH_DRIFT = BiasModel(0.05, 0.02, 0.003, master_drift=7e-4)  # and one master's drift
 
 
 def episode(name, seed, steps, **env_kwargs):
@@ -97,21 +98,25 @@ def test_ping_information_is_the_slant_range_fisher_information():
 
 def test_bias_aware_range_gradient_is_the_range_models_derivative():
     """Central differences of the one range model (:func:`estimators.models.range_residual`) in
-    the position and the parameters: the sound-speed column is slant range over sigma."""
+    the position and the parameters: the sound-speed column is slant range over sigma, the
+    drift's the anchor's gradient times the distance the master travelled."""
     config = make_config()
-    slave, anchor, depth = np.array([310.0, -120.0]), np.array([20.0, 45.0]), -30.0
+    slave, anchor, depth, travelled = np.array([310.0, -120.0]), np.array([20.0, 45.0]), -30.0, 4200.0
     sigma = float(believed_range_sigma(np.array(np.sqrt(290.0**2 + 165.0**2 + 30.0**2)), config.acoustic))
     fields = {"anchor_x": anchor[0], "anchor_y": anchor[1], "depth_difference": depth, "range": 0.0, "sigma": sigma}
-    fields |= {"offset_x": 0.0, "offset_y": 0.0}
+    fields |= {"offset_x": 0.0, "offset_y": 0.0, "travelled": travelled}
 
     def residual(z):
         c = Corrections(np.cos(z[2]), np.sin(z[2]), 1.0 + z[3], 1.0 + z[4])
-        return range_residual(z[0], z[1], fields, "range", c)
+        return range_residual(z[0], z[1], fields, "range", c, (z[5], z[6]))
 
-    z, h = np.concatenate([slave, np.zeros(3)]), 1e-6
-    numeric = [(residual(z + h * e) - residual(z - h * e)) / (2 * h) for e in np.eye(5)]
-    gradient = range_gradient(slave[None], anchor[None], depth, config.acoustic, ALL_BIASES)[0]
+    z, h = np.concatenate([slave, np.zeros(5)]), 1e-6
+    numeric = [(residual(z + h * e) - residual(z - h * e)) / (2 * h) for e in np.eye(7)]
+    gradient = range_gradient(slave[None], anchor[None], depth, config.acoustic, WITH_DRIFT, travelled)[0]
     np.testing.assert_allclose(gradient, numeric, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(
+        gradient[:5], range_gradient(slave[None], anchor[None], depth, config.acoustic, ALL_BIASES)[0]
+    )
     np.testing.assert_allclose(gradient[:2], range_gradient(slave[None], anchor[None], depth, config.acoustic)[0])
 
 
@@ -125,10 +130,10 @@ def test_bias_transition_is_the_corrected_motions_jacobian():
         return corrected(g[0], g[1], Corrections(np.cos(theta[0]), np.sin(theta[0]), 1.0 + theta[1], 1.0))
 
     columns = [(np.array(moved(h * e)) - np.array(moved(-h * e))) / (2 * h) for e in np.eye(2)]
-    f = bias_transition(velocity, elapsed, ALL_BIASES)[0]
+    f = bias_transition(velocity, elapsed, WITH_DRIFT)[0]
     np.testing.assert_allclose(f[:2, 2:4], np.column_stack(columns), rtol=1e-6)
-    np.testing.assert_allclose(f[:2, 4], 0.0)
-    np.testing.assert_allclose(f[2:, 2:], np.eye(3))
+    np.testing.assert_allclose(f[:2, 4:], 0.0)  # the sound speed and the master's drift move no slave
+    np.testing.assert_allclose(f[2:, 2:], np.eye(5))
     prior = np.diag([4.0, 4.0, *ALL_BIASES.sigmas**2])[None]
     grown = predict_joint(prior, velocity, np.zeros((1, 2, 2)), elapsed, ALL_BIASES)[0]
     expected = 4.0 * np.eye(2) + sum(s**2 * np.outer(c, c) for s, c in zip(ALL_BIASES.sigmas[:2], columns))
@@ -208,7 +213,7 @@ def test_tracker_extrapolates_reports_with_reported_velocity_and_current():
     now, age = 45.0, np.array([0.0, 30.0])  # slave 1's last report is two cycles old
     reported = start + ground * (now - age)[:, None]
     cov = np.broadcast_to(np.eye(2), (2, 2, 2))
-    tracker.update(MasterView(np.zeros(2), 0.0, 1.0, 20.0, reported, cov, age, water), now)
+    tracker.update(MasterView(np.zeros(2), 0.0, 1.0, 20.0, 0.0, reported, cov, age, water), now)
     np.testing.assert_allclose(tracker.velocity, ground, atol=1e-12)
     np.testing.assert_allclose(tracker.positions(np.array([60.0]))[0], start + 60.0 * ground)
 
@@ -288,7 +293,13 @@ def test_batched_greedy_plans_each_row_in_its_own_tdma_slot():
         now = batched.now
         actions = batched.act(rows)
         np.testing.assert_array_equal(actions, np.stack([policy.act(o) for policy, o in zip(alone, rows)]))
-        for state in ("pinged", "last_ping", "cross", "parameter_covariance"):  # what the next step starts from
+        for state in (
+            "pinged",
+            "last_ping",
+            "last_travelled",
+            "cross",
+            "parameter_covariance",
+        ):  # what the next step starts from
             np.testing.assert_array_equal(getattr(batched, state), [getattr(p, state)[0] for p in alone], state)
         assert batched.pinged.all()  # a step is one TDMA cycle: every master pings once
         for row, action in enumerate(actions):  # ... in its own slot, from the path of the command it chose
@@ -300,3 +311,25 @@ def test_batched_greedy_plans_each_row_in_its_own_tdma_slot():
         pairs = actions.reshape(2, 2, 2)
         observations = [env.step({"master_0": a[0], "master_1": a[1]})[0] for env, a in zip(envs, pairs)]
     assert differs
+
+
+def test_greedy_knows_the_odometer_its_pings_broadcast():
+    """The planner's odometer (from its reported navigation sigma, :func:`sensors.travelled_distance`,
+    plus its predicted path) at each of its pings is the distance the slaves heard broadcast."""
+    env = coop_auv_v0.parallel_env(max_cycles=25)
+    observations, _ = env.reset(seed=6)
+    policy = make_policy("greedy")
+    policy.reset(env.unwrapped.config)
+    planned, heard = [], []
+    while env.agents:
+        action = policy.act(observations["master_0"])
+        observations, _, _, _, infos = env.step({"master_0": action})
+        pings = [infos[s]["measurements"]["ranges"][0] for s in env.unwrapped.slaves]
+        broadcast = [p["travelled"] for p in pings if p is not None]
+        if policy.pinged and broadcast:
+            planned.append(float(policy.last_travelled[0]))
+            heard.append(broadcast[0])
+    assert len(heard) > 15 and heard[-1] > 500.0  # many pings, from far along the master's path
+    np.testing.assert_allclose(planned, heard, rtol=1e-5)
+    sigma = sensors.navigation_sigma(np.array([0.0, 1234.5]), env.unwrapped.config.sensors)
+    np.testing.assert_allclose(sensors.travelled_distance(sigma, env.unwrapped.config.sensors), [0.0, 1234.5])
