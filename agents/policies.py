@@ -432,8 +432,8 @@ def range_gradient(
     """``(..., 2 + P)``, the gradient ``a`` in the slave's position and its ``biases``' parameters
     (at zero, the prior mean) of the estimators' normalized range residual
     (:func:`estimators.models.slot_residuals`: slant range over the believed sigma) for a ping
-    sent at ``anchor`` ``(..., 2)`` with the vertical ``depth_difference`` and, by a master that
-    had ``travelled`` m (both numbers or ``(...)``; the drift of ``biases``' first master):
+    sent at ``anchor`` ``(..., 2)`` with the vertical ``depth_difference`` by a master that had
+    flown ``travelled`` m (both numbers or ``(...)``; its drift is ``biases``' first master's):
     one ping's Fisher information is ``a a^T``."""
     slaves, anchor = np.broadcast_arrays(np.asarray(slaves, dtype=float), np.asarray(anchor, dtype=float))
     depth_difference = np.broadcast_to(depth_difference, slaves.shape[:-1]).reshape(-1, 1)
