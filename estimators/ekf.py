@@ -492,15 +492,16 @@ class RejectionRuns:
             b, j = np.nonzero(again)
             states = np.concatenate([self.states[b, j], update.reception[b, j, None]], 1)
             fields = np.concatenate([self.fields[b, j], kept_fields(ranges, b, j)[:, None]], 1)
-            again[b, j] = self._misfit(states, fields, j) <= self.threshold
+            again[b, j] = self._misfit(states, fields, j, ranges.slots) <= self.threshold
             if again.any():
                 update = step(again)
         self._record(ranges, update)
         return update
 
-    def _misfit(self, states: np.ndarray, fields: np.ndarray, slots: np.ndarray) -> np.ndarray:
-        """:func:`offset_misfit` of each run, its slot's master's drift columns with it."""
-        drift, misfit = self.biases.drift_columns(int(slots.max()) + 1)[slots], np.empty(len(slots))
+    def _misfit(self, states: np.ndarray, fields: np.ndarray, slots: np.ndarray, layout: int) -> np.ndarray:
+        """:func:`offset_misfit` of each run, its slot's master's drift columns (of the ``layout``'s
+        slots) with it."""
+        drift, misfit = self.biases.drift_columns(layout)[slots], np.empty(len(slots))
         for column in np.unique(drift):
             runs = drift == column
             misfit[runs] = offset_misfit(states[runs], fields[runs], self.biases.index, int(column), self.squared)

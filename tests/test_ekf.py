@@ -279,6 +279,26 @@ def test_rejection_runs_readmit_only_the_last_of_a_run_that_agrees(rng):
             ExtendedKalmanFilter(np.zeros((1, 2)), np.eye(2)[None], gate=9.0, readmit_after=bad)
 
 
+def test_a_run_in_the_first_masters_slot_alone_is_checked_with_its_drift(rng):
+    """Two masters with their drift estimated: slot 0's rejected ranges agree and end a run while
+    slot 1's are used. The run is checked against slot 0's master's drift columns (of the two slots
+    of the layout, not of the one slot that ends a run) and re-admitted."""
+    states, fields = slant_run(rng, 1, 3, np.array([[30.0, -20.0]]), noise=0.0)
+    states = np.concatenate([states, np.zeros((1, 3, 4))], -1)  # and both masters' drift, at zero
+    runs = RejectionRuns(3, BiasModel(master_drift=1e-3, masters=2))
+    used = []
+    for k in range(3):
+        f = np.repeat(fields[:, None, k], 2, axis=1)  # (1, 2, 8): the same ping in both slots
+        ranges = Ranges(f[..., 0], f[..., 1], f[..., 2:4], f[..., 4], f[..., 5:7], np.ones((1, 2), bool))
+
+        def step(readmit, k=k):
+            verdict = np.array([[False, True]]) if readmit is None else readmit | [[False, True]]
+            return fake_update(verdict, np.repeat(states[:, None, k], 2, axis=1))
+
+        used.append(runs.update(step, ranges).used[0].tolist())
+    assert used == [[False, True], [False, True], [True, True]]
+
+
 def test_a_run_slides_past_its_disagreeing_start(rng):
     """``after=3``, one slot: two burst ranges, then ranges from one offset of the vehicle. Each
     rejection tests the last three, so the third agreeing range is the first re-admitted."""
