@@ -434,7 +434,10 @@ def range_gradient(
     (:func:`estimators.models.slot_residuals`: slant range over the believed sigma) for a ping
     sent at ``anchor`` ``(..., 2)`` with the vertical ``depth_difference`` by a master that had
     flown ``travelled`` m (both numbers or ``(...)``; its drift is ``biases``' first master's):
-    one ping's Fisher information is ``a a^T``."""
+    one ping's Fisher information is ``a a^T``. ``ValueError`` if ``biases`` has the drift of
+    more than one master."""
+    if biases.master_drift and biases.masters != 1:
+        raise ValueError(f"biases: must hold the drift of one master (masters=1), got masters={biases.masters}")
     slaves, anchor = np.broadcast_arrays(np.asarray(slaves, dtype=float), np.asarray(anchor, dtype=float))
     depth_difference = np.broadcast_to(depth_difference, slaves.shape[:-1]).reshape(-1, 1)
     travelled = np.broadcast_to(np.asarray(travelled, dtype=float), slaves.shape[:-1]).reshape(-1, 1)

@@ -281,15 +281,21 @@ def test_rejection_runs_readmit_only_the_last_of_a_run_that_agrees(rng):
 
 def test_a_run_in_the_first_masters_slot_alone_is_checked_with_its_drift(rng):
     """Two masters with their drift estimated: slot 0's rejected ranges agree and end a run while
-    slot 1's are used. The run is checked against slot 0's master's drift columns (of the two slots
-    of the layout, not of the one slot that ends a run) and re-admitted."""
+    slot 1's are used. The pings were sent from ``a - d s`` with master 0's drift ``d`` in the
+    states and growing ``s``: the run is checked against slot 0's master's drift columns (of the
+    two slots of the layout, not of the one slot that ends a run) and re-admitted; without the
+    drift, or with master 1's (zero), the anchors' 1-40 m shifts fit no common offset."""
     states, fields = slant_run(rng, 1, 3, np.array([[30.0, -20.0]]), noise=0.0)
-    states = np.concatenate([states, np.zeros((1, 3, 4))], -1)  # and both masters' drift, at zero
+    drift, travelled = np.array([1e-3, -5e-4]), np.array([1000.0, 20000.0, 40000.0])
+    fields[0, :, 2:4] += travelled[:, None] * drift  # broadcast a, sent from a - d s
+    fields[0, :, 7] = travelled
+    states = np.concatenate([states, np.broadcast_to([*drift, 0.0, 0.0], (1, 3, 4))], -1)
     runs = RejectionRuns(3, BiasModel(master_drift=1e-3, masters=2))
     used = []
     for k in range(3):
         f = np.repeat(fields[:, None, k], 2, axis=1)  # (1, 2, 8): the same ping in both slots
-        ranges = Ranges(f[..., 0], f[..., 1], f[..., 2:4], f[..., 4], f[..., 5:7], np.ones((1, 2), bool))
+        mask = np.ones((1, 2), bool)
+        ranges = Ranges(f[..., 0], f[..., 1], f[..., 2:4], f[..., 4], f[..., 5:7], mask, travelled=f[..., 7])
 
         def step(readmit, k=k):
             verdict = np.array([[False, True]]) if readmit is None else readmit | [[False, True]]

@@ -1,6 +1,8 @@
 """Scripted master policies: interface, prediction helpers against independent oracles, behaviour,
 and a small Monte Carlo showing the greedy information planner beats the trivial baselines."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -118,6 +120,8 @@ def test_bias_aware_range_gradient_is_the_range_models_derivative():
         gradient[:5], range_gradient(slave[None], anchor[None], depth, config.acoustic, ALL_BIASES)[0]
     )
     np.testing.assert_allclose(gradient[:2], range_gradient(slave[None], anchor[None], depth, config.acoustic)[0])
+    with pytest.raises(ValueError, match="biases: must hold the drift of one master"):
+        range_gradient(slave[None], anchor[None], depth, config.acoustic, replace(WITH_DRIFT, masters=2))
 
 
 def test_bias_transition_is_the_corrected_motions_jacobian():
@@ -314,22 +318,29 @@ def test_batched_greedy_plans_each_row_in_its_own_tdma_slot():
 
 
 def test_greedy_knows_the_odometer_its_pings_broadcast():
-    """The planner's odometer (from its reported navigation sigma, :func:`sensors.travelled_distance`,
-    plus its predicted path) at each of its pings is the distance the slaves heard broadcast."""
-    env = coop_auv_v0.parallel_env(max_cycles=25)
+    """Two masters, a copy each: each planner's odometer (from its reported navigation sigma,
+    :func:`sensors.travelled_distance`, plus its predicted path: master 1 pings 15 s into a step)
+    at each of its pings is the distance the slaves heard its master broadcast; with it, the
+    pings heard tell the planner of its drift."""
+    env = coop_auv_v0.parallel_env(max_cycles=25, n_masters=2)
     observations, _ = env.reset(seed=6)
-    policy = make_policy("greedy")
-    policy.reset(env.unwrapped.config)
+    pilots = own_copies(make_policy("greedy"), env.unwrapped.masters)
+    for pilot in pilots.values():
+        pilot.reset(env.unwrapped.config)
     planned, heard = [], []
     while env.agents:
-        action = policy.act(observations["master_0"])
-        observations, _, _, _, infos = env.step({"master_0": action})
-        pings = [infos[s]["measurements"]["ranges"][0] for s in env.unwrapped.slaves]
-        broadcast = [p["travelled"] for p in pings if p is not None]
-        if policy.pinged and broadcast:
-            planned.append(float(policy.last_travelled[0]))
-            heard.append(broadcast[0])
-    assert len(heard) > 15 and heard[-1] > 500.0  # many pings, from far along the master's path
+        actions = {agent: pilot.act(observations[agent]) for agent, pilot in pilots.items()}
+        observations, _, _, _, infos = env.step(actions)
+        for j, pilot in enumerate(pilots.values()):
+            pings = [infos[s]["measurements"]["ranges"][j] for s in env.unwrapped.slaves]
+            broadcast = [p["travelled"] for p in pings if p is not None]
+            if pilot.pinged and broadcast:
+                planned.append(float(pilot.last_travelled[0]))
+                heard.append(broadcast[0])
+    assert len(heard) > 30 and min(heard[-2:]) > 500.0  # many pings, from far along both paths
     np.testing.assert_allclose(planned, heard, rtol=1e-5)
+    prior = np.diag(pilots["master_1"].biases.prior_cov())[-2:]  # with no odometer it would stay there
+    drift = np.diagonal(pilots["master_1"].parameter_covariance[0, :, -2:, -2:], 0, -2, -1)  # (S, 2)
+    assert (drift < prior).all() and drift.mean() < 0.97 * prior.mean()
     sigma = sensors.navigation_sigma(np.array([0.0, 1234.5]), env.unwrapped.config.sensors)
     np.testing.assert_allclose(sensors.travelled_distance(sigma, env.unwrapped.config.sensors), [0.0, 1234.5])
