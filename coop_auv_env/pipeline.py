@@ -103,16 +103,21 @@ def unmodelled_motion(motion: Motion, every: BiasModel, modelled: BiasModel) -> 
     )
 
 
+def broadcast_variance(ranges: Ranges, every: BiasModel) -> np.ndarray:
+    """``(B, J)`` m^2 per axis, the navigation variance each slot's master broadcast with its ping,
+    ``(sigma_d s)^2`` (``s`` the slot's ``travelled``, ``sigma_d`` ``every``'s ``master_drift``)."""
+    return np.square(every.master_drift * ranges.travelled)
+
+
 def unmodelled_inputs(motion: Motion, ranges: Ranges, every: BiasModel, modelled: BiasModel) -> tuple[Motion, Ranges]:
     """:func:`unmodelled_motion`, and ``ranges`` with an unmodelled range scale error's
-    ``(sigma_rho z)^2`` and an unmodelled master drift's ``(sigma_d s)^2`` (``s`` the slot's
-    ``travelled``: the navigation variance the master broadcasts, per axis, the most it adds
-    along the line of sight) added to each range's variance."""
+    ``(sigma_rho z)^2`` and an unmodelled master drift's :func:`broadcast_variance` (per axis, the
+    most it adds along the line of sight) added to each range's variance."""
     added = np.zeros(ranges.range.shape)
     if every.range_scale and not modelled.range_scale:
         added += (every.range_scale * ranges.range) ** 2
     if every.master_drift and not modelled.master_drift:
-        added += (every.master_drift * ranges.travelled) ** 2
+        added += broadcast_variance(ranges, every)
     if added.any():
         ranges = Ranges._of_checked(**{**vars(ranges), "sigma": np.sqrt(ranges.sigma**2 + added)})
     return unmodelled_motion(motion, every, modelled), ranges
@@ -201,8 +206,8 @@ class SlavePipeline:
     def step(self, motion: Motion, ranges: Ranges) -> Estimates:
         """Feed one step's motion and the ranges heard in it (one slot per master) to every estimator."""
         if not self.biases.master_drift:  # the consider term's: what each heard master broadcast
-            broadcast = np.square(self.every.master_drift * ranges.travelled)
-            self.navigation_variance = np.where(ranges.mask, broadcast, self.navigation_variance)
+            heard = broadcast_variance(ranges, self.every)
+            self.navigation_variance = np.where(ranges.mask, heard, self.navigation_variance)
         if self.config.estimator.paired:
             ranges, self.previous = paired_ranges(ranges, self.previous, motion), ranges
         self.filters["dr"].step(unmodelled_motion(motion, self.every, NO_BIASES))
