@@ -23,7 +23,10 @@ for a batch).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import functools
+import inspect
+import typing
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from typing import Protocol
 
@@ -51,6 +54,20 @@ class MasterPolicy(Protocol):
     def reset(self, config: EnvConfig, seed: int | None = None) -> None: ...
 
     def act(self, observation: np.ndarray) -> np.ndarray: ...
+
+
+def positive(name: str, value: float) -> float:
+    """``value`` if it is above zero, else ``ValueError`` naming ``name``."""
+    if not value > 0:
+        raise ValueError(f"{name}: must be > 0, got {value!r}")
+    return value
+
+
+def at_least(name: str, value: float, low: float) -> float:
+    """``value`` if it is at least ``low``, else ``ValueError`` naming ``name`` and ``low``."""
+    if not value >= low:
+        raise ValueError(f"{name}: must be >= {low:g}, got {value!r}")
+    return value
 
 
 # ---------------------------------------------------------------------- observation and commands
@@ -273,8 +290,8 @@ class Circle(TrackingPolicy):
     name = "circle"
 
     def __init__(self, radius: float = 300.0, gain: float = 1.0) -> None:
-        self.radius = radius
-        self.gain = gain
+        self.radius = positive("radius", radius)
+        self.gain = positive("gain", gain)
 
     def command(self, view: MasterView) -> np.ndarray:
         offset = self.centroid() - view.position
@@ -298,7 +315,8 @@ class ZigZag(TrackingPolicy):
     def __init__(
         self, amplitude: float = 300.0, lead: float = 200.0, period: float = 900.0, time_constant: float = 60.0
     ) -> None:
-        self.amplitude, self.lead, self.period, self.time_constant = amplitude, lead, period, time_constant
+        self.amplitude, self.lead = at_least("amplitude", amplitude, 0.0), lead
+        self.period, self.time_constant = positive("period", period), positive("time_constant", time_constant)
 
     def sweep(self) -> tuple[float, float]:
         """Lateral offset (m) and its rate (m/s) of the triangle wave now."""
@@ -323,7 +341,8 @@ class Abeam(TrackingPolicy):
     name = "abeam"
 
     def __init__(self, standoff: float = 300.0, time_constant: float = 60.0) -> None:
-        self.standoff, self.time_constant = standoff, time_constant
+        self.standoff = at_least("standoff", standoff, 0.0)
+        self.time_constant = positive("time_constant", time_constant)
 
     def command(self, view: MasterView) -> np.ndarray:
         drift = self.tracker.mean_velocity()
@@ -599,8 +618,10 @@ class Greedy(TrackingPolicy):
     ) -> None:
         if criterion not in CRITERIA:
             raise ValueError(f"criterion: must be one of {CRITERIA}, got {criterion!r}")
-        self.lookahead, self.criterion, self.loss_weighting = lookahead, criterion, loss_weighting
-        self.penalty, self.parameters = penalty, parameters
+        self.lookahead = at_least("lookahead", lookahead, 1)
+        self.criterion, self.loss_weighting = criterion, loss_weighting
+        self.penalty, self.parameters = at_least("penalty", penalty, 0.0), parameters
+        n_speeds, n_turns = at_least("n_speeds", n_speeds, 1), at_least("n_turns", n_turns, 1)
         self.commands = command_grid(n_speeds, n_turns)
         self.master: int | np.ndarray = 0  #: the TDMA slot of the master flying this copy (``(R,)``: of each row)
 
@@ -726,7 +747,9 @@ class Greedy(TrackingPolicy):
             self.pinged |= first
 
 
-SCRIPTED: dict[str, Callable[[], MasterPolicy]] = {
+Factory = Callable[[], MasterPolicy]
+
+SCRIPTED: dict[str, Callable[..., MasterPolicy]] = {
     "stationary": Stationary,
     "transit": Transit,
     "circle": Circle,
@@ -736,8 +759,51 @@ SCRIPTED: dict[str, Callable[[], MasterPolicy]] = {
 }
 
 
-def make_policy(name: str) -> MasterPolicy:
-    """A new scripted policy of the given name (its default parameters)."""
-    if name not in SCRIPTED:
-        raise ValueError(f"policy: unknown name {name!r}; allowed: {sorted(SCRIPTED)}")
-    return SCRIPTED[name]()
+def scripted_factory(text: str, scripted: Mapping[str, Callable[..., MasterPolicy]] = SCRIPTED) -> Factory:
+    """The factory of the scripted policy ``text``: ``NAME`` (its default parameters) or
+    ``NAME:KEY=VALUE[:KEY=VALUE...]``, each ``KEY`` one of its constructor's parameters
+    (``circle:radius=200``, ``greedy:lookahead=6:criterion=trace``). ``ValueError`` naming the
+    text and what is allowed for an unknown name or key, a value of the wrong type, or one out of
+    range (the policy is built once to check)."""
+    name, *pairs = text.strip().split(":")
+    if name not in scripted:
+        raise ValueError(f"{text!r}: unknown policy name {name!r}; allowed names: {', '.join(sorted(scripted))}")
+    build = scripted[name]
+    types = parameter_types(build)
+    parameters = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or key not in types:
+            allowed = f"KEY one of {', '.join(types)}" if types else f"{name} takes no parameters"
+            raise ValueError(f"{text!r}: {pair!r} is not KEY=VALUE ({allowed})")
+        parameters[key] = parse_value(types[key], value, f"{text!r}: {key}")
+    factory = functools.partial(build, **parameters)
+    try:
+        factory()
+    except ValueError as error:
+        raise ValueError(f"{text!r}: {error}") from None
+    return factory
+
+
+def parameter_types(build: Callable[..., MasterPolicy]) -> dict[str, type]:
+    """The constructor parameters of a scripted policy and their types (``X | None``: ``X``)."""
+    hints = typing.get_type_hints(build.__init__)
+    names = list(inspect.signature(build).parameters)
+    return {key: next(t for t in typing.get_args(hints[key]) or (hints[key],) if t is not type(None)) for key in names}
+
+
+def parse_value(kind: type, text: str, label: str) -> bool | int | float | str:
+    """``text`` as a value of ``kind`` (``bool``: ``true`` or ``false``); ``ValueError`` naming ``label``."""
+    if kind is bool:
+        if text.lower() not in ("true", "false"):
+            raise ValueError(f"{label}: must be true or false, got {text!r}")
+        return text.lower() == "true"
+    try:
+        return kind(text)
+    except ValueError:
+        raise ValueError(f"{label}: must be {'an' if kind is int else 'a'} {kind.__name__}, got {text!r}") from None
+
+
+def make_policy(text: str) -> MasterPolicy:
+    """A new scripted policy ``NAME`` or ``NAME:KEY=VALUE...`` (:func:`scripted_factory`)."""
+    return scripted_factory(text)()

@@ -1,4 +1,5 @@
-"""Master policies named on the command line: ``scripted:NAME``, ``sb3:PATH`` and ``rllib:PATH``,
+"""Master policies named on the command line: ``scripted:NAME`` (or ``NAME:KEY=VALUE...``, a
+scripted policy with parameters: :func:`agents.policies.scripted_factory`), ``sb3:PATH`` and ``rllib:PATH``,
 parsed and checked before any episode runs, and each loaded once; and the slaves' policy
 (``--slaves``): ``mission`` or the slave module of an RLlib checkpoint (:func:`parse_slaves`).
 
@@ -17,15 +18,13 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from agents.policies import SCRIPTED, MasterPolicy
+from agents.policies import SCRIPTED, Factory, MasterPolicy, scripted_factory
 from coop_auv_env.config import EnvConfig
 
 KINDS = ("scripted", "sb3", "rllib")
-FORMS = "NAME, scripted:NAME, sb3:PATH.zip or rllib:PATH"
+FORMS = "NAME[:KEY=VALUE...], scripted:NAME, sb3:PATH.zip or rllib:PATH"
 MISSION = "mission"  #: the ``--slaves`` of slaves on their missions (the zero action)
 SLAVE_FORMS = f"{MISSION} or rllib:CHECKPOINT"
-
-Factory = Callable[[], MasterPolicy]
 
 
 @dataclass(frozen=True)
@@ -68,21 +67,24 @@ def bare_kind(text: str) -> str:
     return "rllib" if "/" in text or os.sep in text else "scripted"
 
 
-def parse_spec(text: str, scripted: Mapping[str, Factory] = SCRIPTED) -> PolicySpec:
+def parse_spec(text: str, scripted: Mapping[str, Callable[..., MasterPolicy]] = SCRIPTED) -> PolicySpec:
     """The :class:`PolicySpec` of ``text`` (``scripted`` gives the allowed names); ``ValueError``
     naming it and what is allowed if the name is unknown or the file missing."""
     label = text.strip()
     kind, sep, target = label.partition(":")
     if not sep or "/" in kind or os.sep in kind:
         kind, target = bare_kind(label), label
+    elif kind in scripted:  # NAME:KEY=VALUE...
+        kind, target = "scripted", label
     elif kind not in KINDS:
         raise ValueError(f"{label!r}: unknown kind {kind!r}; allowed: {FORMS}")
     target = target.strip()
     if kind == "scripted":
-        if target not in scripted:
-            names = ", ".join(sorted(scripted))
-            raise ValueError(f"{label!r}: unknown policy name; allowed names: {names} (or sb3:PATH.zip, rllib:PATH)")
-        return PolicySpec(kind, target, label, scripted[target])
+        try:
+            factory = scripted_factory(target, scripted)
+        except ValueError as error:
+            raise ValueError(f"{error} (or sb3:PATH.zip, rllib:PATH)") from None
+        return PolicySpec(kind, target, label, factory)
     if kind == "sb3" and not Path(target).is_file():
         raise ValueError(f"{label!r}: no SB3 model file at {target!r}")
     if kind == "rllib" and not Path(target).is_dir():
@@ -90,7 +92,9 @@ def parse_spec(text: str, scripted: Mapping[str, Factory] = SCRIPTED) -> PolicyS
     return PolicySpec(kind, target, label)
 
 
-def parse_specs(texts: Sequence[str], scripted: Mapping[str, Factory] = SCRIPTED) -> list[PolicySpec]:
+def parse_specs(
+    texts: Sequence[str], scripted: Mapping[str, Callable[..., MasterPolicy]] = SCRIPTED
+) -> list[PolicySpec]:
     """The specs of ``texts`` (empty entries skipped): at least one, each policy once."""
     specs = [parse_spec(t, scripted) for t in texts if t.strip()]
     if not specs:

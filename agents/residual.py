@@ -2,7 +2,8 @@
 
 Residual policy learning (Silver et al., 2018; Johannink et al., 2019): the master flies
 ``clip(base + correction, -1, 1)``, ``base`` the action of a scripted policy
-(:data:`agents.policies.SCRIPTED`) on the same observation, ``correction`` the learned policy's.
+(:data:`agents.policies.SCRIPTED`, with its parameters if given: ``circle:radius=200``) on the
+same observation, ``correction`` the learned policy's.
 A policy whose corrections are zero flies the scripted master exactly; learning starts there
 instead of from a random path. Training (``coop-auv train --residual NAME``) and evaluation
 (:class:`agents.sb3_policy.SB3Policy`, from ``run.json``) both compose through :class:`BasePilots`.
@@ -12,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.policies import SCRIPTED, make_policy
+from agents.policies import make_policy, scripted_factory
 from coop_auv_env.config import EnvConfig
 
 
@@ -22,9 +23,13 @@ def residual_action(base: np.ndarray, correction: np.ndarray) -> np.ndarray:
 
 
 def check_residual(name: str | None) -> None:
-    """``ValueError`` naming ``residual`` unless ``name`` is ``None`` or a scripted policy's."""
-    if name is not None and name not in SCRIPTED:
-        raise ValueError(f"residual: unknown scripted policy {name!r}; allowed: {sorted(SCRIPTED)}")
+    """``ValueError`` naming ``residual`` unless ``name`` is ``None`` or a scripted policy
+    (``NAME[:KEY=VALUE...]``, :func:`agents.policies.scripted_factory`)."""
+    if name is not None:
+        try:
+            scripted_factory(name)
+        except ValueError as error:
+            raise ValueError(f"residual: {error}") from None
 
 
 class BasePilots:

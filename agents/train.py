@@ -41,7 +41,7 @@ from agents.config_args import CommandParser, UsageError, add_config_arguments, 
 from agents.curves import EpisodeLog, MheEvalCallback, plot_learning_curves
 from agents.extractors import sets_policy_kwargs
 from agents.journal import plain
-from agents.policies import SCRIPTED
+from agents.policies import SCRIPTED, scripted_factory
 from agents.sb3_policy import ALGORITHMS, run_record
 from agents.slots import MAX_SLAVES
 from agents.vec_env import GAMMA, MasterVecEnv, MixedMasterVecEnv, count_configs
@@ -145,10 +145,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--residual",
-        choices=[*sorted(SCRIPTED), PLAIN],
+        type=str.strip,
         default=RESIDUAL,
         metavar="NAME",
-        help="learn corrections to the scripted master NAME's actions (residual policy learning): "
+        help="learn corrections to the scripted master NAME's actions (residual policy learning; "
+        f"NAME one of {', '.join(sorted(SCRIPTED))}, with parameters as NAME:KEY=VALUE..., e.g. circle:radius=200): "
         f"a policy of zero corrections flies NAME; evaluation applies them the same way (default: {RESIDUAL}; "
         f"{PLAIN}: a plain policy, its actions flown as they are)",
     )
@@ -424,6 +425,9 @@ def train(argv: list[str] | None = None) -> Path:
     if args.log_std_init is not None and not -10 <= args.log_std_init <= 2:
         raise UsageError(f"--log-std-init: must be in [-10, 2], got {args.log_std_init}")
     args.residual = None if args.residual == PLAIN else args.residual
+    if args.residual is not None:
+        with blame("--residual"):
+            scripted_factory(args.residual)  # checked before any env is built
     if args.log_std_init is None and args.residual is not None and args.algo in ON_POLICY:
         args.log_std_init = RESIDUAL_LOG_STD
     args.slave_counts = parse_counts(args, "slave_counts", config.n_slaves)

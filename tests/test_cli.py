@@ -31,9 +31,21 @@ def test_help_exits_0_and_a_bare_command_line_2():
         (["evaluate", "--set", "k={[1]:2}"], "--set k: '{[1]:2}' is not a value (unhashable type: 'list')"),
         (["evaluate", "--set", "max_range=-inf"], "--set max_range: must be a number in (0.0, inf], got -inf"),
         (["evaluate", "--set", "n_slaves"], "--set: expected KEY=VALUE, got 'n_slaves'"),
-        (["evaluate", "--policies", ""], "--policies: no policy given; give one or more of NAME, scripted:NAME"),
+        (
+            ["evaluate", "--policies", ""],
+            "--policies: no policy given; give one or more of NAME[:KEY=VALUE...], scripted:NAME",
+        ),
         (["evaluate", "--policies", "greedy,missing.zip"], "--policies: 'missing.zip': no SB3 model file"),
-        (["evaluate", "--policies", "teleport"], "--policies: 'teleport': unknown policy name; allowed names: abeam"),
+        (
+            ["evaluate", "--policies", "teleport"],
+            "--policies: 'teleport': unknown policy name 'teleport'; allowed names: abeam",
+        ),
+        (["evaluate", "--policies", "circle:radius=0"], "--policies: 'circle:radius=0': radius: must be > 0, got 0.0"),
+        (["evaluate", "--policies", "circle:speed=1"], "'speed=1' is not KEY=VALUE (KEY one of radius, gain)"),
+        (["evaluate", "--policies", "greedy:lookahead=two"], "'greedy:lookahead=two': lookahead: must be an int"),
+        (["evaluate", "--policies", "greedy:parameters=yes"], "parameters: must be true or false, got 'yes'"),
+        (["train", "--residual", "spiral"], "--residual: 'spiral': unknown policy name 'spiral'; allowed names: abeam"),
+        (["train", "--residual", "circle:radius=-5"], "--residual: 'circle:radius=-5': radius: must be > 0, got -5.0"),
         (["evaluate", "--policies", "ppo:x.zip"], "--policies: 'ppo:x.zip': unknown kind 'ppo'"),
         (["evaluate", "--policies", "greedy,scripted:greedy"], "the same policy as 'greedy'"),
         (["evaluate", "--episodes", "0"], "--episodes: must be >= 1, got 0"),
@@ -98,6 +110,8 @@ def test_explicit_and_bare_specs(tmp_path):
         (f"rllib:{tmp_path}", "rllib", str(tmp_path)),
         (str(tmp_path), "rllib", str(tmp_path)),
         ("scripted:circle", "scripted", "circle"),
+        ("circle:radius=200", "scripted", "circle:radius=200"),
+        ("scripted:greedy:lookahead=6:criterion=trace", "scripted", "greedy:lookahead=6:criterion=trace"),
     ]:
         spec = parse_spec(text)
         assert (spec.kind, spec.target, spec.label) == (kind, target, text.strip())

@@ -1,6 +1,7 @@
 """Scripted master policies: interface, prediction helpers against independent oracles, behaviour,
 and a small Monte Carlo showing the greedy information planner beats the trivial baselines."""
 
+import pickle
 from dataclasses import replace
 
 import numpy as np
@@ -24,6 +25,7 @@ from agents.policies import (
     range_gradient,
     range_update,
     read_observation,
+    scripted_factory,
     step_process_noise,
 )
 from coop_auv_env import coop_auv_v0, make_config, sensors
@@ -68,6 +70,38 @@ def test_make_policy_names_and_errors():
         make_policy("nope")
     with pytest.raises(ValueError, match="criterion"):
         Greedy(criterion="volume")
+
+
+def test_scripted_parameters_reach_the_policy_with_their_types():
+    circle = make_policy("circle:radius=150:gain=2")
+    assert (circle.radius, circle.gain) == (150.0, 2.0) and isinstance(circle.radius, float)
+    greedy = make_policy(" greedy:lookahead=6:criterion=trace:loss_weighting=False ")
+    assert (greedy.lookahead, greedy.criterion, greedy.loss_weighting) == (6, "trace", False)
+    assert len(make_policy("greedy:n_speeds=2:n_turns=5").commands) == 10
+    assert make_policy("transit:speed=1.5").speed == 1.5  # a float | None parameter
+    factory = scripted_factory("circle:radius=200")
+    assert factory().radius == 200.0 and factory() is not factory()
+    assert pickle.loads(pickle.dumps(factory))().radius == 200.0  # sent to Ray workers
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("circle:radius=-1", "'circle:radius=-1': radius: must be > 0, got -1.0"),
+        ("circle:radius=nan", "radius: must be > 0, got nan"),
+        ("circle:radius", "'radius' is not KEY=VALUE (KEY one of radius, gain)"),
+        ("stationary:speed=1", "'speed=1' is not KEY=VALUE (stationary takes no parameters)"),
+        ("greedy:lookahead=0", "lookahead: must be >= 1, got 0"),
+        ("greedy:lookahead=2.5", "lookahead: must be an int, got '2.5'"),
+        ("greedy:penalty=-1", "penalty: must be >= 0, got -1.0"),
+        ("zigzag:period=0", "period: must be > 0"),
+        ("abeam:standoff=-10", "standoff: must be >= 0"),
+    ],
+)
+def test_bad_scripted_parameters_name_the_key_and_the_allowed_range(text, message):
+    with pytest.raises(ValueError) as raised:
+        make_policy(text)
+    assert message in str(raised.value)
 
 
 def test_range_update_equals_information_form(rng):

@@ -73,10 +73,13 @@ def test_corrections_add_to_the_scripted_action_clipped():
     np.testing.assert_array_equal(pilots.act(obs[None])[0], circle.act(obs))
 
 
+BASE = "circle:radius=150"  #: a base with a parameter: it must reach evaluation through run.json
+
+
 @pytest.fixture(scope="module")
 def zero_correction_model(tmp_path_factory):
-    """A ``--residual circle`` run's model with its action head zeroed: its corrections are 0."""
-    path = train(["--residual", "circle", "--timesteps", "128", "--out", str(tmp_path_factory.mktemp("res")), *TINY])
+    """A ``--residual circle:radius=150`` run's model with its action head zeroed: its corrections are 0."""
+    path = train(["--residual", BASE, "--timesteps", "128", "--out", str(tmp_path_factory.mktemp("res")), *TINY])
     policy = SB3Policy(path)
     with torch.no_grad():
         for parameter in policy.model.policy.action_net.parameters():
@@ -86,21 +89,24 @@ def zero_correction_model(tmp_path_factory):
 
 def test_a_zero_correction_model_evaluates_as_the_scripted_master(zero_correction_model):
     config = make_config(max_cycles=CYCLES)
-    assert zero_correction_model.residual == "circle"
+    assert zero_correction_model.residual == BASE
     env = CoopAUVEnv(config=config)
     for seed in (1000, 1001):
-        learned, circle = run_episode(env, zero_correction_model, seed), run_episode(env, make_policy("circle"), seed)
+        learned, circle = run_episode(env, zero_correction_model, seed), run_episode(env, make_policy(BASE), seed)
         np.testing.assert_array_equal(learned.masters, circle.masters)
         np.testing.assert_array_equal(learned.errors["mhe"], circle.errors["mhe"])
+    assert not np.allclose(learned.masters, run_episode(env, make_policy("circle"), 1001).masters)  # 150 m, not 300
     batched = batched_episodes(config, zero_correction_model, [1000, 1001])
     np.testing.assert_array_equal(batched[1].masters, circle.masters)
 
 
 def test_a_residual_run_records_its_base_and_refuses_an_unknown_one(zero_correction_model):
-    assert zero_correction_model.run["residual"] == "circle"
-    with pytest.raises(ValueError, match="residual: unknown scripted policy 'spiral'"):
+    assert zero_correction_model.run["residual"] == BASE
+    with pytest.raises(ValueError, match="residual: 'spiral': unknown policy name 'spiral'"):
         MasterVecEnv(make_config(max_cycles=CYCLES), residual="spiral")
-    with pytest.raises(UsageError, match="--residual: invalid choice: 'spiral'"):
+    with pytest.raises(ValueError, match="residual: 'circle:radius=0': radius: must be > 0"):
+        MasterVecEnv(make_config(max_cycles=CYCLES), residual="circle:radius=0")
+    with pytest.raises(UsageError, match="--residual: 'spiral': unknown policy name"):
         train(["--residual", "spiral", *TINY])
 
 
