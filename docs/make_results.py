@@ -381,6 +381,8 @@ TIME = ("error_vs_time.png", "Each policy's slaves' MHE error against time, mean
 RESIDUAL_BASE = ("--residual", "circle", "--log-std-init", "-1")
 RESIDUAL = (*RESIDUAL_BASE, "--gamma", "0.995")  #: the default, spelled out
 RESIDUAL_099 = (*RESIDUAL_BASE, "--gamma", "0.99")  #: the default before its discount became 0.995
+TIGHT_CIRCLE = "circle:radius=200"  #: the best circle of a radius screen (150-450 m)
+RESIDUAL_R200 = ("--residual", TIGHT_CIRCLE, "--log-std-init", "-1", "--gamma", "0.995")
 PLAIN = ("--residual", "none")
 SB3_NOISE = ("--residual", "circle", "--log-std-init", "0", "--gamma", "0.99")  #: the residual from SB3's noise
 NOISE_MODELS = {
@@ -535,6 +537,9 @@ EXPERIMENTS: dict[str, Experiment] = {
     ),
     "residual_masters_3m_099": learned_masters(
         TRAIN_3M, RESIDUAL_099, ("greedy", "circle"), "residual", "PPO residual on circle, 3M steps, gamma 0.99"
+    ),
+    "residual_masters_r200": learned_masters(  # the tighter orbit: a better base than the default 300 m
+        TRAIN, RESIDUAL_R200, ("greedy", TIGHT_CIRCLE, "circle"), "residual_r200", "PPO residual on circle at 200 m"
     ),
 }
 
