@@ -280,18 +280,26 @@ class TrackingPolicy:
 
 
 class Circle(TrackingPolicy):
-    """Circle the slaves' estimated centroid counter-clockwise at ``radius`` m, at full speed.
+    """Circle the slaves' estimated centroid counter-clockwise at ``radius`` m, at ground speed
+    ``speed`` m/s (default: the master's maximum).
 
     A guidance vector field in the centroid's frame: tangential on the circle, turning inward
     (outward) by ``atan(gain * (d - radius) / radius)`` outside (inside); its relative speed is
-    chosen so the ground speed (centroid velocity added) is the maximum speed.
+    chosen so the ground speed (centroid velocity added) is ``speed`` where it can be.
     """
 
     name = "circle"
 
-    def __init__(self, radius: float = 300.0, gain: float = 1.0) -> None:
+    def __init__(self, radius: float = 300.0, gain: float = 1.0, speed: float | None = None) -> None:
         self.radius = positive("radius", radius)
         self.gain = positive("gain", gain)
+        self.speed = speed
+
+    def reset(self, config: EnvConfig, seed: int | None = None) -> None:
+        limits = config.master
+        if self.speed is not None and not limits.min_speed <= self.speed <= limits.max_speed:
+            raise ValueError(f"speed: must be in [{limits.min_speed:g}, {limits.max_speed:g}] m/s, got {self.speed!r}")
+        super().reset(config, seed)
 
     def command(self, view: MasterView) -> np.ndarray:
         offset = self.centroid() - view.position
@@ -301,7 +309,7 @@ class Circle(TrackingPolicy):
         direction = np.stack([np.cos(course), np.sin(course)], -1)
         drift = self.tracker.mean_velocity()
         along = dot(direction, drift)
-        top = self.config.master.max_speed
+        top = self.config.master.max_speed if self.speed is None else self.speed
         relative = -along + np.sqrt(np.maximum(along**2 - dot(drift, drift) + top**2, 0.0))
         return velocity_action(view, drift + relative[..., None] * direction, self.config)
 

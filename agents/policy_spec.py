@@ -123,7 +123,10 @@ def load_policy(spec: PolicySpec, config: EnvConfig) -> MasterPolicy:
     """``spec``'s policy, loaded and reset on ``config`` (a model trained for another observation
     fails here, before any episode)."""
     policy = spec.load()
-    policy.reset(config)
+    try:
+        policy.reset(config)
+    except ValueError as error:  # a parameter out of this configuration's range
+        raise ValueError(f"{spec.label!r}: {error}") from error
     return policy
 
 

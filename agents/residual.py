@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.policies import make_policy, scripted_factory
+from agents.policies import MasterPolicy, make_policy
 from coop_auv_env.config import EnvConfig
 
 
@@ -22,12 +22,23 @@ def residual_action(base: np.ndarray, correction: np.ndarray) -> np.ndarray:
     return np.clip(np.asarray(base) + np.asarray(correction), -1.0, 1.0).astype(np.float32)
 
 
-def check_residual(name: str | None) -> None:
-    """``ValueError`` naming ``residual`` unless ``name`` is ``None`` or a scripted policy
-    (``NAME[:KEY=VALUE...]``, :func:`agents.policies.scripted_factory`)."""
+def base_policy(name: str, config: EnvConfig) -> MasterPolicy:
+    """The scripted policy ``name`` (``NAME[:KEY=VALUE...]``, :func:`agents.policies.scripted_factory`)
+    reset on ``config``; ``ValueError`` naming ``name`` if it is unknown or a parameter is out of range."""
+    pilot = make_policy(name)
+    try:
+        pilot.reset(config)
+    except ValueError as error:  # a parameter out of this configuration's range
+        raise ValueError(f"{name!r}: {error}") from None
+    return pilot
+
+
+def check_residual(name: str | None, config: EnvConfig) -> None:
+    """``ValueError`` naming ``residual`` unless ``name`` is ``None`` or a scripted policy that
+    flies ``config`` (:func:`base_policy`)."""
     if name is not None:
         try:
-            scripted_factory(name)
+            base_policy(name, config)
         except ValueError as error:
             raise ValueError(f"residual: {error}") from None
 
@@ -39,11 +50,9 @@ class BasePilots:
     planner), as the rows of ``(E, per_env)`` observations flattened env-major are."""
 
     def __init__(self, name: str, config: EnvConfig, rows: int, per_env: int, first_master: int = 0) -> None:
-        check_residual(name)
-        self.pilot = make_policy(name)
+        self.pilot = base_policy(name, config)
         if hasattr(self.pilot, "master"):
             self.pilot.master = (first_master + np.arange(rows)) % per_env
-        self.pilot.reset(config)
 
     def act(self, observations: np.ndarray) -> np.ndarray:
         """``(rows, dim)`` raw master observations -> ``(rows, 2)`` the scripted actions."""

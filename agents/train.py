@@ -41,7 +41,8 @@ from agents.config_args import CommandParser, UsageError, add_config_arguments, 
 from agents.curves import EpisodeLog, MheEvalCallback, plot_learning_curves
 from agents.extractors import sets_policy_kwargs
 from agents.journal import plain
-from agents.policies import SCRIPTED, scripted_factory
+from agents.policies import SCRIPTED
+from agents.residual import base_policy
 from agents.sb3_policy import ALGORITHMS, run_record
 from agents.slots import MAX_SLAVES
 from agents.vec_env import GAMMA, MasterVecEnv, MixedMasterVecEnv, count_configs
@@ -427,7 +428,7 @@ def train(argv: list[str] | None = None) -> Path:
     args.residual = None if args.residual == PLAIN else args.residual
     if args.residual is not None:
         with blame("--residual"):
-            scripted_factory(args.residual)  # checked before any env is built
+            base_policy(args.residual, config)  # checked before any env is built
     if args.log_std_init is None and args.residual is not None and args.algo in ON_POLICY:
         args.log_std_init = RESIDUAL_LOG_STD
     args.slave_counts = parse_counts(args, "slave_counts", config.n_slaves)

@@ -77,7 +77,7 @@ class MasterBatch:
             raise ValueError(f"shaping: must be a finite number >= 0, got {shaping}")
         if not 0.0 < gamma <= 1.0:
             raise ValueError(f"gamma: must be in (0, 1], got {gamma}")
-        check_residual(residual)
+        check_residual(residual, config)
         self.config, self.n_envs, self.learners = config, n_envs, learners
         self.shaping, self.gamma, self.residual = shaping, gamma, residual
         self.pilots: BasePilots | None = None  # the scripted copies of the episodes running (residual)

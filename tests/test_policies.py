@@ -28,6 +28,7 @@ from agents.policies import (
     scripted_factory,
     step_process_noise,
 )
+from agents.policy_spec import load_policy, parse_spec
 from coop_auv_env import coop_auv_v0, make_config, sensors
 from coop_auv_env.acoustic import believed_range_sigma
 from coop_auv_env.dataset import own_copies
@@ -89,7 +90,7 @@ def test_scripted_parameters_reach_the_policy_with_their_types():
     [
         ("circle:radius=-1", "'circle:radius=-1': radius: must be > 0, got -1.0"),
         ("circle:radius=nan", "radius: must be > 0, got nan"),
-        ("circle:radius", "'radius' is not KEY=VALUE (KEY one of radius, gain)"),
+        ("circle:radius", "'radius' is not KEY=VALUE (KEY one of radius, gain, speed)"),
         ("stationary:speed=1", "'speed=1' is not KEY=VALUE (stationary takes no parameters)"),
         ("greedy:lookahead=0", "lookahead: must be >= 1, got 0"),
         ("greedy:lookahead=2.5", "lookahead: must be an int, got '2.5'"),
@@ -102,6 +103,14 @@ def test_bad_scripted_parameters_name_the_key_and_the_allowed_range(text, messag
     with pytest.raises(ValueError) as raised:
         make_policy(text)
     assert message in str(raised.value)
+
+
+def test_a_circle_speed_outside_the_masters_limits_is_refused_on_reset():
+    circle = make_policy("circle:speed=3")  # the limits are the configuration's
+    with pytest.raises(ValueError, match=r"speed: must be in \[0.5, 2.5\] m/s, got 3.0"):
+        circle.reset(make_config())
+    with pytest.raises(ValueError, match=r"'circle:speed=0.2': speed: must be in \[0.5, 2.5\]"):
+        load_policy(parse_spec("circle:speed=0.2"), make_config())
 
 
 def test_range_update_equals_information_form(rng):
@@ -261,12 +270,17 @@ def test_stationary_loiters_near_its_start():
     assert np.linalg.norm(log["master"] - log["start"], axis=1).max() < 100.0
 
 
-def test_circle_keeps_its_radius_around_the_slaves():
-    radius = make_policy("circle").radius
-    log = episode("circle", seed=0, steps=120)
+@pytest.mark.parametrize(
+    ("name", "radius", "speed"), [("circle", 300.0, 2.5), ("circle:radius=200:speed=2.2", 200.0, 2.2)]
+)
+def test_circle_keeps_its_radius_around_the_slaves_at_its_ground_speed(name, radius, speed):
+    """The centroid moves at about 1.5 m/s: on a tighter, slower orbit the master lags outside it."""
+    log = episode(name, seed=0, steps=120)
     distance = np.linalg.norm(log["master"] - log["slaves"].mean(axis=1), axis=1)[30:]  # after the transient
-    assert abs(distance.mean() - radius) < 0.1 * radius
+    assert abs(distance.mean() - radius) < 0.15 * radius
     assert (np.abs(distance - radius) < 0.25 * radius).all()
+    ground_speed = np.linalg.norm(np.diff(log["master"][30:], axis=0), axis=1) / 15.0  # chords: a bit short
+    assert 0.9 * speed < ground_speed.mean() <= speed
 
 
 def test_greedy_beats_stationary_and_transit():
