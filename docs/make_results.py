@@ -381,6 +381,7 @@ TIME = ("error_vs_time.png", "Each policy's slaves' MHE error against time, mean
 RESIDUAL_BASE = ("--residual", "circle", "--log-std-init", "-1")
 RESIDUAL = (*RESIDUAL_BASE, "--gamma", "0.995")  #: the default, spelled out
 RESIDUAL_099 = (*RESIDUAL_BASE, "--gamma", "0.99")  #: the default before its discount became 0.995
+NO_DRIFT = ("--set", "master_nav_drift=0")  #: the realistic world with a perfect master navigation
 TIGHT_CIRCLE = "circle:radius=200"  #: the best circle of a radius screen (150-450 m)
 RESIDUAL_R200 = ("--residual", TIGHT_CIRCLE, "--log-std-init", "-1", "--gamma", "0.995")
 PLAIN = ("--residual", "none")
@@ -414,14 +415,19 @@ def learned_masters(
     folder: str,
     label: str,
     seeds: int = 3,
+    world: tuple[str, ...] = (),
 ) -> Experiment:
     """``seeds`` training seeds of ``train`` with ``options`` (into ``{scratch}/FOLDER_sS``), then
-    their models against ``baselines`` on the held-out seeds, paired with the first baseline."""
+    their models against ``baselines`` on the held-out seeds, paired with the first baseline;
+    ``world``: ``--set`` options of both."""
     models = tuple(f"{{scratch}}/{folder}_s{s}/model.zip" for s in range(seeds))
     return Experiment(
         (
-            *((*train, *options, "--seed", str(s), "--out", f"{{scratch}}/{folder}_s{s}") for s in range(seeds)),
-            ("evaluate", "--engine", "batched", "--policies", ",".join((*baselines, *models)), *HELD_OUT),
+            *(
+                (*train, *options, *world, "--seed", str(s), "--out", f"{{scratch}}/{folder}_s{s}")
+                for s in range(seeds)
+            ),
+            ("evaluate", "--engine", "batched", "--policies", ",".join((*baselines, *models)), *world, *HELD_OUT),
         ),
         policy_table,
         (TIME,),
@@ -496,7 +502,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     ),
     "diagnostics": Experiment(DIAGNOSE, geometry_table, DIAGNOSTICS, ((DIAGNOSED[-1], "learned"),), GEOMETRY),
     "diagnostics_nodrift": Experiment(
-        (DIAGNOSE[0], (*DIAGNOSE[1], "--set", "master_nav_drift=0")),
+        (DIAGNOSE[0], (*DIAGNOSE[1], *NO_DRIFT)),
         geometry_table,
         DIAGNOSTICS,
         ((DIAGNOSED[-1], "learned"),),
@@ -537,6 +543,9 @@ EXPERIMENTS: dict[str, Experiment] = {
     ),
     "residual_masters_3m_099": learned_masters(
         TRAIN_3M, RESIDUAL_099, ("greedy", "circle"), "residual", "PPO residual on circle, 3M steps, gamma 0.99"
+    ),
+    "residual_masters_nodrift": learned_masters(  # the world without the floor the master's drift sets
+        TRAIN, RESIDUAL, ("greedy", "circle"), "residual", "PPO residual on circle", world=NO_DRIFT
     ),
     "residual_masters_r200": learned_masters(  # the tighter orbit: a better base than the default 300 m
         TRAIN, RESIDUAL_R200, ("greedy", TIGHT_CIRCLE, "circle"), "residual_r200", "PPO residual on circle at 200 m"
