@@ -36,7 +36,7 @@ from coop_auv_env import sensors
 from coop_auv_env.acoustic import believed_range_sigma, loss_probability, send_times
 from coop_auv_env.config import AcousticConfig, EnvConfig, VehicleLimits
 from coop_auv_env.observations import MASTER
-from coop_auv_env.pipeline import estimated_biases
+from coop_auv_env.pipeline import estimated_biases, sensor_biases, unmodelled_range_variance
 from coop_auv_env.rewards import master_rewards
 from coop_auv_env.world import KinematicLimits, wrap_angle
 from estimators.biases import NO_BIASES, BiasModel
@@ -455,12 +455,14 @@ def range_gradient(
     acoustic: AcousticConfig,
     biases: BiasModel = NO_BIASES,
     travelled: float | np.ndarray = 0.0,
+    added_variance: float | np.ndarray = 0.0,
 ):
     """``(..., 2 + P)``, the gradient ``a`` in the slave's position and its ``biases``' parameters
     (at zero, the prior mean) of the estimators' normalized range residual
-    (:func:`estimators.models.slot_residuals`: slant range over the believed sigma) for a ping
-    sent at ``anchor`` ``(..., 2)`` with the vertical ``depth_difference`` by a master that had
-    flown ``travelled`` m (both numbers or ``(...)``; its drift is ``biases``' first master's):
+    (:func:`estimators.models.slot_residuals`: slant range over the believed sigma, with the
+    ``added_variance`` m^2 of the errors they do not model) for a ping sent at ``anchor``
+    ``(..., 2)`` with the vertical ``depth_difference`` by a master that had flown ``travelled`` m
+    (both numbers or ``(...)``, as ``added_variance``; its drift is ``biases``' first master's):
     one ping's Fisher information is ``a a^T``. ``ValueError`` if ``biases`` has the drift of
     more than one master."""
     if biases.master_drift and biases.masters != 1:
@@ -468,12 +470,13 @@ def range_gradient(
     slaves, anchor = np.broadcast_arrays(np.asarray(slaves, dtype=float), np.asarray(anchor, dtype=float))
     depth_difference = np.broadcast_to(depth_difference, slaves.shape[:-1]).reshape(-1, 1)
     travelled = np.broadcast_to(np.asarray(travelled, dtype=float), slaves.shape[:-1]).reshape(-1, 1)
+    added_variance = np.broadcast_to(added_variance, slaves.shape[:-1]).reshape(-1, 1)
     shape, flat = slaves.shape, slaves.reshape(-1, 2)
     state = np.ascontiguousarray(np.concatenate([flat, np.zeros((len(flat), biases.size))], 1))
     distance = slant_range(flat, anchor.reshape(-1, 2), depth_difference[:, 0])[:, None]
     fields = (
         distance,
-        believed_range_sigma(distance, acoustic),
+        np.sqrt(believed_range_sigma(distance, acoustic) ** 2 + added_variance),
         np.ascontiguousarray(anchor.reshape(-1, 1, 2)),
         np.ascontiguousarray(depth_difference, dtype=float),
         np.zeros((len(state), 1, 2)),
@@ -516,9 +519,12 @@ def ping_update(
     """Covariances ``(..., S, 2 + P, 2 + P)`` of the slaves' positions and ``biases``' parameters
     after a ping sent at ``anchor`` ``(..., 1, 2)`` by a master that had ``travelled`` m
     (``(..., 1)`` or a number) and heard at ``slaves`` ``(..., S, 2)`` (slant geometry), weighted
-    by :func:`reception_weight`."""
-    weight = reception_weight(slant_range(slaves, anchor, depth_difference), config.acoustic, loss_weighting)
-    gradient = range_gradient(slaves, anchor, depth_difference, config.acoustic, biases, travelled)
+    by :func:`reception_weight`; its range variance is the estimators' (the range errors they do
+    not estimate added: :func:`coop_auv_env.pipeline.unmodelled_range_variance`)."""
+    distance = slant_range(slaves, anchor, depth_difference)
+    weight = reception_weight(distance, config.acoustic, loss_weighting)
+    added = unmodelled_range_variance(distance, travelled, sensor_biases(config), estimated_biases(config))
+    gradient = range_gradient(slaves, anchor, depth_difference, config.acoustic, biases, travelled, added)
     return range_update(covariance, gradient, weight)
 
 

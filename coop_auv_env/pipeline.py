@@ -103,21 +103,31 @@ def unmodelled_motion(motion: Motion, every: BiasModel, modelled: BiasModel) -> 
     )
 
 
-def broadcast_variance(ranges: Ranges, every: BiasModel) -> np.ndarray:
-    """``(B, J)`` m^2 per axis, the navigation variance each slot's master broadcast with its ping,
-    ``(sigma_d s)^2`` (``s`` the slot's ``travelled``, ``sigma_d`` ``every``'s ``master_drift``)."""
-    return np.square(every.master_drift * ranges.travelled)
+def broadcast_variance(travelled: np.ndarray, every: BiasModel) -> np.ndarray:
+    """m^2 per axis, the navigation variance a master broadcasts with its ping after flying
+    ``travelled`` m, ``(sigma_d s)^2`` (``sigma_d`` ``every``'s ``master_drift``)."""
+    return np.square(every.master_drift * np.asarray(travelled))
+
+
+def unmodelled_range_variance(
+    distance: np.ndarray, travelled: np.ndarray, every: BiasModel, modelled: BiasModel
+) -> np.ndarray:
+    """m^2, of the broadcast shape of ``distance`` and ``travelled``: what the range errors of
+    ``every`` that ``modelled`` does not estimate add to a range's variance, an unmodelled range
+    scale error's ``(sigma_rho z)^2`` and an unmodelled master drift's :func:`broadcast_variance`
+    (per axis, the most it adds along the line of sight)."""
+    added = np.zeros(np.broadcast_shapes(np.shape(distance), np.shape(travelled)))
+    if every.range_scale and not modelled.range_scale:
+        added += (every.range_scale * np.asarray(distance)) ** 2
+    if every.master_drift and not modelled.master_drift:
+        added += broadcast_variance(travelled, every)
+    return added
 
 
 def unmodelled_inputs(motion: Motion, ranges: Ranges, every: BiasModel, modelled: BiasModel) -> tuple[Motion, Ranges]:
-    """:func:`unmodelled_motion`, and ``ranges`` with an unmodelled range scale error's
-    ``(sigma_rho z)^2`` and an unmodelled master drift's :func:`broadcast_variance` (per axis, the
-    most it adds along the line of sight) added to each range's variance."""
-    added = np.zeros(ranges.range.shape)
-    if every.range_scale and not modelled.range_scale:
-        added += (every.range_scale * ranges.range) ** 2
-    if every.master_drift and not modelled.master_drift:
-        added += broadcast_variance(ranges, every)
+    """:func:`unmodelled_motion`, and ``ranges`` with :func:`unmodelled_range_variance` added to
+    each range's variance."""
+    added = unmodelled_range_variance(ranges.range, ranges.travelled, every, modelled)
     if added.any():
         ranges = Ranges._of_checked(**{**vars(ranges), "sigma": np.sqrt(ranges.sigma**2 + added)})
     return unmodelled_motion(motion, every, modelled), ranges
@@ -206,7 +216,7 @@ class SlavePipeline:
     def step(self, motion: Motion, ranges: Ranges) -> Estimates:
         """Feed one step's motion and the ranges heard in it (one slot per master) to every estimator."""
         if not self.biases.master_drift:  # the consider term's: what each heard master broadcast
-            heard = broadcast_variance(ranges, self.every)
+            heard = broadcast_variance(ranges.travelled, self.every)
             self.navigation_variance = np.where(ranges.mask, heard, self.navigation_variance)
         if self.config.estimator.paired:
             ranges, self.previous = paired_ranges(ranges, self.previous, motion), ranges

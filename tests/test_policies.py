@@ -141,6 +141,26 @@ def test_ping_information_is_the_slant_range_fisher_information():
     np.testing.assert_allclose(updated[0], np.linalg.inv(np.linalg.inv(prior[0]) + fisher), rtol=1e-10)
 
 
+def test_a_ping_carries_the_estimators_range_variance_with_what_they_do_not_estimate():
+    """Hand-computed on the 50 m slant of the test above, by a master that had flown 2 km: the
+    estimators estimate the sound-speed scale and the drift by default, so the range variance is
+    the white one; unestimated, they add (sigma_rho 50)^2 and (sigma_d 2000)^2 (per axis), and so
+    does the planner."""
+    slave, anchor, prior = np.array([[40.0, 0.0]]), np.zeros((1, 2)), np.diag([25.0, 16.0])[None]
+    for estimated in (True, False):
+        config = make_config(
+            loss_far=0.0, loss_near=0.0, estimate_range_scale=estimated, estimate_master_drift=estimated
+        )
+        variance = float(believed_range_sigma(np.array(50.0), config.acoustic)) ** 2
+        if not estimated:
+            sigma_rho = config.acoustic.sound_speed_error / np.sqrt(3.0)  # uniform in +-error
+            sigma_d = config.sensors.master_nav_drift / np.sqrt(2.0)  # per axis
+            variance += (sigma_rho * 50.0) ** 2 + (sigma_d * 2000.0) ** 2
+        updated = ping_update(prior, anchor, slave, -30.0, config, loss_weighting=True, travelled=2000.0)
+        fisher = np.diag([0.8**2 / variance, 0.0])
+        np.testing.assert_allclose(updated[0], np.linalg.inv(np.linalg.inv(prior[0]) + fisher), rtol=1e-10)
+
+
 def test_bias_aware_range_gradient_is_the_range_models_derivative():
     """Central differences of the one range model (:func:`estimators.models.range_residual`) in
     the position and the parameters: the sound-speed column is slant range over sigma, the
