@@ -476,7 +476,7 @@ def range_gradient(
     distance = slant_range(flat, anchor.reshape(-1, 2), depth_difference[:, 0])[:, None]
     fields = (
         distance,
-        np.sqrt(believed_range_sigma(distance, acoustic) ** 2 + added_variance),
+        np.hypot(believed_range_sigma(distance, acoustic), np.sqrt(added_variance)),  # exact with none added
         np.ascontiguousarray(anchor.reshape(-1, 1, 2)),
         np.ascontiguousarray(depth_difference, dtype=float),
         np.zeros((len(state), 1, 2)),
