@@ -69,7 +69,7 @@ from agents.config_args import (
 )
 from agents.consistency import BAND_NOTE, band_text, nees_fields
 from agents.episodes import Episode, Runner, serial_runner
-from agents.policy_spec import MISSION, SLAVE_FORMS, load_policies, load_policy, parse_slaves, parse_specs
+from agents.policy_spec import FORMS, MISSION, SLAVE_FORMS, load_policies, load_policy, parse_slaves, parse_specs
 from coop_auv_env.config import EnvConfig
 from coop_auv_env.pipeline import ESTIMATORS
 
@@ -178,7 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--policies",
         default="stationary,greedy",
-        help="comma-separated NAME, scripted:NAME, sb3:MODEL.zip or rllib:CHECKPOINT (a bare .zip: SB3)",
+        help=f"comma-separated {FORMS} (a bare .zip: SB3)",
     )
     parser.add_argument(
         "--slaves",

@@ -25,7 +25,7 @@ import numpy as np
 from agents.config_args import CommandParser, UsageError, add_config_arguments, blame, config_from_args
 from agents.episodes import pilots
 from agents.policies import MasterPolicy
-from agents.policy_spec import load_policies, parse_specs
+from agents.policy_spec import FORMS, load_policies, parse_specs
 from coop_auv_env.config import EnvConfig
 from coop_auv_env.env import CoopAUVEnv
 
@@ -89,7 +89,7 @@ def file_label(label: str) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = CommandParser(prog="coop-auv render", description=__doc__.splitlines()[0])
-    parser.add_argument("--policy", default="greedy", help="NAME, scripted:NAME, sb3:MODEL.zip or rllib:CHECKPOINT")
+    parser.add_argument("--policy", default="greedy", help=FORMS)
     parser.add_argument("--seed", type=int, default=0, help="the episode's seed")
     parser.add_argument("--out", type=Path, default=Path("episode.gif"), help="the video: .gif, or .mp4")
     parser.add_argument("--fps", type=float, default=10.0, help="frames per second of the video")

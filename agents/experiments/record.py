@@ -24,7 +24,7 @@ from agents.config_args import (
     config_from_args,
     shows_progress,
 )
-from agents.policy_spec import load_policy, parse_spec
+from agents.policy_spec import FORMS, load_policy, parse_spec
 from coop_auv_env import dataset
 
 
@@ -33,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--out", type=Path, required=True, help="the .npz file to write")
     parser.add_argument("--seed", type=int, default=0, help="seed of the first episode")
-    parser.add_argument("--policy", default="circle", help="the master policy: a scripted name, or sb3:/rllib:PATH")
+    parser.add_argument("--policy", default="circle", help=f"the master policy: {FORMS}")
     parser.add_argument("--resume", action="store_true", help="skip the episodes already kept in OUT.episodes.jsonl")
     add_quiet_argument(parser)
     add_config_arguments(parser)
