@@ -125,8 +125,10 @@ def load_policy(spec: PolicySpec, config: EnvConfig) -> MasterPolicy:
     policy = spec.load()
     try:
         policy.reset(config)
-    except ValueError as error:  # a parameter out of this configuration's range
-        raise ValueError(f"{spec.label!r}: {error}") from error
+    except ValueError as error:
+        if spec.factory is None:  # a model's own error names its file
+            raise
+        raise ValueError(f"{spec.label!r}: {error}") from error  # a parameter out of the configuration's range
     return policy
 
 
