@@ -57,17 +57,23 @@ class MasterPolicy(Protocol):
 
 
 def positive(name: str, value: float) -> float:
-    """``value`` if it is above zero, else ``ValueError`` naming ``name``."""
-    if not value > 0:
-        raise ValueError(f"{name}: must be > 0, got {value!r}")
+    """``value`` if it is finite and above zero, else ``ValueError`` naming ``name``."""
+    if not 0 < value < np.inf:
+        raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
     return value
 
 
 def at_least(name: str, value: float, low: float) -> float:
-    """``value`` if it is at least ``low``, else ``ValueError`` naming ``name`` and ``low``."""
-    if not value >= low:
-        raise ValueError(f"{name}: must be >= {low:g}, got {value!r}")
+    """``value`` if it is finite and at least ``low``, else ``ValueError`` naming ``name`` and ``low``."""
+    if not low <= value < np.inf:
+        raise ValueError(f"{name}: must be a finite number >= {low:g}, got {value!r}")
     return value
+
+
+def check_speed(speed: float | None, limits: VehicleLimits) -> None:
+    """``ValueError`` naming ``speed`` unless it is ``None`` or within the vehicle's ``limits``."""
+    if speed is not None and not limits.min_speed <= speed <= limits.max_speed:
+        raise ValueError(f"speed: must be in [{limits.min_speed:g}, {limits.max_speed:g}] m/s, got {speed!r}")
 
 
 # ---------------------------------------------------------------------- observation and commands
@@ -240,6 +246,10 @@ class Transit(ConstantPolicy):
         super().__init__()
         self.speed = speed
 
+    def reset(self, config: EnvConfig, seed: int | None = None) -> None:
+        check_speed(self.speed, config.master)
+        super().reset(config, seed)
+
     def constant(self, config: EnvConfig) -> np.ndarray:
         speed = config.mission.cruise_speed if self.speed is None else self.speed
         return np.array([speed_command(speed, config.master), 0.0])
@@ -296,9 +306,7 @@ class Circle(TrackingPolicy):
         self.speed = speed
 
     def reset(self, config: EnvConfig, seed: int | None = None) -> None:
-        limits = config.master
-        if self.speed is not None and not limits.min_speed <= self.speed <= limits.max_speed:
-            raise ValueError(f"speed: must be in [{limits.min_speed:g}, {limits.max_speed:g}] m/s, got {self.speed!r}")
+        check_speed(self.speed, config.master)
         super().reset(config, seed)
 
     def command(self, view: MasterView) -> np.ndarray:
@@ -635,7 +643,7 @@ class Greedy(TrackingPolicy):
         self.lookahead = at_least("lookahead", lookahead, 1)
         self.criterion, self.loss_weighting = criterion, loss_weighting
         self.penalty, self.parameters = at_least("penalty", penalty, 0.0), parameters
-        n_speeds, n_turns = at_least("n_speeds", n_speeds, 1), at_least("n_turns", n_turns, 1)
+        n_speeds, n_turns = at_least("n_speeds", n_speeds, 2), at_least("n_turns", n_turns, 2)  # both ends
         self.commands = command_grid(n_speeds, n_turns)
         self.master: int | np.ndarray = 0  #: the TDMA slot of the master flying this copy (``(R,)``: of each row)
 
@@ -779,17 +787,20 @@ def scripted_factory(text: str, scripted: Mapping[str, Callable[..., MasterPolic
     (``circle:radius=200``, ``greedy:lookahead=6:criterion=trace``). ``ValueError`` naming the
     text and what is allowed for an unknown name or key, a value of the wrong type, or one out of
     range (the policy is built once to check)."""
-    name, *pairs = text.strip().split(":")
+    name, *pairs = (part.strip() for part in text.strip().split(":"))
     if name not in scripted:
         raise ValueError(f"{text!r}: unknown policy name {name!r}; allowed names: {', '.join(sorted(scripted))}")
     build = scripted[name]
     types = parameter_types(build)
+    allowed = f"KEY one of {', '.join(types)}" if types else f"{name} takes no parameters"
     parameters = {}
     for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep or key not in types:
-            allowed = f"KEY one of {', '.join(types)}" if types else f"{name} takes no parameters"
+        key, sep, value = (part.strip() for part in pair.partition("="))
+        if not sep:
             raise ValueError(f"{text!r}: {pair!r} is not KEY=VALUE ({allowed})")
+        if key not in types or key in parameters:
+            problem = "given twice" if key in parameters else "unknown key"
+            raise ValueError(f"{text!r}: {key!r}: {problem} ({allowed})")
         parameters[key] = parse_value(types[key], value, f"{text!r}: {key}")
     factory = functools.partial(build, **parameters)
     try:
@@ -802,8 +813,10 @@ def scripted_factory(text: str, scripted: Mapping[str, Callable[..., MasterPolic
 def parameter_types(build: Callable[..., MasterPolicy]) -> dict[str, type]:
     """The constructor parameters of a scripted policy and their types (``X | None``: ``X``)."""
     hints = typing.get_type_hints(build.__init__)
-    names = list(inspect.signature(build).parameters)
-    return {key: next(t for t in typing.get_args(hints[key]) or (hints[key],) if t is not type(None)) for key in names}
+    types = {key: hints.get(key, str) for key in inspect.signature(build).parameters}  # unhinted: text
+    return {
+        key: next(t for t in typing.get_args(kind) or (kind,) if t is not type(None)) for key, kind in types.items()
+    }
 
 
 def parse_value(kind: type, text: str, label: str) -> bool | int | float | str:

@@ -83,7 +83,8 @@ def parse_spec(text: str, scripted: Mapping[str, Callable[..., MasterPolicy]] = 
         try:
             factory = scripted_factory(target, scripted)
         except ValueError as error:
-            raise ValueError(f"{error} (or sb3:PATH.zip, rllib:PATH)") from None
+            other = " (or sb3:PATH.zip, rllib:PATH)" if "unknown policy name" in str(error) else ""
+            raise ValueError(f"{label!r}: {str(error).removeprefix(f'{target!r}: ')}{other}") from None
         return PolicySpec(kind, target, label, factory)
     if kind == "sb3" and not Path(target).is_file():
         raise ValueError(f"{label!r}: no SB3 model file at {target!r}")

@@ -12,7 +12,7 @@ from stable_baselines3 import PPO, SAC
 
 from agents.extractors import sets_max_slaves
 from agents.master_env import normalize_observation
-from agents.residual import BasePilots, residual_action
+from agents.residual import BasePilots, check_residual, residual_action
 from agents.slots import check_slots, pad, padded_size
 from agents.vec_env import count_configs
 from coop_auv_env.config import EnvConfig, make_config
@@ -84,6 +84,10 @@ class SB3Policy:
             given = padded_size(self.max_slaves) * self.stack
         if trained != given:
             raise ValueError(f"policy {self.name}: trained on {trained} observations, this env has {given}")
+        try:
+            check_residual(self.residual, config)
+        except ValueError as error:
+            raise ValueError(f"policy {self.name}: {error}") from None
         if self.run and config not in trained_configs(self.run):
             warnings.warn(f"policy {self.name}: evaluated on another configuration than trained on", stacklevel=2)
         self.config = config

@@ -40,12 +40,30 @@ def test_help_exits_0_and_a_bare_command_line_2():
             ["evaluate", "--policies", "teleport"],
             "--policies: 'teleport': unknown policy name 'teleport'; allowed names: abeam",
         ),
-        (["evaluate", "--policies", "circle:radius=0"], "--policies: 'circle:radius=0': radius: must be > 0, got 0.0"),
-        (["evaluate", "--policies", "circle:spin=1"], "'spin=1' is not KEY=VALUE (KEY one of radius, gain, speed)"),
+        (
+            ["evaluate", "--policies", "scripted:teleport"],
+            "--policies: 'scripted:teleport': unknown policy name 'teleport'",
+        ),
+        (["evaluate", "--policies", "circle:radius=inf"], "radius: must be a finite number > 0, got inf"),
+        (
+            ["evaluate", "--policies", "transit:speed=99"],
+            "--policies: 'transit:speed=99': speed: must be in [0.5, 2.5] m/s",
+        ),
+        (
+            ["evaluate", "--policies", "circle:radius=0"],
+            "--policies: 'circle:radius=0': radius: must be a finite number > 0, got 0.0",
+        ),
+        (
+            ["evaluate", "--policies", "circle:spin=1"],
+            "'circle:spin=1': 'spin': unknown key (KEY one of radius, gain, speed)",
+        ),
         (["evaluate", "--policies", "greedy:lookahead=two"], "'greedy:lookahead=two': lookahead: must be an int"),
         (["evaluate", "--policies", "greedy:parameters=yes"], "parameters: must be true or false, got 'yes'"),
         (["train", "--residual", "spiral"], "--residual: 'spiral': unknown policy name 'spiral'; allowed names: abeam"),
-        (["train", "--residual", "circle:radius=-5"], "--residual: 'circle:radius=-5': radius: must be > 0, got -5.0"),
+        (
+            ["train", "--residual", "circle:radius=-5"],
+            "--residual: 'circle:radius=-5': radius: must be a finite number > 0, got -5.0",
+        ),
         (["train", "--residual", "circle:speed=9"], "--residual: 'circle:speed=9': speed: must be in [0.5, 2.5] m/s"),
         (["evaluate", "--policies", "ppo:x.zip"], "--policies: 'ppo:x.zip': unknown kind 'ppo'"),
         (["evaluate", "--policies", "greedy,scripted:greedy"], "the same policy as 'greedy'"),

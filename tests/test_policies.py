@@ -74,7 +74,7 @@ def test_make_policy_names_and_errors():
 
 
 def test_scripted_parameters_reach_the_policy_with_their_types():
-    circle = make_policy("circle:radius=150:gain=2")
+    circle = make_policy("circle: radius = 150 :gain=2")  # spaces around the parts are ignored
     assert (circle.radius, circle.gain) == (150.0, 2.0) and isinstance(circle.radius, float)
     greedy = make_policy(" greedy:lookahead=6:criterion=trace:loss_weighting=False ")
     assert (greedy.lookahead, greedy.criterion, greedy.loss_weighting) == (6, "trace", False)
@@ -88,15 +88,18 @@ def test_scripted_parameters_reach_the_policy_with_their_types():
 @pytest.mark.parametrize(
     ("text", "message"),
     [
-        ("circle:radius=-1", "'circle:radius=-1': radius: must be > 0, got -1.0"),
-        ("circle:radius=nan", "radius: must be > 0, got nan"),
+        ("circle:radius=-1", "'circle:radius=-1': radius: must be a finite number > 0, got -1.0"),
+        ("circle:radius=nan", "radius: must be a finite number > 0, got nan"),
+        ("circle:gain=inf", "gain: must be a finite number > 0, got inf"),
+        ("circle:radius=200:radius=300", "'radius': given twice (KEY one of radius, gain, speed)"),
         ("circle:radius", "'radius' is not KEY=VALUE (KEY one of radius, gain, speed)"),
-        ("stationary:speed=1", "'speed=1' is not KEY=VALUE (stationary takes no parameters)"),
-        ("greedy:lookahead=0", "lookahead: must be >= 1, got 0"),
+        ("stationary:speed=1", "'speed': unknown key (stationary takes no parameters)"),
+        ("greedy:lookahead=0", "lookahead: must be a finite number >= 1, got 0"),
+        ("greedy:n_turns=1", "n_turns: must be a finite number >= 2, got 1"),
         ("greedy:lookahead=2.5", "lookahead: must be an int, got '2.5'"),
-        ("greedy:penalty=-1", "penalty: must be >= 0, got -1.0"),
-        ("zigzag:period=0", "period: must be > 0"),
-        ("abeam:standoff=-10", "standoff: must be >= 0"),
+        ("greedy:penalty=-1", "penalty: must be a finite number >= 0, got -1.0"),
+        ("zigzag:period=0", "period: must be a finite number > 0"),
+        ("abeam:standoff=-10", "standoff: must be a finite number >= 0"),
     ],
 )
 def test_bad_scripted_parameters_name_the_key_and_the_allowed_range(text, message):
@@ -111,6 +114,8 @@ def test_a_circle_speed_outside_the_masters_limits_is_refused_on_reset():
         circle.reset(make_config())
     with pytest.raises(ValueError, match=r"'circle:speed=0.2': speed: must be in \[0.5, 2.5\]"):
         load_policy(parse_spec("circle:speed=0.2"), make_config())
+    with pytest.raises(ValueError, match=r"'transit:speed=3': speed: must be in \[0.5, 2.5\]"):
+        load_policy(parse_spec("transit:speed=3"), make_config())
 
 
 def test_range_update_equals_information_form(rng):
@@ -291,13 +296,14 @@ def test_stationary_loiters_near_its_start():
 
 
 @pytest.mark.parametrize(
-    ("name", "radius", "speed"), [("circle", 300.0, 2.5), ("circle:radius=200:speed=2.2", 200.0, 2.2)]
+    ("name", "radius", "speed", "offset"),
+    [("circle", 300.0, 2.5, 0.1), ("circle:radius=200:speed=2.2", 200.0, 2.2, 0.15)],
 )
-def test_circle_keeps_its_radius_around_the_slaves_at_its_ground_speed(name, radius, speed):
+def test_circle_keeps_its_radius_around_the_slaves_at_its_ground_speed(name, radius, speed, offset):
     """The centroid moves at about 1.5 m/s: on a tighter, slower orbit the master lags outside it."""
     log = episode(name, seed=0, steps=120)
     distance = np.linalg.norm(log["master"] - log["slaves"].mean(axis=1), axis=1)[30:]  # after the transient
-    assert abs(distance.mean() - radius) < 0.15 * radius
+    assert abs(distance.mean() - radius) < offset * radius
     assert (np.abs(distance - radius) < 0.25 * radius).all()
     ground_speed = np.linalg.norm(np.diff(log["master"][30:], axis=0), axis=1) / 15.0  # chords: a bit short
     assert 0.9 * speed < ground_speed.mean() <= speed

@@ -104,7 +104,7 @@ def test_a_residual_run_records_its_base_and_refuses_an_unknown_one(zero_correct
     assert zero_correction_model.run["residual"] == BASE
     with pytest.raises(ValueError, match="residual: 'spiral': unknown policy name 'spiral'"):
         MasterVecEnv(make_config(max_cycles=CYCLES), residual="spiral")
-    with pytest.raises(ValueError, match="residual: 'circle:radius=0': radius: must be > 0"):
+    with pytest.raises(ValueError, match="residual: 'circle:radius=0': radius: must be a finite number > 0"):
         MasterVecEnv(make_config(max_cycles=CYCLES), residual="circle:radius=0")
     with pytest.raises(UsageError, match="--residual: 'spiral': unknown policy name"):
         train(["--residual", "spiral", *TINY])
@@ -123,3 +123,11 @@ def test_the_default_is_a_residual_on_circle_and_none_is_a_plain_policy(tmp_path
     np.testing.assert_allclose(PPO.load(plain).policy.log_std.detach().numpy(), 0.0, atol=0.05)
     with pytest.raises(UsageError, match="was trained with --residual none; give --residual none"):
         train(["--resume", str(plain), "--timesteps", "64", "--out", str(tmp_path / "more"), *TINY])
+
+
+def test_a_base_that_cannot_fly_the_configuration_fails_on_reset(zero_correction_model):
+    """Checked when the model is loaded, before any episode, naming the model."""
+    policy = SB3Policy(zero_correction_model.path)
+    policy.residual = "circle:speed=2.4"  # as trained for a faster master
+    with pytest.raises(ValueError, match=r"policy .*: residual: 'circle:speed=2.4': speed: must be in \[0.5, 2\]"):
+        policy.reset(make_config(master_max_speed=2.0, max_cycles=CYCLES))
