@@ -514,6 +514,12 @@ def reception_weight(distance: np.ndarray, acoustic: AcousticConfig, loss_weight
     return weight * (1.0 - loss_probability(distance, acoustic)) if loss_weighting else weight
 
 
+def range_error_models(config: EnvConfig) -> tuple[BiasModel, BiasModel]:
+    """The world's constant errors and those the estimators estimate
+    (:func:`coop_auv_env.pipeline.sensor_biases`, :func:`~coop_auv_env.pipeline.estimated_biases`)."""
+    return sensor_biases(config), estimated_biases(config)
+
+
 def ping_update(
     covariance: np.ndarray,
     anchor: np.ndarray,
@@ -523,15 +529,18 @@ def ping_update(
     loss_weighting: bool,
     biases: BiasModel = NO_BIASES,
     travelled: float | np.ndarray = 0.0,
+    range_errors: tuple[BiasModel, BiasModel] | None = None,
 ) -> np.ndarray:
     """Covariances ``(..., S, 2 + P, 2 + P)`` of the slaves' positions and ``biases``' parameters
     after a ping sent at ``anchor`` ``(..., 1, 2)`` by a master that had ``travelled`` m
     (``(..., 1)`` or a number) and heard at ``slaves`` ``(..., S, 2)`` (slant geometry), weighted
     by :func:`reception_weight`; its range variance is the estimators' (the range errors they do
-    not estimate added: :func:`coop_auv_env.pipeline.unmodelled_range_variance`)."""
+    not estimate added: :func:`coop_auv_env.pipeline.unmodelled_range_variance` of
+    ``range_errors``, :func:`range_error_models` of ``config`` unless given)."""
     distance = slant_range(slaves, anchor, depth_difference)
     weight = reception_weight(distance, config.acoustic, loss_weighting)
-    added = unmodelled_range_variance(distance, travelled, sensor_biases(config), estimated_biases(config))
+    every, modelled = range_error_models(config) if range_errors is None else range_errors
+    added = unmodelled_range_variance(distance, travelled, every, modelled)
     gradient = range_gradient(slaves, anchor, depth_difference, config.acoustic, biases, travelled, added)
     return range_update(covariance, gradient, weight)
 
@@ -650,6 +659,7 @@ class Greedy(TrackingPolicy):
     def reset(self, config: EnvConfig, seed: int | None = None) -> None:
         super().reset(config, seed)
         self.biases = replace(estimated_biases(config), masters=1)  # this master's drift only
+        self.range_errors = range_error_models(config)  # once, not per planned ping
         p, n = self.biases.size, config.n_slaves
         self.cross = np.zeros((n, 2, p))  #: m, the planner's position-parameter covariances ``(..., S, 2, P)``
         self.parameter_covariance = np.broadcast_to(self.biases.prior_cov(), (n, p, p)).copy()
@@ -696,7 +706,9 @@ class Greedy(TrackingPolicy):
             depth = self.depth_difference(view)[:, None]
             anchor = np.where(self.pinged[..., None], self.last_ping, view.position)[:, None]  # own where none
             travelled = self.last_travelled[..., None]
-            updated = ping_update(joint, anchor, view.reported, depth, self.config, False, self.biases, travelled)
+            updated = ping_update(
+                joint, anchor, view.reported, depth, self.config, False, self.biases, travelled, self.range_errors
+            )
             joint = np.where(heard[..., None, None], updated, joint)
         joint = predict_joint(joint, self.water_velocity(), rate, view.age, self.biases)
         self.cross, self.parameter_covariance = joint[..., :2, 2:], joint[..., 2:, 2:]
@@ -727,7 +739,7 @@ class Greedy(TrackingPolicy):
             travelled = path_at(odometer[rows][..., None], send - self.now, config)
             slaves = self.tracker.at(send)[rows][:, None]
             covariance[rows] = ping_update(
-                grown, anchor, slaves, depth[rows], config, self.loss_weighting, biases, travelled
+                grown, anchor, slaves, depth[rows], config, self.loss_weighting, biases, travelled, self.range_errors
             )
             elapsed[rows] = send - self.now
         return predict_joint(covariance, velocity, rate, (horizon - elapsed)[:, None, None], biases)
@@ -781,15 +793,22 @@ SCRIPTED: dict[str, Callable[..., MasterPolicy]] = {
 }
 
 
-def scripted_factory(text: str, scripted: Mapping[str, Callable[..., MasterPolicy]] = SCRIPTED) -> Factory:
+def scripted_factory(
+    text: str,
+    scripted: Mapping[str, Callable[..., MasterPolicy]] = SCRIPTED,
+    label: str | None = None,
+    others: str = "",
+) -> Factory:
     """The factory of the scripted policy ``text``: ``NAME`` (its default parameters) or
     ``NAME:KEY=VALUE[:KEY=VALUE...]``, each ``KEY`` one of its constructor's parameters
     (``circle:radius=200``, ``greedy:lookahead=6:criterion=trace``). ``ValueError`` naming the
     text and what is allowed for an unknown name or key, a value of the wrong type, or one out of
-    range (the policy is built once to check)."""
+    range (the policy is built once to check); the messages quote ``label`` (default ``text``),
+    and an unknown name's lists ``others``, the forms allowed besides."""
+    label = repr(text if label is None else label)
     name, *pairs = (part.strip() for part in text.strip().split(":"))
     if name not in scripted:
-        raise ValueError(f"{text!r}: unknown policy name {name!r}; allowed names: {', '.join(sorted(scripted))}")
+        raise ValueError(f"{label}: unknown policy name {name!r}; allowed names: {', '.join(sorted(scripted))}{others}")
     build = scripted[name]
     types = parameter_types(build)
     allowed = f"KEY one of {', '.join(types)}" if types else f"{name} takes no parameters"
@@ -797,16 +816,16 @@ def scripted_factory(text: str, scripted: Mapping[str, Callable[..., MasterPolic
     for pair in pairs:
         key, sep, value = (part.strip() for part in pair.partition("="))
         if not sep:
-            raise ValueError(f"{text!r}: {pair!r} is not KEY=VALUE ({allowed})")
+            raise ValueError(f"{label}: {pair!r} is not KEY=VALUE ({allowed})")
         if key not in types or key in parameters:
             problem = "given twice" if key in parameters else "unknown key"
-            raise ValueError(f"{text!r}: {key!r}: {problem} ({allowed})")
-        parameters[key] = parse_value(types[key], value, f"{text!r}: {key}")
+            raise ValueError(f"{label}: {key!r}: {problem} ({allowed})")
+        parameters[key] = parse_value(types[key], value, f"{label}: {key}")
     factory = functools.partial(build, **parameters)
     try:
         factory()
     except ValueError as error:
-        raise ValueError(f"{text!r}: {error}") from None
+        raise ValueError(f"{label}: {error}") from None
     return factory
 
 

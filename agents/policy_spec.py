@@ -80,11 +80,7 @@ def parse_spec(text: str, scripted: Mapping[str, Callable[..., MasterPolicy]] = 
         raise ValueError(f"{label!r}: unknown kind {kind!r}; allowed: {FORMS}")
     target = target.strip()
     if kind == "scripted":
-        try:
-            factory = scripted_factory(target, scripted)
-        except ValueError as error:
-            other = " (or sb3:PATH.zip, rllib:PATH)" if "unknown policy name" in str(error) else ""
-            raise ValueError(f"{label!r}: {str(error).removeprefix(f'{target!r}: ')}{other}") from None
+        factory = scripted_factory(target, scripted, label, others=" (or sb3:PATH.zip, rllib:PATH)")
         return PolicySpec(kind, target, label, factory)
     if kind == "sb3" and not Path(target).is_file():
         raise ValueError(f"{label!r}: no SB3 model file at {target!r}")
