@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import spearmanr
 
+from agents.evaluate import Z95
 from coop_auv_env.pipeline import ESTIMATORS
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -349,6 +350,34 @@ def rllib_sampling_table(results: dict) -> str:
     return "\n".join(lines) + f"\n\nA multi-agent env step moves every agent once. {load}."
 
 
+def engines_table(results: dict) -> str:
+    """:func:`policy_table`, then each RLlib master's paired MHE difference to each SB3 master (in m
+    and in per cent of the SB3 master's mean), and the two engines' means over their seeds."""
+    labels = dict(results["labels"])
+    errors = {spec: np.asarray(c["mhe_rmse"]) for spec, c in results["per_episode"].items()}
+    rllib = [spec for spec in errors if spec.startswith("rllib:")]
+    sb3 = [spec for spec in errors if spec.endswith(".zip")]
+    rows = ["| | " + " | ".join(f"− {labels[s]}" for s in sb3) + " |", "|---" * (len(sb3) + 1) + "|"]
+    for a in rllib:
+        cells = []
+        for b in sb3:
+            diff = errors[a] - errors[b]
+            ci = Z95 * diff.std(ddof=1) / np.sqrt(len(diff))
+            cells.append(f"{diff.mean():+.2f} ± {ci:.2f} ({100 * diff.mean() / errors[b].mean():+.1f} %)")
+        rows.append(f"| {labels[a]} | " + " | ".join(cells) + " |")
+    means = {name: np.mean([errors[s].mean() for s in specs]) for name, specs in (("RLlib", rllib), ("SB3", sb3))}
+    gap = 100 * (means["RLlib"] / means["SB3"] - 1)
+    return (
+        policy_table(results)
+        + "\n\n"
+        + "\n".join(rows)
+        + (
+            f"\n\nThe {len(rllib)} RLlib masters average {means['RLlib']:.2f} m, the {len(sb3)} SB3 masters "
+            f"{means['SB3']:.2f} m on the same episodes ({gap:+.1f} %)."
+        )
+    )
+
+
 def soak_table(results: dict) -> str:
     """``soak.py``'s parts: env-steps, rate, resident memory, non-finite values, solver fallbacks."""
     lines = [
@@ -393,6 +422,10 @@ NOISE_MODELS = {
     "{scratch}/noise_s1/eval/best_model.zip": "seed 1, its best evaluation",
 }
 HELD_OUT = ("--episodes", "300", "--seed", "1000")
+#: RLlib's PPO at SB3's budget: 245 iterations of 4096 env steps (1,003,520) on 2 env runners
+RLLIB_1M = ("train", "--engine", "rllib", "--learn", "master", "--num-env-runners", "2", "--iterations", "245")
+RLLIB_MODELS = {f"rllib:{{scratch}}/rllib_s{s}/checkpoint": f"RLlib PPO, plain, seed {s}" for s in (0, 1)}
+SB3_MODELS = {f"{{scratch}}/ppo_s{s}/model.zip": f"SB3 PPO, plain, seed {s}" for s in (0, 1, 2)}
 OTHER_SEEDS = ("--episodes", "300", "--seed", "5000")  #: seeds that took no part in choosing a recipe
 LOST = 10.0  #: m, an episode's MHE RMSE above which a slave's filters lost it (docs: Known limitations)
 GEOMETRY = ("window_min_eigenvalue", "window_circular_spread", "mhe_rmse")  #: the rank correlations' columns
@@ -496,6 +529,18 @@ EXPERIMENTS: dict[str, Experiment] = {
         (TIME,),
     ),
     "plain_masters": learned_masters(TRAIN, PLAIN, ("greedy",), "ppo", "PPO, plain (`--residual none`)"),
+    "rllib_masters": Experiment(  # needs the rllib extra (its own environment); about 90 minutes
+        (
+            *((*RLLIB_1M, "--seed", str(s), "--out", f"{{scratch}}/rllib_s{s}") for s in (0, 1)),
+            *((*TRAIN, *PLAIN, "--seed", str(s), "--out", f"{{scratch}}/ppo_s{s}") for s in (0, 1, 2)),
+            ("evaluate", "--engine", "batched", "--policies", ",".join(("greedy", *RLLIB_MODELS, *SB3_MODELS)))
+            + HELD_OUT,
+        ),
+        engines_table,
+        (TIME,),
+        (*RLLIB_MODELS.items(), *SB3_MODELS.items()),
+        ("mhe_rmse",),
+    ),
     "residual_masters": learned_masters(TRAIN, RESIDUAL, ("greedy", "circle"), "residual", "PPO residual on circle"),
     "residual_masters_099": learned_masters(
         TRAIN, RESIDUAL_099, ("greedy", "circle"), "residual", "PPO residual on circle, gamma 0.99"
