@@ -19,12 +19,14 @@ import argparse
 import csv
 import datetime
 import json
+import os
 import shutil
 import subprocess
 import sys
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -48,6 +50,10 @@ class Experiment:
     figures: tuple[tuple[str, str], ...] = ()  #: (file the last command writes, caption)
     labels: tuple[tuple[str, str], ...] = ()  #: policy spec -> the name shown in a table
     per_episode: tuple[str, ...] = ()  #: ``episodes.csv`` columns kept per policy, for a table's statistics
+    #: per command, the commit it runs at (in a worktree of it; "" or none: the checkout): results of
+    #: code no longer in the checkout, regenerated from the history
+    at: tuple[str, ...] = ()
+    reference: str = ""  #: an earlier command's ``--out`` folder (under ``{scratch}``) the table pairs with
 
 
 def estimator_table(results: dict) -> str:
@@ -62,27 +68,52 @@ def estimator_table(results: dict) -> str:
     return "\n".join(rows) + f"\n\n{after}"
 
 
+POLICY_HEADER = (
+    "| policy | MHE RMSE (m) / NEES | EKF RMSE / NEES | DR RMSE | contact | distance (km) | MHE − {}, paired (m) |"
+)
+
+
+def policy_row(label: str, r: dict, paired: str) -> str:
+    """One policy's row of :data:`POLICY_HEADER` from its ``evaluate`` summary ``r``."""
+    return (
+        f"| {label} | {r['mhe_rmse']:.2f} ± {r['mhe_rmse_ci']:.2f} / {r['mhe_nees']:.2f} | "
+        f"{r['ekf_rmse']:.2f} / {r['ekf_nees']:.2f} | {r['dr_rmse']:.2f} | {r['contact_fraction']:.2f} | "
+        f"{r['distance_travelled'] / 1000:.2f} | {paired} |"
+    )
+
+
+def policy_note(results: dict) -> str:
+    """The episode count and NEES band under a table of ``evaluate``'s policies."""
+    some = next(iter(results["policies"].values()))
+    return (
+        f"{results['episodes']} episodes; ± is the 95 % interval over episodes; "
+        f"NEES band [{some['mhe_nees_lo']:.2f}, {some['mhe_nees_hi']:.2f}]."
+    )
+
+
 def policy_table(results: dict) -> str:
     """``evaluate``'s results: per policy the MHE RMSE and NEES, EKF, DR, contact, distance, paired difference."""
     labels = dict(results["labels"])
     first = next(iter(results["policies"]))
-    rows = [
-        "| policy | MHE RMSE (m) / NEES | EKF RMSE / NEES | DR RMSE | contact | distance (km) "
-        f"| MHE − {labels.get(first, first)}, paired (m) |",
-        "|---|---|---|---|---|---|---|",
-    ]
+    rows = [POLICY_HEADER.format(labels.get(first, first)), "|---" * 7 + "|"]
     for spec, r in results["policies"].items():
         paired = "0" if spec == first else f"{r['mhe_rmse_minus_first']:+.2f} ± {r['mhe_rmse_minus_first_ci']:.2f}"
-        rows.append(
-            f"| {labels.get(spec, spec)} | {r['mhe_rmse']:.2f} ± {r['mhe_rmse_ci']:.2f} / {r['mhe_nees']:.2f} | "
-            f"{r['ekf_rmse']:.2f} / {r['ekf_nees']:.2f} | {r['dr_rmse']:.2f} | {r['contact_fraction']:.2f} | "
-            f"{r['distance_travelled'] / 1000:.2f} | {paired} |"
-        )
-    some = next(iter(results["policies"].values()))
-    return "\n".join(rows) + (
-        f"\n\n{results['episodes']} episodes; ± is the 95 % interval over episodes; "
-        f"NEES band [{some['mhe_nees_lo']:.2f}, {some['mhe_nees_hi']:.2f}]."
-    )
+        rows.append(policy_row(labels.get(spec, spec), r, paired))
+    return "\n".join(rows) + "\n\n" + policy_note(results)
+
+
+def before_after_table(results: dict) -> str:
+    """The reference evaluation's policy (run at the first command's commit) and the last one's (at
+    the last command's), each named with its commit, paired per episode with the first."""
+    before, after = results["reference"], results
+    (spec, old), (_, new) = next(iter(before["policies"].items())), next(iter(after["policies"].items()))
+    diff = np.asarray(after["per_episode"][spec]["mhe_rmse"]) - np.asarray(before["per_episode"][spec]["mhe_rmse"])
+    ci = Z95 * diff.std(ddof=1) / np.sqrt(len(diff))
+    paired = f"{diff.mean():+.2f} ± {ci:.2f} ({100 * diff.mean() / old['mhe_rmse']:+.1f} %)"
+    rows = [POLICY_HEADER.format("before"), "|---" * 7 + "|"]
+    rows.append(policy_row(f"{spec} at commit {results['at'][0]}", old, "0"))
+    rows.append(policy_row(f"{spec} at commit {results['at'][-1]}", new, paired))
+    return "\n".join(rows) + "\n\n" + policy_note(after)
 
 
 def tail_table(results: dict) -> str:
@@ -422,8 +453,18 @@ NOISE_MODELS = {
     "{scratch}/noise_s1/eval/best_model.zip": "seed 1, its best evaluation",
 }
 HELD_OUT = ("--episodes", "300", "--seed", "1000")
+FIRST_100 = ("--episodes", "100", "--seed", "1000")  #: the first 100 held-out seeds
+GREEDY_BEFORE = "6e27eaa"  #: the last commit of the greedy planner with a flat range model, no schedule, no biases
+GREEDY_AFTER = "ee986d7"  #: the bias-aware planner, with the same estimators (the gate alone, the drift not estimated)
+RLLIB_DEFAULTS = "4b5d650"  #: the last commit of ``train --engine rllib`` on RLlib's PPO defaults
+RLLIB_SB3_LIKE = "8f98c56"  #: the first with SB3's PPO settings (help texts apart)
+RLLIB_TRAIN = ("train", "--engine", "rllib", "--learn", "master", "--num-env-runners", "2", "--iterations")
+RLLIB_SETTINGS = {
+    "rllib:{scratch}/defaults/checkpoint": "RLlib's PPO defaults, 75 x 4000 steps",
+    "rllib:{scratch}/sb3like/checkpoint": "SB3's PPO settings, 73 x 4096 steps",
+}
 #: RLlib's PPO at SB3's budget: 245 iterations of 4096 env steps (1,003,520) on 2 env runners
-RLLIB_1M = ("train", "--engine", "rllib", "--learn", "master", "--num-env-runners", "2", "--iterations", "245")
+RLLIB_1M = (*RLLIB_TRAIN, "245")
 RLLIB_MODELS = {f"rllib:{{scratch}}/rllib_s{s}/checkpoint": f"RLlib PPO, plain, seed {s}" for s in (0, 1)}
 SB3_MODELS = {f"{{scratch}}/ppo_s{s}/model.zip": f"SB3 PPO, plain, seed {s}" for s in (0, 1, 2)}
 OTHER_SEEDS = ("--episodes", "300", "--seed", "5000")  #: seeds that took no part in choosing a recipe
@@ -541,6 +582,26 @@ EXPERIMENTS: dict[str, Experiment] = {
         (*RLLIB_MODELS.items(), *SB3_MODELS.items()),
         ("mhe_rmse",),
     ),
+    "greedy_before_after": Experiment(  # the planner before its bias-aware model, from the history
+        (
+            ("evaluate", "--policies", "greedy", *FIRST_100, "--out", "{scratch}/before"),
+            ("evaluate", "--policies", "greedy", *FIRST_100),
+        ),
+        before_after_table,
+        per_episode=("mhe_rmse",),
+        at=(GREEDY_BEFORE, GREEDY_AFTER),
+        reference="before",
+    ),
+    "rllib_settings": Experiment(  # needs the rllib extra; RLlib's defaults, from the history, against SB3's settings
+        (
+            (*RLLIB_TRAIN, "75", "--seed", "0", "--out", "{scratch}/defaults"),
+            (*RLLIB_TRAIN, "73", "--seed", "0", "--out", "{scratch}/sb3like"),
+            ("evaluate", "--engine", "ray", "--workers", "2", "--policies", ",".join(RLLIB_SETTINGS), *FIRST_100),
+        ),
+        policy_table,
+        labels=tuple(RLLIB_SETTINGS.items()),
+        at=(RLLIB_DEFAULTS, RLLIB_SB3_LIKE, RLLIB_SB3_LIKE),
+    ),
     "residual_masters": learned_masters(TRAIN, RESIDUAL, ("greedy", "circle"), "residual", "PPO residual on circle"),
     "residual_masters_099": learned_masters(
         TRAIN, RESIDUAL_099, ("greedy", "circle"), "residual", "PPO residual on circle, gamma 0.99"
@@ -612,59 +673,96 @@ def shown(command: str) -> str:
     return f"python {command}" if command.split()[0].endswith(".py") else f"coop-auv {command}"
 
 
-def execute(command: list[str]) -> str:
-    """Run one command from the repository's root; its standard output, printed when it ends."""
+def execute(command: list[str], where: Path = ROOT) -> str:
+    """Run one command from the checkout ``where`` (its code first on the path); its standard
+    output, printed when it ends."""
     python = [sys.executable] if command[0].endswith(".py") else [sys.executable, "-m", "agents.cli"]
     print(shown(" ".join(command)), flush=True)
-    done = subprocess.run([*python, *command], cwd=ROOT, check=True, stdout=subprocess.PIPE, text=True)
+    env = os.environ | {"PYTHONPATH": str(where)}
+    done = subprocess.run([*python, *command], cwd=where, env=env, check=True, stdout=subprocess.PIPE, text=True)
     print(done.stdout, end="", flush=True)
     return done.stdout
 
 
+@contextmanager
+def checkouts(commits: set[str], scratch: str) -> Iterator[dict[str, Path]]:
+    """A detached worktree of each of ``commits`` under ``scratch`` (``""``: the checkout itself),
+    removed at the end."""
+    trees = {c: Path(scratch) / f"at_{c}" for c in commits if c}
+    try:
+        for c, tree in trees.items():
+            subprocess.run(["git", "worktree", "add", "-q", "--detach", str(tree), c], cwd=ROOT, check=True)
+        yield trees | {"": ROOT}
+    finally:
+        for tree in trees.values():
+            subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT, check=False)
+
+
+def evaluation(out: Path, scratch: str, per_episode: tuple[str, ...]) -> dict:
+    """An ``evaluate`` folder's summaries per policy, its episode count and the ``per_episode``
+    columns of ``episodes.csv`` per policy (``scratch`` written as ``RUN``)."""
+    policies = json.loads((out / "results.json").read_text())
+    results = {"policies": {spec.replace(scratch, "RUN"): r for spec, r in policies.items()}}
+    with open(out / "episodes.csv") as f:
+        rows = list(csv.DictReader(f))
+    results["episodes"] = len({row["episode"] for row in rows})
+    if per_episode:
+        results["per_episode"] = {
+            spec.replace(scratch, "RUN"): {
+                c: [float(row[c]) for row in rows if row["policy"] == spec] for c in per_episode
+            }
+            for spec in policies
+        }
+    return results
+
+
 def run(name: str, experiment: Experiment, jobs: int = 1) -> dict:
-    """Run ``experiment``'s commands, the ones before the last ``jobs`` at a time; its results with
-    their provenance, figures copied.
+    """Run ``experiment``'s commands, the ones before the last ``jobs`` at a time, each at its
+    commit; its results with their provenance, figures copied.
 
     A benchmark script's results are the JSON object of its last line; a command's, the files of
     its ``--out`` folder."""
-    with tempfile.TemporaryDirectory() as scratch:
+    at = experiment.at or ("",) * len(experiment.commands)
+    with tempfile.TemporaryDirectory() as scratch, checkouts(set(at), scratch) as trees:
         out = Path(scratch) / "out"
         commands = [[a.replace("{scratch}", scratch) for a in c] for c in experiment.commands]
         script = commands[-1][0].endswith(".py")
         if not script:
             commands[-1] += ["--out", str(out)]
         with ThreadPoolExecutor(jobs) as pool:
-            list(pool.map(execute, commands[:-1]))  # raises the first command that failed
-        last = execute(commands[-1])
+            list(pool.map(execute, commands[:-1], [trees[c] for c in at[:-1]]))  # raises the first that failed
+        last = execute(commands[-1], trees[at[-1]])
         if script:
             results = json.loads(last.strip().splitlines()[-1].replace(scratch, "RUN"))
         elif (out / "sweep.md").exists():
             results = {"markdown": (out / "sweep.md").read_text()}
         elif commands[-1][0] == "evaluate":
-            policies = json.loads((out / "results.json").read_text())
-            results = {"policies": {spec.replace(scratch, "RUN"): r for spec, r in policies.items()}}
-            with open(out / "episodes.csv") as f:
-                rows = list(csv.DictReader(f))
-            results["episodes"] = len({row["episode"] for row in rows})
-            if experiment.per_episode:
-                results["per_episode"] = {
-                    spec.replace(scratch, "RUN"): {
-                        c: [float(row[c]) for row in rows if row["policy"] == spec] for c in experiment.per_episode
-                    }
-                    for spec in policies
-                }
+            results = evaluation(out, scratch, experiment.per_episode)
         else:
             results = json.loads((out / "results.json").read_text())
+        if experiment.reference:
+            results["reference"] = evaluation(Path(scratch) / experiment.reference, scratch, experiment.per_episode)
         for figure, _ in experiment.figures:
             shutil.copyfile(out / figure, RESULTS / f"{name}_{figure}")
     typed = [" ".join(c).replace(f" --out {out}", "").replace(scratch, "RUN") for c in commands]
     date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d")
     labels = [(spec.replace("{scratch}", "RUN"), label) for spec, label in experiment.labels]
-    return results | {"commands": typed, "commit": commit(), "date": date, "labels": labels}
+    return results | {"commands": typed, "at": list(at), "commit": commit(), "date": date, "labels": labels}
+
+
+def typed_commands(results: dict) -> str:
+    """The commands as a user runs them, each after a ``git switch`` to its commit where it changes."""
+    lines, here = [], ""
+    for command, commit in zip(results["commands"], results.get("at") or [""] * len(results["commands"])):
+        if commit != here:
+            lines.append(f"git switch --detach {commit or results['commit'].rstrip('+')}")
+            here = commit
+        lines.append(shown(command))
+    return "\n".join(lines)
 
 
 def render(name: str, experiment: Experiment, results: dict) -> str:
-    commands = "\n".join(shown(c) for c in results["commands"])
+    commands = typed_commands(results)
     figures = "".join(f"\n![{caption}](results/{name}_{f})\n" for f, caption in experiment.figures)
     return (
         f"{experiment.table(results)}\n\nProduced by `python docs/make_results.py {name}` at commit "
@@ -689,7 +787,11 @@ def main(argv: list[str] | None = None) -> None:
         parser.exit(2, f"make_results.py: error: unknown experiment {unknown[0]!r}; allowed: {allowed}\n")
     if args.list:
         for name, experiment in EXPERIMENTS.items():
-            print(name, *(f"\n  {shown(' '.join(c))}" for c in experiment.commands))
+            at = experiment.at or ("",) * len(experiment.commands)
+            print(
+                name,
+                *(f"\n  {shown(' '.join(c))}" + (f" (at {a})" if a else "") for c, a in zip(experiment.commands, at)),
+            )
         return
     names = args.names or list(EXPERIMENTS)
     if args.render:  # named: each must be kept; all: those kept
