@@ -6,9 +6,11 @@ import importlib.util
 import json
 import os
 import re
+import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from agents.cli import COMMANDS
@@ -222,6 +224,68 @@ def test_jobs_run_the_commands_before_the_last_side_by_side(tmp_path):
     results = make_results.run("pipe", experiment, jobs=2)
     assert results["heard"] == "met"
     assert results["commands"][1] == f"{script} read {pipe} RUN/heard"
+
+
+def test_a_pinned_command_runs_in_a_worktree_of_its_commit(tmp_path, monkeypatch):
+    """A command ``at`` the parent commit runs from a checkout of it (its code first on the path),
+    the next one from the checkout; the worktree is gone afterwards and the typed commands switch."""
+    git = ["git", "-C", str(ROOT)]
+    parent = subprocess.run([*git, "rev-parse", "--short", "HEAD~1"], capture_output=True, text=True, check=True)
+    script = tmp_path / "where.py"
+    script.write_text(
+        "import json, os, subprocess, sys\n"
+        "head = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], capture_output=True, text=True).stdout\n"
+        "found = {'head': head.strip(), 'path': os.environ['PYTHONPATH'] == os.getcwd()}\n"
+        "if len(sys.argv) > 1:\n"
+        "    open(sys.argv[1], 'w').write(json.dumps(found))\n"
+        "else:\n"
+        "    print(json.dumps(found | {'before': json.load(open(os.environ['BEFORE']))}))\n"
+    )
+    before = tmp_path / "before.json"
+    experiment = make_results.Experiment(
+        ((str(script), str(before)), (str(script),)), lambda results: "", at=(parent.stdout.strip(), "")
+    )
+    monkeypatch.setenv("BEFORE", str(before))
+    results = make_results.run("where", experiment)
+    assert results["before"] == {"head": parent.stdout.strip(), "path": True}
+    assert results["head"] == results["commit"].rstrip("+") and results["path"]
+    trees = subprocess.run([*git, "worktree", "list"], capture_output=True, text=True, check=True).stdout
+    assert f"at_{parent.stdout.strip()}" not in trees
+    typed = make_results.typed_commands(results).splitlines()
+    assert typed[0] == f"git switch --detach {parent.stdout.strip()}"
+    assert typed[2] == f"git switch --detach {results['commit'].rstrip('+')}"
+
+
+def test_before_after_table_pairs_the_two_commits_episodes():
+    """The paired difference of the two evaluations' per-episode errors, computed here by hand."""
+    summary = {"mhe_rmse": 4.0, "mhe_rmse_ci": 0.1, "mhe_nees": 1.7, "ekf_rmse": 4.0, "ekf_nees": 1.7}
+    summary |= {"dr_rmse": 18.0, "contact_fraction": 0.8, "distance_travelled": 7000.0}
+    summary |= {"mhe_nees_lo": 1.9, "mhe_nees_hi": 2.1}
+    before = {"policies": {"greedy": summary}, "episodes": 3, "per_episode": {"greedy": {"mhe_rmse": [4.0, 5.0, 3.0]}}}
+    after = {"policies": {"greedy": summary}, "episodes": 3, "per_episode": {"greedy": {"mhe_rmse": [3.0, 4.5, 2.5]}}}
+    table = make_results.before_after_table(after | {"reference": before, "at": ["aaaaaaa", "bbbbbbb"]})
+    diff = [-1.0, -0.5, -0.5]  # after minus before; sd 0.2887, 1.96 sd / sqrt(3) = 0.33; -0.67 / 4.0 = -16.7 %
+    assert np.isclose(np.mean(diff), -2 / 3)
+    assert "| greedy at commit aaaaaaa | 4.00 ± 0.10 / 1.70 |" in table
+    assert table.splitlines()[3].endswith("| -0.67 ± 0.33 (-16.7 %) |")
+
+
+def test_engines_table_pairs_each_rllib_master_with_each_sb3_master():
+    """Each RLlib master minus each SB3 master, per episode, and the engines' means, by hand."""
+    summary = {"mhe_rmse": 4.0, "mhe_rmse_ci": 0.1, "mhe_nees": 1.7, "ekf_rmse": 4.0, "ekf_nees": 1.7}
+    summary |= {"dr_rmse": 18.0, "contact_fraction": 0.8, "distance_travelled": 7000.0}
+    summary |= {"mhe_rmse_minus_first": 0.0, "mhe_rmse_minus_first_ci": 0.0, "mhe_nees_lo": 1.9, "mhe_nees_hi": 2.1}
+    specs = {"greedy": [1, 1], "rllib:RUN/r/checkpoint": [5, 3], "RUN/a/model.zip": [4, 4], "RUN/b/model.zip": [2, 2]}
+    results = {
+        "labels": [["rllib:RUN/r/checkpoint", "R"], ["RUN/a/model.zip", "A"], ["RUN/b/model.zip", "B"]],
+        "episodes": 2,
+        "policies": dict.fromkeys(specs, summary),
+        "per_episode": {spec: {"mhe_rmse": errors} for spec, errors in specs.items()},
+    }
+    table = make_results.engines_table(results)
+    # R - A: [1, -1], mean 0, sd sqrt(2): 1.96 sqrt(2) / sqrt(2) = 1.96; R - B: [3, 1], mean 2 (+100 %), ci 1.96
+    assert "| R | +0.00 ± 1.96 (+0.0 %) | +2.00 ± 1.96 (+100.0 %) |" in table
+    assert "The 1 RLlib masters average 4.00 m, the 2 SB3 masters 3.00 m on the same episodes (+33.3 %)." in table
 
 
 def test_geometry_table_ranks_the_episodes():
