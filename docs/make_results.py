@@ -55,6 +55,10 @@ class Experiment:
     at: tuple[str, ...] = ()
     reference: str = ""  #: an earlier command's ``--out`` folder (under ``{scratch}``) the table pairs with
 
+    def __post_init__(self) -> None:
+        if self.at and len(self.at) != len(self.commands):
+            raise ValueError(f"at: one commit per command ({len(self.commands)}), got {len(self.at)}")
+
 
 def estimator_table(results: dict) -> str:
     """``reproduce-paper``'s results: RMSE with its 95 % interval, over the bound, mean NEES with its band."""
@@ -570,7 +574,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         (TIME,),
     ),
     "plain_masters": learned_masters(TRAIN, PLAIN, ("greedy",), "ppo", "PPO, plain (`--residual none`)"),
-    "rllib_masters": Experiment(  # needs the rllib extra (its own environment); about 90 minutes
+    "rllib_masters": Experiment(  # needs the rllib extra (its own environment); about 40 minutes
         (
             *((*RLLIB_1M, "--seed", str(s), "--out", f"{{scratch}}/rllib_s{s}") for s in (0, 1)),
             *((*TRAIN, *PLAIN, "--seed", str(s), "--out", f"{{scratch}}/ppo_s{s}") for s in (0, 1, 2)),

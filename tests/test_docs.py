@@ -256,6 +256,11 @@ def test_a_pinned_command_runs_in_a_worktree_of_its_commit(tmp_path, monkeypatch
     assert typed[2] == f"git switch --detach {results['commit'].rstrip('+')}"
 
 
+def test_an_experiment_needs_one_commit_per_command():
+    with pytest.raises(ValueError, match=r"at: one commit per command \(2\), got 1"):
+        make_results.Experiment((("a",), ("b",)), str, at=("6e27eaa",))
+
+
 def test_before_after_table_pairs_the_two_commits_episodes():
     """The paired difference of the two evaluations' per-episode errors, computed here by hand."""
     summary = {"mhe_rmse": 4.0, "mhe_rmse_ci": 0.1, "mhe_nees": 1.7, "ekf_rmse": 4.0, "ekf_nees": 1.7}
