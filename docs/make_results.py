@@ -10,7 +10,10 @@ figures to ``docs/results/NAME_FIGURE.png``. The Results and Geometry pages incl
 files, so their tables are not typed by hand. ``--render`` rewrites the ``.md`` files from the kept ``.json``
 without running anything. With no names, every experiment runs (hours: the learned masters train
 three policies). The commands before an experiment's last one are independent (each trains into
-its own folder): ``--jobs N`` runs N of them at a time.
+its own folder): ``--jobs N`` runs N of them at a time. A command can be pinned to a commit of the
+history (``Experiment.at``): it runs from a worktree of that commit, its code first on the path,
+so results of code no longer in the checkout are regenerated too. ``rllib_masters`` and
+``rllib_settings`` need the ``rllib`` extra (in its own environment).
 """
 
 from __future__ import annotations
