@@ -27,6 +27,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
@@ -61,6 +62,8 @@ class Experiment:
     def __post_init__(self) -> None:
         if self.at and len(self.at) != len(self.commands):
             raise ValueError(f"at: one commit per command ({len(self.commands)}), got {len(self.at)}")
+        if self.reference and not self.per_episode:
+            raise ValueError("reference: a table pairs it per episode, so per_episode must name the columns")
 
 
 def estimator_table(results: dict) -> str:
@@ -113,13 +116,18 @@ def before_after_table(results: dict) -> str:
     """The reference evaluation's policy (run at the first command's commit) and the last one's (at
     the last command's), each named with its commit, paired per episode with the first."""
     before, after = results["reference"], results
+    if before["episodes"] != after["episodes"]:
+        raise ValueError(
+            f"the evaluations flew {before['episodes']} and {after['episodes']} episodes; pairing needs the same"
+        )
     (spec, old), (_, new) = next(iter(before["policies"].items())), next(iter(after["policies"].items()))
     diff = np.asarray(after["per_episode"][spec]["mhe_rmse"]) - np.asarray(before["per_episode"][spec]["mhe_rmse"])
     ci = Z95 * diff.std(ddof=1) / np.sqrt(len(diff))
     paired = f"{diff.mean():+.2f} ± {ci:.2f} ({100 * diff.mean() / old['mhe_rmse']:+.1f} %)"
+    first, last = ((c or results["commit"])[:7] for c in (results["at"][0], results["at"][-1]))
     rows = [POLICY_HEADER.format("before"), "|---" * 7 + "|"]
-    rows.append(policy_row(f"{spec} at commit {results['at'][0]}", old, "0"))
-    rows.append(policy_row(f"{spec} at commit {results['at'][-1]}", new, paired))
+    rows.append(policy_row(f"{spec} at commit {first}", old, "0"))
+    rows.append(policy_row(f"{spec} at commit {last}", new, paired))
     return "\n".join(rows) + "\n\n" + policy_note(after)
 
 
@@ -461,10 +469,14 @@ NOISE_MODELS = {
 }
 HELD_OUT = ("--episodes", "300", "--seed", "1000")
 FIRST_100 = ("--episodes", "100", "--seed", "1000")  #: the first 100 held-out seeds
-GREEDY_BEFORE = "6e27eaa"  #: the last commit of the greedy planner with a flat range model, no schedule, no biases
-GREEDY_AFTER = "ee986d7"  #: the bias-aware planner, with the same estimators (the gate alone, the drift not estimated)
-RLLIB_DEFAULTS = "4b5d650"  #: the last commit of ``train --engine rllib`` on RLlib's PPO defaults
-RLLIB_SB3_LIKE = "8f98c56"  #: the first with SB3's PPO settings (help texts apart)
+#: the last commit of the greedy planner with a flat range model, no schedule, no biases
+GREEDY_BEFORE = "6e27eaa972a8b210a463da2ed7f83079f8193d04"
+#: the bias-aware planner, with the same estimators (the gate alone, the drift not estimated)
+GREEDY_AFTER = "ee986d7a09bb19a046ef9f9368fea91914b2f502"
+RLLIB_DEFAULTS = (
+    "4b5d650db3172f8aef2359ec0b77a7082b24debe"  #: the last commit of ``train --engine rllib`` on RLlib's PPO defaults
+)
+RLLIB_SB3_LIKE = "8f98c568de6ba9d9e2c2e4a09b99118bcdffd29a"  #: the first with SB3's PPO settings (help texts apart)
 RLLIB_TRAIN = ("train", "--engine", "rllib", "--learn", "master", "--num-env-runners", "2", "--iterations")
 RLLIB_SETTINGS = {
     "rllib:{scratch}/defaults/checkpoint": "RLlib's PPO defaults, 75 x 4000 steps",
@@ -680,29 +692,39 @@ def shown(command: str) -> str:
     return f"python {command}" if command.split()[0].endswith(".py") else f"coop-auv {command}"
 
 
-def execute(command: list[str], where: Path = ROOT) -> str:
+def execute(command: list[str], where: Path = ROOT) -> tuple[str, float]:
     """Run one command from the checkout ``where`` (its code first on the path); its standard
-    output, printed when it ends."""
+    output, printed when it ends, and its wall-clock seconds."""
     python = [sys.executable] if command[0].endswith(".py") else [sys.executable, "-m", "agents.cli"]
     print(shown(" ".join(command)), flush=True)
-    env = os.environ | {"PYTHONPATH": str(where)}
-    done = subprocess.run([*python, *command], cwd=where, env=env, check=True, stdout=subprocess.PIPE, text=True)
+    path = os.pathsep.join(filter(None, (str(where), os.environ.get("PYTHONPATH"))))
+    start = time.perf_counter()
+    done = subprocess.run(
+        [*python, *command],
+        cwd=where,
+        env=os.environ | {"PYTHONPATH": path},
+        check=True,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     print(done.stdout, end="", flush=True)
-    return done.stdout
+    return done.stdout, time.perf_counter() - start
 
 
 @contextmanager
 def checkouts(commits: set[str], scratch: str) -> Iterator[dict[str, Path]]:
     """A detached worktree of each of ``commits`` under ``scratch`` (``""``: the checkout itself),
     removed at the end."""
-    trees = {c: Path(scratch) / f"at_{c}" for c in commits if c}
+    trees, added = {c: Path(scratch) / f"at_{c[:12]}" for c in commits if c}, []
     try:
         for c, tree in trees.items():
             subprocess.run(["git", "worktree", "add", "-q", "--detach", str(tree), c], cwd=ROOT, check=True)
+            added.append(tree)
         yield trees | {"": ROOT}
     finally:
-        for tree in trees.values():
+        for tree in added:
             subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT, check=False)
+        subprocess.run(["git", "worktree", "prune"], cwd=ROOT, check=False)
 
 
 def evaluation(out: Path, scratch: str, per_episode: tuple[str, ...]) -> dict:
@@ -736,9 +758,9 @@ def run(name: str, experiment: Experiment, jobs: int = 1) -> dict:
         script = commands[-1][0].endswith(".py")
         if not script:
             commands[-1] += ["--out", str(out)]
-        with ThreadPoolExecutor(jobs) as pool:
-            list(pool.map(execute, commands[:-1], [trees[c] for c in at[:-1]]))  # raises the first that failed
-        last = execute(commands[-1], trees[at[-1]])
+        with ThreadPoolExecutor(jobs) as pool:  # raises the first that failed
+            earlier = list(pool.map(execute, commands[:-1], [trees[c] for c in at[:-1]]))
+        last, seconds = execute(commands[-1], trees[at[-1]])
         if script:
             results = json.loads(last.strip().splitlines()[-1].replace(scratch, "RUN"))
         elif (out / "sweep.md").exists():
@@ -754,13 +776,15 @@ def run(name: str, experiment: Experiment, jobs: int = 1) -> dict:
     typed = [" ".join(c).replace(f" --out {out}", "").replace(scratch, "RUN") for c in commands]
     date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d")
     labels = [(spec.replace("{scratch}", "RUN"), label) for spec, label in experiment.labels]
-    return results | {"commands": typed, "at": list(at), "commit": commit(), "date": date, "labels": labels}
+    provenance = {"commands": typed, "at": list(at), "commit": commit(), "date": date, "labels": labels}
+    return results | provenance | {"seconds": [round(t, 1) for _, t in earlier] + [round(seconds, 1)]}
 
 
 def typed_commands(results: dict) -> str:
     """The commands as a user runs them, each after a ``git switch`` to its commit where it changes."""
-    lines, here = [], ""
-    for command, commit in zip(results["commands"], results.get("at") or [""] * len(results["commands"])):
+    at = results.get("at") or [""] * len(results["commands"])
+    lines, here = [], None if any(at) else ""
+    for command, commit in zip(results["commands"], at):
         if commit != here:
             lines.append(f"git switch --detach {commit or results['commit'].rstrip('+')}")
             here = commit
@@ -797,7 +821,7 @@ def main(argv: list[str] | None = None) -> None:
             at = experiment.at or ("",) * len(experiment.commands)
             print(
                 name,
-                *(f"\n  {shown(' '.join(c))}" + (f" (at {a})" if a else "") for c, a in zip(experiment.commands, at)),
+                *(f"\n  {shown(' '.join(c))}" + (f" (at {a[:7]})" if a else "") for c, a in zip(experiment.commands, at)),
             )
         return
     names = args.names or list(EXPERIMENTS)

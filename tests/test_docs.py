@@ -226,39 +226,65 @@ def test_jobs_run_the_commands_before_the_last_side_by_side(tmp_path):
     assert results["commands"][1] == f"{script} read {pipe} RUN/heard"
 
 
+WHERE = (  # a command that reports the commit it runs at and where it imports the project from
+    "import json, os, subprocess, sys\n"
+    "import agents\n"
+    "head = subprocess.run(['git', 'rev-parse', 'HEAD'], capture_output=True, text=True).stdout.strip()\n"
+    "found = {'head': head, 'imports': agents.__file__.startswith(os.getcwd() + os.sep)}\n"
+    "if sys.argv[1:] == ['fail']:\n"
+    "    sys.exit(1)\n"
+    "if sys.argv[1:]:\n"
+    "    open(sys.argv[1], 'w').write(json.dumps(found))\n"
+    "else:\n"
+    "    print(json.dumps(found | {'before': json.load(open(os.environ['BEFORE']))}))\n"
+)
+
+
+def git(*args: str) -> str:
+    return subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True, check=True).stdout.strip()
+
+
 def test_a_pinned_command_runs_in_a_worktree_of_its_commit(tmp_path, monkeypatch):
-    """A command ``at`` the parent commit runs from a checkout of it (its code first on the path),
-    the next one from the checkout; the worktree is gone afterwards and the typed commands switch."""
-    git = ["git", "-C", str(ROOT)]
-    parent = subprocess.run([*git, "rev-parse", "--short", "HEAD~1"], capture_output=True, text=True, check=True)
-    script = tmp_path / "where.py"
-    script.write_text(
-        "import json, os, subprocess, sys\n"
-        "head = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], capture_output=True, text=True).stdout\n"
-        "found = {'head': head.strip(), 'path': os.environ['PYTHONPATH'] == os.getcwd()}\n"
-        "if len(sys.argv) > 1:\n"
-        "    open(sys.argv[1], 'w').write(json.dumps(found))\n"
-        "else:\n"
-        "    print(json.dumps(found | {'before': json.load(open(os.environ['BEFORE']))}))\n"
-    )
-    before = tmp_path / "before.json"
-    experiment = make_results.Experiment(
-        ((str(script), str(before)), (str(script),)), lambda results: "", at=(parent.stdout.strip(), "")
-    )
+    """A command ``at`` the parent commit runs from a checkout of it and imports the project from
+    there, the next one from the checkout; the worktree is gone afterwards."""
+    parent, script, before = git("rev-parse", "HEAD~1"), tmp_path / "where.py", tmp_path / "before.json"
+    script.write_text(WHERE)
+    experiment = make_results.Experiment(((str(script), str(before)), (str(script),)), str, at=(parent, ""))
     monkeypatch.setenv("BEFORE", str(before))
     results = make_results.run("where", experiment)
-    assert results["before"] == {"head": parent.stdout.strip(), "path": True}
-    assert results["head"] == results["commit"].rstrip("+") and results["path"]
-    trees = subprocess.run([*git, "worktree", "list"], capture_output=True, text=True, check=True).stdout
-    assert f"at_{parent.stdout.strip()}" not in trees
-    typed = make_results.typed_commands(results).splitlines()
-    assert typed[0] == f"git switch --detach {parent.stdout.strip()}"
-    assert typed[2] == f"git switch --detach {results['commit'].rstrip('+')}"
+    assert results["before"] == {"head": parent, "imports": True}
+    assert results["head"].startswith(results["commit"].rstrip("+")) and results["imports"]
+    assert f"at_{parent[:12]}" not in git("worktree", "list")
+    assert len(results["seconds"]) == 2
 
 
-def test_an_experiment_needs_one_commit_per_command():
+def test_a_pinned_command_that_fails_leaves_no_worktree(tmp_path):
+    parent, script = git("rev-parse", "HEAD~1"), tmp_path / "where.py"
+    script.write_text(WHERE)
+    experiment = make_results.Experiment(((str(script), "fail"), (str(script),)), str, at=(parent, ""))
+    with pytest.raises(subprocess.CalledProcessError):
+        make_results.run("where", experiment)
+    assert f"at_{parent[:12]}" not in git("worktree", "list")
+
+
+def test_typed_commands_switch_to_each_commands_commit():
+    """Once any command is pinned, every change of commit is a switch, the checkout's included."""
+    results = {"commands": ["a.py", "evaluate x", "b.py"], "at": ["", "f" * 40, "f" * 40], "commit": "abc1234+"}
+    assert make_results.typed_commands(results).splitlines() == [
+        "git switch --detach abc1234",
+        "python a.py",
+        f"git switch --detach {'f' * 40}",
+        "coop-auv evaluate x",
+        "python b.py",
+    ]
+    assert make_results.typed_commands({"commands": ["a.py"], "commit": "abc1234"}) == "python a.py"
+
+
+def test_an_experiment_needs_one_commit_per_command_and_a_reference_its_columns():
     with pytest.raises(ValueError, match=r"at: one commit per command \(2\), got 1"):
         make_results.Experiment((("a",), ("b",)), str, at=("6e27eaa",))
+    with pytest.raises(ValueError, match="per_episode must name the columns"):
+        make_results.Experiment((("a",), ("b",)), str, reference="before")
 
 
 def test_before_after_table_pairs_the_two_commits_episodes():
