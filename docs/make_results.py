@@ -818,10 +818,10 @@ def main(argv: list[str] | None = None) -> None:
         parser.exit(2, f"make_results.py: error: unknown experiment {unknown[0]!r}; allowed: {allowed}\n")
     if args.list:
         for name, experiment in EXPERIMENTS.items():
-            at = experiment.at or ("",) * len(experiment.commands)
+            pinned = zip(experiment.commands, experiment.at or ("",) * len(experiment.commands))
             print(
                 name,
-                *(f"\n  {shown(' '.join(c))}" + (f" (at {a[:7]})" if a else "") for c, a in zip(experiment.commands, at)),
+                *(f"\n  {shown(' '.join(c))}" + (f" (at {pin[:7]})" if pin else "") for c, pin in pinned),
             )
         return
     names = args.names or list(EXPERIMENTS)
