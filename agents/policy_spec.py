@@ -13,6 +13,8 @@ you trust.
 
 from __future__ import annotations
 
+import functools
+import inspect
 import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -96,13 +98,23 @@ def parse_specs(
     specs = [parse_spec(t, scripted) for t in texts if t.strip()]
     if not specs:
         raise ValueError(f"no policy given; give one or more of {FORMS}, comma-separated")
-    seen: dict[tuple[str, str], str] = {}
+    seen: dict[tuple, str] = {}
     for spec in specs:
-        key = (spec.kind, spec.target)
+        key = identity(spec)
         if key in seen:
             raise ValueError(f"{spec.label!r}: the same policy as {seen[key]!r}; give each once")
         seen[key] = spec.label
     return specs
+
+
+def identity(spec: PolicySpec) -> tuple:
+    """What makes two specs one policy: a scripted one's constructor and all its arguments, the
+    defaults filled in (``circle`` is ``circle:radius=300``); a file's kind and path."""
+    if not isinstance(spec.factory, functools.partial):
+        return (spec.kind, spec.target)
+    arguments = inspect.signature(spec.factory.func).bind(**spec.factory.keywords)
+    arguments.apply_defaults()
+    return (spec.kind, spec.factory.func, tuple(sorted(arguments.arguments.items())))
 
 
 def parse_slaves(text: str) -> PolicySpec | None:

@@ -67,6 +67,11 @@ def test_help_exits_0_and_a_bare_command_line_2():
         (["train", "--residual", "circle:speed=9"], "--residual: 'circle:speed=9': speed: must be in [0.5, 2.5] m/s"),
         (["evaluate", "--policies", "ppo:x.zip"], "--policies: 'ppo:x.zip': unknown kind 'ppo'"),
         (["evaluate", "--policies", "greedy,scripted:greedy"], "the same policy as 'greedy'"),
+        (
+            ["evaluate", "--policies", "circle,circle:radius=300.0"],
+            "'circle:radius=300.0': the same policy as 'circle'",
+        ),
+        (["evaluate", "--policies", "circle:gain=1:radius=200,circle:radius=200"], "the same policy as 'circle:gain"),
         (["evaluate", "--episodes", "0"], "--episodes: must be >= 1, got 0"),
         (["evaluate", "--episodes", "two"], "argument --episodes: invalid int value: 'two'"),
         (["evaluate", "--engine", "dask"], "argument --engine: invalid choice: 'dask'"),
@@ -138,6 +143,12 @@ def test_explicit_and_bare_specs(tmp_path):
         parse_spec(f"rllib:{model}")
     with pytest.raises(ValueError, match=f"'{model}': the same policy as 'sb3:{model}'"):
         parse_specs([f"sb3:{model}", str(model)])
+    # a scripted policy is its arguments: another radius is another policy, the default's the same
+    assert [s.label for s in parse_specs(["circle", "circle:radius=200", "greedy"])] == [
+        "circle",
+        "circle:radius=200",
+        "greedy",
+    ]
 
 
 def test_each_policy_is_loaded_once_per_run(monkeypatch):
