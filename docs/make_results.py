@@ -784,10 +784,10 @@ def typed_commands(results: dict) -> str:
     """The commands as a user runs them, each after a ``git switch`` to its commit where it changes."""
     at = results.get("at") or [""] * len(results["commands"])
     lines, here = [], None if any(at) else ""
-    for command, commit in zip(results["commands"], at):
-        if commit != here:
-            lines.append(f"git switch --detach {commit or results['commit'].rstrip('+')}")
-            here = commit
+    for command, pin in zip(results["commands"], at):
+        if pin != here:
+            lines.append(f"git switch --detach {pin or results['commit'].rstrip('+')}")
+            here = pin
         lines.append(shown(command))
     return "\n".join(lines)
 
