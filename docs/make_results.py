@@ -112,6 +112,14 @@ def policy_table(results: dict) -> str:
     return "\n".join(rows) + "\n\n" + policy_note(results)
 
 
+def paired(errors: np.ndarray, reference: np.ndarray) -> str:
+    """The mean per-episode difference ``errors - reference`` with its 95 % half-width, and in per
+    cent of the reference's mean."""
+    diff = errors - reference
+    ci = Z95 * diff.std(ddof=1) / np.sqrt(len(diff))
+    return f"{diff.mean():+.2f} ± {ci:.2f} ({100 * diff.mean() / reference.mean():+.1f} %)"
+
+
 def before_after_table(results: dict) -> str:
     """The reference evaluation's policy (run at the first command's commit) and the last one's (at
     the last command's), each named with its commit, paired per episode with the first."""
@@ -121,13 +129,11 @@ def before_after_table(results: dict) -> str:
             f"the evaluations flew {before['episodes']} and {after['episodes']} episodes; pairing needs the same"
         )
     (spec, old), (_, new) = next(iter(before["policies"].items())), next(iter(after["policies"].items()))
-    diff = np.asarray(after["per_episode"][spec]["mhe_rmse"]) - np.asarray(before["per_episode"][spec]["mhe_rmse"])
-    ci = Z95 * diff.std(ddof=1) / np.sqrt(len(diff))
-    paired = f"{diff.mean():+.2f} ± {ci:.2f} ({100 * diff.mean() / old['mhe_rmse']:+.1f} %)"
+    errors = (np.asarray(run["per_episode"][spec]["mhe_rmse"]) for run in (after, before))
     first, last = ((c or results["commit"])[:7] for c in (results["at"][0], results["at"][-1]))
     rows = [POLICY_HEADER.format("before"), "|---" * 7 + "|"]
     rows.append(policy_row(f"{spec} at commit {first}", old, "0"))
-    rows.append(policy_row(f"{spec} at commit {last}", new, paired))
+    rows.append(policy_row(f"{spec} at commit {last}", new, paired(*errors)))
     return "\n".join(rows) + "\n\n" + policy_note(after)
 
 
@@ -404,13 +410,7 @@ def engines_table(results: dict) -> str:
     rllib = [spec for spec in errors if spec.startswith("rllib:")]
     sb3 = [spec for spec in errors if spec.endswith(".zip")]
     rows = ["| | " + " | ".join(f"− {labels[s]}" for s in sb3) + " |", "|---" * (len(sb3) + 1) + "|"]
-    for a in rllib:
-        cells = []
-        for b in sb3:
-            diff = errors[a] - errors[b]
-            ci = Z95 * diff.std(ddof=1) / np.sqrt(len(diff))
-            cells.append(f"{diff.mean():+.2f} ± {ci:.2f} ({100 * diff.mean() / errors[b].mean():+.1f} %)")
-        rows.append(f"| {labels[a]} | " + " | ".join(cells) + " |")
+    rows += [f"| {labels[a]} | " + " | ".join(paired(errors[a], errors[b]) for b in sb3) + " |" for a in rllib]
     means = {name: np.mean([errors[s].mean() for s in specs]) for name, specs in (("RLlib", rllib), ("SB3", sb3))}
     gap = 100 * (means["RLlib"] / means["SB3"] - 1)
     return (
