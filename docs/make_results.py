@@ -57,13 +57,17 @@ class Experiment:
     #: per command, the commit it runs at (in a worktree of it; "" or none: the checkout): results of
     #: code no longer in the checkout, regenerated from the history
     at: tuple[str, ...] = ()
-    reference: str = ""  #: an earlier command's ``--out`` folder (under ``{scratch}``) the table pairs with
+    #: earlier ``evaluate`` commands' ``--out`` folders (under ``{scratch}``) whose evaluations the
+    #: table reads too, as ``results["earlier"][folder]``
+    earlier: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.at and len(self.at) != len(self.commands):
             raise ValueError(f"at: one commit per command ({len(self.commands)}), got {len(self.at)}")
-        if self.reference and not self.per_episode:
-            raise ValueError("reference: a table pairs it per episode, so per_episode must name the columns")
+        written = {c[c.index("--out") + 1] for c in self.commands[:-1] if c[0] == "evaluate" and "--out" in c}
+        unwritten = [f for f in self.earlier if f"{{scratch}}/{f}" not in written]
+        if unwritten:
+            raise ValueError(f"earlier: no earlier evaluate command writes {{scratch}}/{unwritten[0]}")
 
 
 def estimator_table(results: dict) -> str:
@@ -121,9 +125,9 @@ def paired(errors: np.ndarray, reference: np.ndarray) -> str:
 
 
 def before_after_table(results: dict) -> str:
-    """The reference evaluation's policy (run at the first command's commit) and the last one's (at
-    the last command's), each named with its commit, paired per episode with the first."""
-    before, after = results["reference"], results
+    """The earlier evaluation's policy (``before``, run at the first command's commit) and the last
+    one's (at the last command's), each named with its commit, paired per episode with the first."""
+    before, after = results["earlier"]["before"], results
     if before["episodes"] != after["episodes"]:
         raise ValueError(
             f"the evaluations flew {before['episodes']} and {after['episodes']} episodes; pairing needs the same"
@@ -135,6 +139,27 @@ def before_after_table(results: dict) -> str:
     rows.append(policy_row(f"{spec} at commit {first}", old, "0"))
     rows.append(policy_row(f"{spec} at commit {last}", new, paired(*errors)))
     return "\n".join(rows) + "\n\n" + policy_note(after)
+
+
+def budget_table(results: dict) -> str:
+    """Per policy, its distance and in each world of :data:`WORLDS` (the earlier evaluations, then the
+    last) the MHE RMSE, its mean NEES and the bound along the policy's own paths."""
+    worlds = [*results["earlier"].values(), results]
+    labels = dict(results["labels"])
+    rows = ["| policy | distance (km) | " + " | ".join(label for label, _ in WORLDS.values()) + " |"]
+    rows.append("|---" * (2 + len(worlds)) + "|")
+    for spec in results["policies"]:
+        cells = (
+            f"{w['policies'][spec]['mhe_rmse']:.2f} ({w['policies'][spec]['mhe_nees']:.2f}) / "
+            f"{w['policies'][spec]['pcrlb_rmse']:.2f}"
+            for w in worlds
+        )
+        distance = worlds[0]["policies"][spec]["distance_travelled"] / 1000
+        rows.append(f"| {labels.get(spec, spec)} | {distance:.2f} | " + " | ".join(cells) + " |")
+    return "\n".join(rows) + (
+        f"\n\nMHE RMSE (m), its mean NEES in brackets, / the bound along the policy's own paths (m, `PCRLB`), "
+        f"{results['episodes']} episodes, the same seeds in every world; distance: in the first."
+    )
 
 
 def tail_table(results: dict) -> str:
@@ -460,6 +485,22 @@ NO_DRIFT = ("--set", "master_nav_drift=0")  #: the realistic world with a perfec
 TIGHT_CIRCLE = "circle:radius=200"  #: the best circle of a radius screen (150-450 m)
 RESIDUAL_R200 = ("--residual", TIGHT_CIRCLE, "--log-std-init", "-1", "--gamma", "0.995")
 PLAIN = ("--residual", "none")
+#: ranges as good as ranging gets: 5 cm noise, no quantization, loss, outliers or sound-speed error
+PERFECT_RANGING = tuple(
+    a
+    for knob in ("range_sigma=0.05", "range_resolution=0", "loss_near=0", "loss_far=0", "multipath_rate=0")
+    + ("burst_rate=0", "sound_speed_error=0")
+    for a in ("--set", knob)
+)
+#: the error budget's worlds, folder: (label, options); the last is the last command's
+WORLDS = {
+    "realistic": ("realistic", ()),
+    "nodrift": ("no master drift", NO_DRIFT),
+    "perfect": ("perfect ranging", PERFECT_RANGING),
+    "perfect_nodrift": ("perfect ranging, no drift", (*PERFECT_RANGING, *NO_DRIFT)),
+}
+BUDGET_LEARNED = "{scratch}/residual_s0/model.zip"
+BUDGETED = ("greedy", TIGHT_CIRCLE, "stationary", BUDGET_LEARNED)
 SB3_NOISE = ("--residual", "circle", "--log-std-init", "0", "--gamma", "0.99")  #: the residual from SB3's noise
 NOISE_MODELS = {
     "{scratch}/noise_s0/model.zip": "SB3's initial noise, seed 0",
@@ -499,6 +540,20 @@ DIAGNOSTICS = (
     ("ping_geometry_polar.png", "The master's broadcast positions seen from each slave at its pings, first episode"),
     ("error_bound_geometry.png", "MHE and EKF error with the bound, the window min eigenvalue, the ping bearings"),
 )
+
+
+def error_budget() -> Experiment:
+    """The default's training seed 0, then it, greedy, the tighter circle and ``stationary`` in each
+    world of :data:`WORLDS` on the first 100 held-out seeds: what the range errors and the master's
+    drift each cost along each policy's paths."""
+    evaluate = ("evaluate", "--engine", "batched", "--policies", ",".join(BUDGETED), *FIRST_100)
+    worlds = [(*evaluate, *options, "--out", f"{{scratch}}/{folder}") for folder, (_, options) in WORLDS.items()]
+    return Experiment(
+        ((*TRAIN, *RESIDUAL, "--seed", "0", "--out", "{scratch}/residual_s0"), *worlds[:-1], worlds[-1][:-2]),
+        budget_table,
+        labels=((BUDGET_LEARNED, "learned (the default, seed 0)"),),
+        earlier=tuple(WORLDS)[:-1],
+    )
 
 
 def learned_masters(
@@ -609,7 +664,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         before_after_table,
         per_episode=("mhe_rmse",),
         at=(GREEDY_BEFORE, GREEDY_AFTER),
-        reference="before",
+        earlier=("before",),
     ),
     "rllib_settings": Experiment(  # needs the rllib extra; RLlib's defaults, from the history, against SB3's settings
         (
@@ -672,6 +727,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     "residual_masters_nodrift": learned_masters(  # the world without the floor the master's drift sets
         TRAIN, RESIDUAL, ("greedy", "circle"), "residual", "PPO residual on circle", world=NO_DRIFT
     ),
+    "error_budget": error_budget(),  # about 25 minutes
     "residual_masters_r200": learned_masters(  # the tighter orbit: a better base than the default 300 m
         TRAIN, RESIDUAL_R200, ("greedy", TIGHT_CIRCLE, "circle"), "residual_r200", "PPO residual on circle at 200 m"
     ),
@@ -769,8 +825,11 @@ def run(name: str, experiment: Experiment, jobs: int = 1) -> dict:
             results = evaluation(out, scratch, experiment.per_episode)
         else:
             results = json.loads((out / "results.json").read_text())
-        if experiment.reference:
-            results["reference"] = evaluation(Path(scratch) / experiment.reference, scratch, experiment.per_episode)
+        if experiment.earlier:
+            results["earlier"] = {
+                folder: evaluation(Path(scratch) / folder, scratch, experiment.per_episode)
+                for folder in experiment.earlier
+            }
         for figure, _ in experiment.figures:
             shutil.copyfile(out / figure, RESULTS / f"{name}_{figure}")
     typed = [" ".join(c).replace(f" --out {out}", "").replace(scratch, "RUN") for c in commands]

@@ -280,11 +280,14 @@ def test_typed_commands_switch_to_each_commands_commit():
     assert make_results.typed_commands({"commands": ["a.py"], "commit": "abc1234"}) == "python a.py"
 
 
-def test_an_experiment_needs_one_commit_per_command_and_a_reference_its_columns():
+def test_an_experiment_needs_one_commit_per_command_and_its_earlier_folders_written():
     with pytest.raises(ValueError, match=r"at: one commit per command \(2\), got 1"):
         make_results.Experiment((("a",), ("b",)), str, at=("6e27eaa",))
-    with pytest.raises(ValueError, match="per_episode must name the columns"):
-        make_results.Experiment((("a",), ("b",)), str, reference="before")
+    train = ("train", "--out", "{scratch}/before")  # writes a model, not an evaluation
+    with pytest.raises(ValueError, match=r"no earlier evaluate command writes \{scratch\}/before"):
+        make_results.Experiment((train, ("evaluate",)), str, earlier=("before",))
+    evaluate = ("evaluate", "--out", "{scratch}/before")
+    assert make_results.Experiment((evaluate, ("evaluate",)), str, earlier=("before",)).earlier == ("before",)
 
 
 def test_before_after_table_pairs_the_two_commits_episodes():
@@ -294,11 +297,29 @@ def test_before_after_table_pairs_the_two_commits_episodes():
     summary |= {"mhe_nees_lo": 1.9, "mhe_nees_hi": 2.1}
     before = {"policies": {"greedy": summary}, "episodes": 3, "per_episode": {"greedy": {"mhe_rmse": [4.0, 5.0, 3.0]}}}
     after = {"policies": {"greedy": summary}, "episodes": 3, "per_episode": {"greedy": {"mhe_rmse": [3.0, 4.5, 2.5]}}}
-    table = make_results.before_after_table(after | {"reference": before, "at": ["aaaaaaa", "bbbbbbb"]})
+    table = make_results.before_after_table(after | {"earlier": {"before": before}, "at": ["aaaaaaa", "bbbbbbb"]})
     diff = [-1.0, -0.5, -0.5]  # after minus before; sd 0.2887, 1.96 sd / sqrt(3) = 0.33; -0.67 / 4.0 = -16.7 %
     assert np.isclose(np.mean(diff), -2 / 3)
     assert "| greedy at commit aaaaaaa | 4.00 ± 0.10 / 1.70 |" in table
     assert table.splitlines()[3].endswith("| -0.67 ± 0.33 (-16.7 %) |")
+
+
+def test_budget_table_puts_each_world_in_its_column():
+    """Each policy's MHE RMSE (NEES) / bound in each world of ``WORLDS``, in the order of the
+    worlds' labels, and the distance of the first world."""
+    worlds = [
+        {"policies": {"greedy": {"mhe_rmse": 4.0 - w, "mhe_nees": 2.0 + w / 10, "pcrlb_rmse": 3.5 - w}}}
+        for w in range(4)
+    ]
+    for w, world in enumerate(worlds):
+        world["policies"]["greedy"]["distance_travelled"] = 7000.0 + w
+    results = worlds[-1] | {"episodes": 2, "labels": [], "earlier": dict(zip(make_results.WORLDS, worlds[:-1]))}
+    header, _, row = make_results.budget_table(results).splitlines()[:3]
+    columns = "realistic | no master drift | perfect ranging | perfect ranging, no drift"
+    assert header == f"| policy | distance (km) | {columns} |"
+    assert (
+        row == "| greedy | 7.00 | 4.00 (2.00) / 3.50 | 3.00 (2.10) / 2.50 | 2.00 (2.20) / 1.50 | 1.00 (2.30) / 0.50 |"
+    )
 
 
 def test_engines_table_pairs_each_rllib_master_with_each_sb3_master():
