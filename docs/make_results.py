@@ -214,14 +214,16 @@ def geometry_table(results: dict) -> str:
 
 
 def generalization_table(results: dict) -> str:
-    """``bench_generalization.py``'s cases: greedy's and the model's MHE RMSE / NEES, their paired difference."""
-    rows = ["| case | greedy | learned | learned − greedy, paired (m) |", "|---|---|---|---|"]
+    """``bench_generalization.py``'s cases: whether the model trained on each, greedy's and the model's
+    MHE RMSE / NEES, their paired difference."""
+    rows = ["| case | trained on | greedy | learned | learned − greedy, paired (m) |", "|---|---|---|---|---|"]
     for case, r in results["cases"].items():
         if "skipped" in r:
-            rows.append(f"| {case} | | | skipped: {r['skipped']} |")
+            rows.append(f"| {case} | | | | skipped: {r['skipped']} |")
             continue
         rows.append(
-            f"| {case} | {r['greedy']:.2f} ± {r['greedy_ci']:.2f} / {r['greedy_nees']:.2f} "
+            f"| {case} | {'yes' if r['trained'] else 'no'} "
+            f"| {r['greedy']:.2f} ± {r['greedy_ci']:.2f} / {r['greedy_nees']:.2f} "
             f"| {r['learned']:.2f} ± {r['learned_ci']:.2f} / {r['learned_nees']:.2f} "
             f"| {r['paired']:+.2f} ± {r['paired_ci']:.2f} ({100 * r['relative']:+.0f} %) |"
         )
@@ -690,9 +692,9 @@ EXPERIMENTS: dict[str, Experiment] = {
     ),
     "generalization": Experiment(
         (
-            (*TRAIN, *RESIDUAL_099, "--policy", "sets", "--slave-counts", "1,3,6", "--master-counts", "1,2")
+            (*TRAIN, *RESIDUAL, "--policy", "sets", "--slave-counts", "1,3,6", "--master-counts", "1,2")
             + ("--seed", "0", "--out", "{scratch}/sets"),
-            ("benchmarks/bench_generalization.py", "{scratch}/sets/model.zip", "--episodes", "20"),
+            ("benchmarks/bench_generalization.py", "{scratch}/sets/model.zip", "--episodes", "100"),
         ),
         generalization_table,
     ),

@@ -381,11 +381,17 @@ def test_geometry_table_ranks_the_episodes():
 def test_generalization_table_renders_the_scripts_json():
     """``bench_generalization.py``'s renderer on a hand-made dict shaped like its last line."""
     row = {"greedy": 4.46, "greedy_ci": 0.42, "greedy_nees": 1.62, "learned": 4.14, "learned_ci": 0.3}
-    row |= {"learned_nees": 1.6, "paired": -0.31, "paired_ci": 0.31, "relative": -0.31 / 4.46}
-    cases = {"lawnmower, S=3, M=1 (default)": row, "lawnmower, S=6, M=1": {"skipped": "an mlp flies 3 slaves"}}
+    row |= {"learned_nees": 1.6, "paired": -0.31, "paired_ci": 0.31, "relative": -0.31 / 4.46, "trained": True}
+    unseen = row | {"trained": False}
+    cases = {"lawnmower, S=3, M=1 (default)": row, "lawnmower, S=2, M=1": unseen}
+    cases |= {"lawnmower, S=6, M=1": {"skipped": "an mlp flies 3 slaves"}}
     table = make_results.generalization_table({"model": "RUN/m.zip", "episodes": 20, "seed": 1000, "cases": cases})
-    assert "| lawnmower, S=3, M=1 (default) | 4.46 ± 0.42 / 1.62 | 4.14 ± 0.30 / 1.60 | -0.31 ± 0.31 (-7 %) |" in table
-    assert "| lawnmower, S=6, M=1 | | | skipped: an mlp flies 3 slaves |" in table
+    assert (
+        "| lawnmower, S=3, M=1 (default) | yes | 4.46 ± 0.42 / 1.62 | 4.14 ± 0.30 / 1.60 | -0.31 ± 0.31 (-7 %) |"
+        in table
+    )
+    assert "| lawnmower, S=2, M=1 | no | 4.46" in table
+    assert "| lawnmower, S=6, M=1 | | | | skipped: an mlp flies 3 slaves |" in table
     assert "20 episodes per case (seeds 1000-1019)" in table
 
 
