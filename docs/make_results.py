@@ -158,7 +158,7 @@ def budget_table(results: dict) -> str:
         rows.append(f"| {labels.get(spec, spec)} | {distance:.2f} | " + " | ".join(cells) + " |")
     return "\n".join(rows) + (
         f"\n\nMHE RMSE (m), its mean NEES in brackets, / the bound along the policy's own paths (m, `PCRLB`), "
-        f"{results['episodes']} episodes, the same seeds in every world; distance: in the first."
+        f"{results['episodes']} episodes, the same seeds in every world; distance: in the first world."
     )
 
 
@@ -729,7 +729,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     "residual_masters_nodrift": learned_masters(  # the world without the floor the master's drift sets
         TRAIN, RESIDUAL, ("greedy", "circle"), "residual", "PPO residual on circle", world=NO_DRIFT
     ),
-    "error_budget": error_budget(),  # about 25 minutes
+    "error_budget": error_budget(),  # about 30 minutes beside another job
     "residual_masters_r200": learned_masters(  # the tighter orbit: a better base than the default 300 m
         TRAIN, RESIDUAL_R200, ("greedy", TIGHT_CIRCLE, "circle"), "residual_r200", "PPO residual on circle at 200 m"
     ),
