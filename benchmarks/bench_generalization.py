@@ -7,8 +7,9 @@ time: ``curved`` and ``waypoint`` missions (each slave flies a diamond around it
 1, 2, 6 and 8 slaves, 2 masters. Each case flies the greedy planner and the model on the same seeded
 episodes (``coop-auv evaluate --engine batched``: the model's episodes side by side); printed per
 case: their mean MHE RMSE (m) with its 95 % half-width, their mean NEES, the paired difference
-learned - greedy, and whether the model trained on the case's mission pattern and vehicle counts
-(its ``run.json``; waypoint missions are never trained on). A model of
+learned - greedy, and whether the model's training flew the case's configuration (from its
+``run.json``: its vehicle counts, mission patterns and settings; waypoint missions are never
+trained on). A model of
 ``--policy mlp`` flies only its own slave count; ``--policy sets`` flies up to its
 ``--max-slaves``. The last line is one JSON object.
 """
@@ -22,7 +23,8 @@ from pathlib import Path
 from agents.batched_eval import batched_runner
 from agents.evaluate import evaluate, paired_difference, summarize
 from agents.policy_spec import load_policies, parse_specs
-from coop_auv_env import EnvConfig, make_config
+from agents.sb3_policy import run_record, trained_configs
+from coop_auv_env import make_config
 
 
 def diamonds(n_slaves: int, area: tuple[float, float, float, float], radius: float = 300.0) -> list[list[tuple]]:
@@ -52,23 +54,13 @@ def cases() -> dict[str, dict]:
     }
 
 
-def trained_on(config: EnvConfig, run: dict) -> bool:
-    """Whether a training ``run`` (a ``run.json``) flew ``config``'s pattern and vehicle counts."""
-    return (
-        config.mission.waypoints is None
-        and config.mission.pattern in run["patterns"]
-        and config.n_slaves in run["slave_counts"]
-        and config.n_masters in run["master_counts"]
-    )
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("model", type=Path, help="a coop-auv train model.zip")
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=1000, help="the first episode's seed")
     args = parser.parse_args()
-    run = json.loads((args.model.parent / "run.json").read_text())
+    run = run_record(args.model)
     rows = {}
     for name, overrides in cases().items():
         config = make_config(**overrides)
@@ -93,14 +85,14 @@ def main() -> None:
             "paired": diff,
             "paired_ci": ci,
             "relative": diff / g["mhe_rmse"],
-            "trained": trained_on(config, run),
+            "trained": config in trained_configs(run) if run else None,
         }
         r = rows[name]
         print(
             f"{name:32s} greedy {r['greedy']:5.2f} +- {r['greedy_ci']:.2f} m (NEES {r['greedy_nees']:.2f})  "
             f"learned {r['learned']:5.2f} +- {r['learned_ci']:.2f} m (NEES {r['learned_nees']:.2f})  "
             f"paired {r['paired']:+.2f} +- {r['paired_ci']:.2f} m ({100 * r['relative']:+.0f} %)"
-            + ("" if r["trained"] else "  (not trained on)"),
+            + {True: "", False: "  (not trained on)", None: "  (no run.json: trained on unknown)"}[r["trained"]],
             flush=True,
         )
     print(json.dumps({"model": str(args.model), "episodes": args.episodes, "seed": args.seed, "cases": rows}))

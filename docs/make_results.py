@@ -9,8 +9,9 @@ benchmark's last JSON line, with that provenance) and copies its
 figures to ``docs/results/NAME_FIGURE.png``. The Results and Geometry pages include the ``.md``
 files, so their tables are not typed by hand. ``--render`` rewrites the ``.md`` files from the kept ``.json``
 without running anything. With no names, every experiment runs (hours: the learned masters train
-three policies). The commands before an experiment's last one are independent (each trains into
-its own folder): ``--jobs N`` runs N of them at a time. A command can be pinned to a commit of the
+three policies). The trainings before an experiment's last command are independent (each trains
+into its own folder), and so are the other commands before it, which run after the trainings:
+``--jobs N`` runs N of each at a time. A command can be pinned to a commit of the
 history (``Experiment.at``): it runs from a worktree of that commit, its code first on the path,
 so results of code no longer in the checkout are regenerated too. ``rllib_masters`` and
 ``rllib_settings`` need the ``rllib`` extra (in its own environment).
@@ -144,6 +145,8 @@ def before_after_table(results: dict) -> str:
 def budget_table(results: dict) -> str:
     """Per policy, its distance and in each world of :data:`WORLDS` (the earlier evaluations, then the
     last) the MHE RMSE, its mean NEES and the bound along the policy's own paths."""
+    if list(results["earlier"]) != list(WORLDS)[:-1]:
+        raise ValueError(f"the earlier evaluations are {list(results['earlier'])}, not the worlds {list(WORLDS)[:-1]}")
     worlds = [*results["earlier"].values(), results]
     labels = dict(results["labels"])
     rows = ["| policy | distance (km) | " + " | ".join(label for label, _ in WORLDS.values()) + " |"]
@@ -221,8 +224,9 @@ def generalization_table(results: dict) -> str:
         if "skipped" in r:
             rows.append(f"| {case} | | | | skipped: {r['skipped']} |")
             continue
+        trained = {True: "yes", False: "no", None: "unknown"}[r["trained"]]
         rows.append(
-            f"| {case} | {'yes' if r['trained'] else 'no'} "
+            f"| {case} | {trained} "
             f"| {r['greedy']:.2f} ± {r['greedy_ci']:.2f} / {r['greedy_nees']:.2f} "
             f"| {r['learned']:.2f} ± {r['learned_ci']:.2f} / {r['learned_nees']:.2f} "
             f"| {r['paired']:+.2f} ± {r['paired_ci']:.2f} ({100 * r['relative']:+.0f} %) |"
@@ -803,9 +807,16 @@ def evaluation(out: Path, scratch: str, per_episode: tuple[str, ...]) -> dict:
     return results
 
 
+def stages(commands: list[list[str]]) -> list[list[int]]:
+    """The indices of ``commands`` in the order they may run: the trainings (each into its own
+    folder, independent), then the rest (which may read their models), each stage in order."""
+    trains = [i for i, c in enumerate(commands) if c[0] == "train"]
+    return [stage for stage in (trains, [i for i in range(len(commands)) if i not in trains]) if stage]
+
+
 def run(name: str, experiment: Experiment, jobs: int = 1) -> dict:
-    """Run ``experiment``'s commands, the ones before the last ``jobs`` at a time, each at its
-    commit; its results with their provenance, figures copied.
+    """Run ``experiment``'s commands, the ones before the last ``jobs`` at a time (:func:`stages`),
+    each at its commit; its results with their provenance, figures copied.
 
     A benchmark script's results are the JSON object of its last line; a command's, the files of
     its ``--out`` folder."""
@@ -816,8 +827,12 @@ def run(name: str, experiment: Experiment, jobs: int = 1) -> dict:
         script = commands[-1][0].endswith(".py")
         if not script:
             commands[-1] += ["--out", str(out)]
+        earlier: list[tuple[str, float]] = [("", 0.0)] * (len(commands) - 1)
         with ThreadPoolExecutor(jobs) as pool:  # raises the first that failed
-            earlier = list(pool.map(execute, commands[:-1], [trees[c] for c in at[:-1]]))
+            for stage in stages(commands[:-1]):
+                ran = pool.map(execute, [commands[i] for i in stage], [trees[at[i]] for i in stage])
+                for i, done in zip(stage, ran):
+                    earlier[i] = done
         last, seconds = execute(commands[-1], trees[at[-1]])
         if script:
             results = json.loads(last.strip().splitlines()[-1].replace(scratch, "RUN"))

@@ -286,8 +286,17 @@ def test_an_experiment_needs_one_commit_per_command_and_its_earlier_folders_writ
     train = ("train", "--out", "{scratch}/before")  # writes a model, not an evaluation
     with pytest.raises(ValueError, match=r"no earlier evaluate command writes \{scratch\}/before"):
         make_results.Experiment((train, ("evaluate",)), str, earlier=("before",))
-    evaluate = ("evaluate", "--out", "{scratch}/before")
-    assert make_results.Experiment((evaluate, ("evaluate",)), str, earlier=("before",)).earlier == ("before",)
+    last = ("evaluate", "--out", "{scratch}/before")  # the last command's --out is the generator's own
+    with pytest.raises(ValueError, match=r"no earlier evaluate command writes \{scratch\}/before"):
+        make_results.Experiment((train, last), str, earlier=("before",))
+    make_results.Experiment((last, ("evaluate",)), str, earlier=("before",))  # written by an earlier evaluate
+
+
+def test_trainings_run_before_the_commands_that_may_read_their_models():
+    commands = [["evaluate", "a"], ["train", "b"], ["python", "c.py"], ["train", "d"]]
+    assert make_results.stages(commands) == [[1, 3], [0, 2]]
+    assert make_results.stages([["evaluate"]]) == [[0]]
+    assert make_results.stages([]) == []
 
 
 def test_before_after_table_pairs_the_two_commits_episodes():
