@@ -70,6 +70,11 @@ class Experiment:
         if unwritten:
             raise ValueError(f"earlier: no earlier evaluate command writes {{scratch}}/{unwritten[0]}")
 
+    @property
+    def pins(self) -> tuple[str, ...]:
+        """Each command's commit (``at``, or ``""`` for the checkout throughout)."""
+        return self.at or ("",) * len(self.commands)
+
 
 def estimator_table(results: dict) -> str:
     """``reproduce-paper``'s results: RMSE with its 95 % interval, over the bound, mean NEES with its band."""
@@ -152,12 +157,9 @@ def budget_table(results: dict) -> str:
     rows = ["| policy | distance (km) | " + " | ".join(label for label, _ in WORLDS.values()) + " |"]
     rows.append("|---" * (2 + len(worlds)) + "|")
     for spec in results["policies"]:
-        cells = (
-            f"{w['policies'][spec]['mhe_rmse']:.2f} ({w['policies'][spec]['mhe_nees']:.2f}) / "
-            f"{w['policies'][spec]['pcrlb_rmse']:.2f}"
-            for w in worlds
-        )
-        distance = worlds[0]["policies"][spec]["distance_travelled"] / 1000
+        each = [w["policies"][spec] for w in worlds]
+        cells = (f"{r['mhe_rmse']:.2f} ({r['mhe_nees']:.2f}) / {r['pcrlb_rmse']:.2f}" for r in each)
+        distance = each[0]["distance_travelled"] / 1000
         rows.append(f"| {labels.get(spec, spec)} | {distance:.2f} | " + " | ".join(cells) + " |")
     return "\n".join(rows) + (
         f"\n\nMHE RMSE (m), its mean NEES in brackets, / the bound along the policy's own paths (m, `PCRLB`), "
@@ -492,12 +494,8 @@ TIGHT_CIRCLE = "circle:radius=200"  #: the best circle of a radius screen (150-4
 RESIDUAL_R200 = ("--residual", TIGHT_CIRCLE, "--log-std-init", "-1", "--gamma", "0.995")
 PLAIN = ("--residual", "none")
 #: ranges as good as ranging gets: 5 cm noise, no quantization, loss, outliers or sound-speed error
-PERFECT_RANGING = tuple(
-    a
-    for knob in ("range_sigma=0.05", "range_resolution=0", "loss_near=0", "loss_far=0", "multipath_rate=0")
-    + ("burst_rate=0", "sound_speed_error=0")
-    for a in ("--set", knob)
-)
+PERFECT_KNOBS = ("range_sigma=0.05", "range_resolution=0", "loss_near=0", "loss_far=0", "multipath_rate=0")
+PERFECT_RANGING = tuple(a for knob in (*PERFECT_KNOBS, "burst_rate=0", "sound_speed_error=0") for a in ("--set", knob))
 #: the error budget's worlds, folder: (label, options); the last is the last command's
 WORLDS = {
     "realistic": ("realistic", ()),
@@ -553,9 +551,10 @@ def error_budget() -> Experiment:
     world of :data:`WORLDS` on the first 100 held-out seeds: what the range errors and the master's
     drift each cost along each policy's paths."""
     evaluate = ("evaluate", "--engine", "batched", "--policies", ",".join(BUDGETED), *FIRST_100)
-    worlds = [(*evaluate, *options, "--out", f"{{scratch}}/{folder}") for folder, (_, options) in WORLDS.items()]
+    *earlier, (_, last) = WORLDS.items()
+    worlds = [(*evaluate, *options, "--out", f"{{scratch}}/{folder}") for folder, (_, options) in earlier]
     return Experiment(
-        ((*TRAIN, *RESIDUAL, "--seed", "0", "--out", "{scratch}/residual_s0"), *worlds[:-1], worlds[-1][:-2]),
+        ((*TRAIN, *RESIDUAL, "--seed", "0", "--out", "{scratch}/residual_s0"), *worlds, (*evaluate, *last[1])),
         budget_table,
         labels=((BUDGET_LEARNED, "learned (the default, seed 0)"),),
         earlier=tuple(WORLDS)[:-1],
@@ -820,7 +819,7 @@ def run(name: str, experiment: Experiment, jobs: int = 1) -> dict:
 
     A benchmark script's results are the JSON object of its last line; a command's, the files of
     its ``--out`` folder."""
-    at = experiment.at or ("",) * len(experiment.commands)
+    at = experiment.pins
     with tempfile.TemporaryDirectory() as scratch, checkouts(set(at), scratch) as trees:
         out = Path(scratch) / "out"
         commands = [[a.replace("{scratch}", scratch) for a in c] for c in experiment.commands]
@@ -894,7 +893,7 @@ def main(argv: list[str] | None = None) -> None:
         parser.exit(2, f"make_results.py: error: unknown experiment {unknown[0]!r}; allowed: {allowed}\n")
     if args.list:
         for name, experiment in EXPERIMENTS.items():
-            pinned = zip(experiment.commands, experiment.at or ("",) * len(experiment.commands))
+            pinned = zip(experiment.commands, experiment.pins)
             print(
                 name,
                 *(f"\n  {shown(' '.join(c))}" + (f" (at {pin[:7]})" if pin else "") for c, pin in pinned),
